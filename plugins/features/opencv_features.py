@@ -1,0 +1,172 @@
+"""OpenCV keypoint detectors and descriptors: SIFT (optionally RootSIFT), ORB, and the others the build has."""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import cv2
+import numpy as np
+from pydantic import Field
+
+from slamkit import FeatureExtractor, Features, PluginConfig, RGBDFrame, hookimpl
+from slamkit.geometry import lift_pixels
+
+
+class CommonConfig(PluginConfig):
+    mask_invalid_depth: bool = Field(True, description="detect only where depth is valid")
+    max_features: int = Field(1000, ge=0, description="keep the strongest N keypoints (0: all)")
+    image_scale: float = Field(1.0, gt=0, le=1.0, description="detect on an image downscaled by this factor")
+
+
+class OpenCVFeatures(FeatureExtractor):
+    """Base: detect and describe on the grey image, lift keypoints to 3D with the depth."""
+
+    Config: ClassVar[type[PluginConfig]] = CommonConfig
+    binary: ClassVar[bool] = False
+
+    def __init__(self, config: PluginConfig | None = None) -> None:
+        super().__init__(config)
+        self._detector = self._create()
+
+    def _create(self) -> Any:
+        raise NotImplementedError
+
+    def _postprocess(self, desc: np.ndarray) -> np.ndarray:
+        return desc
+
+    def extract(self, frame: RGBDFrame) -> Features:
+        c: CommonConfig = self.config  # type: ignore[assignment]
+        gray = frame.gray
+        mask = None
+        if c.mask_invalid_depth:
+            mask = (frame.depth_m > 0).astype(np.uint8) * 255
+        if c.image_scale < 1.0:
+            gray = cv2.resize(gray, None, fx=c.image_scale, fy=c.image_scale, interpolation=cv2.INTER_AREA)
+            if mask is not None:
+                mask = cv2.resize(mask, (gray.shape[1], gray.shape[0]), interpolation=cv2.INTER_NEAREST)
+        kps, desc = self._detector.detectAndCompute(gray, mask)
+        if desc is None or len(kps) == 0:
+            return _empty(self.binary)
+        if c.max_features and len(kps) > c.max_features:
+            order = np.argsort([-k.response for k in kps], kind="stable")[: c.max_features]
+            kps = [kps[i] for i in order]
+            desc = desc[order]
+        uv = cv2.KeyPoint_convert(kps).astype(np.float32)
+        if c.image_scale < 1.0:
+            uv = (uv + 0.5) / c.image_scale - 0.5
+        pts = lift_pixels(uv, frame.depth_m, frame.camera)
+        return Features(
+            keypoints_px=uv,
+            descriptors=self._postprocess(desc),
+            points_cam=pts,
+            binary=self.binary,
+            sizes=np.array([k.size for k in kps], np.float32),
+            responses=np.array([k.response for k in kps], np.float32),
+        )
+
+
+def _empty(binary: bool) -> Features:
+    return Features(
+        np.zeros((0, 2), np.float32),
+        np.zeros((0, 32), np.uint8) if binary else np.zeros((0, 128), np.float32),
+        np.zeros((0, 3), np.float32),
+        binary,
+    )
+
+
+class SiftConfig(CommonConfig):
+    contrast_threshold: float = Field(0.04, gt=0)
+    edge_threshold: float = Field(10.0, gt=0)
+    sigma: float = Field(1.6, gt=0)
+    n_octave_layers: int = Field(3, ge=1)
+    root_sift: bool = Field(False, description="RootSIFT descriptor (Arandjelovic & Zisserman 2012)")
+
+
+class Sift(OpenCVFeatures):
+    """SIFT keypoints and descriptors (the thesis's feature), optional RootSIFT."""
+
+    name = "sift"
+    Config = SiftConfig
+
+    def _create(self) -> Any:
+        c: SiftConfig = self.config  # type: ignore[assignment]
+        return cv2.SIFT_create(
+            nfeatures=c.max_features,
+            nOctaveLayers=c.n_octave_layers,
+            contrastThreshold=c.contrast_threshold,
+            edgeThreshold=c.edge_threshold,
+            sigma=c.sigma,
+        )
+
+    def _postprocess(self, desc: np.ndarray) -> np.ndarray:
+        if not self.config.root_sift:  # type: ignore[attr-defined]
+            return desc
+        desc = desc / np.maximum(np.abs(desc).sum(axis=1, keepdims=True), 1e-12)
+        return np.sqrt(desc).astype(np.float32)
+
+
+class OrbConfig(CommonConfig):
+    scale_factor: float = Field(1.2, gt=1.0)
+    n_levels: int = Field(8, ge=1)
+    fast_threshold: int = Field(20, ge=1)
+    edge_threshold: int = Field(31, ge=1)
+
+
+class Orb(OpenCVFeatures):
+    """ORB (oriented FAST + rotated BRIEF), binary descriptors; fast."""
+
+    name = "orb"
+    Config = OrbConfig
+    binary = True
+
+    def _create(self) -> Any:
+        c: OrbConfig = self.config  # type: ignore[assignment]
+        return cv2.ORB_create(
+            nfeatures=c.max_features or 100000,
+            scaleFactor=c.scale_factor,
+            nlevels=c.n_levels,
+            fastThreshold=c.fast_threshold,
+            edgeThreshold=c.edge_threshold,
+        )
+
+
+class Brisk(OpenCVFeatures):
+    """BRISK keypoints with binary descriptors."""
+
+    name = "brisk"
+    binary = True
+
+    def _create(self) -> Any:
+        return cv2.BRISK_create()
+
+
+class Kaze(OpenCVFeatures):
+    """KAZE nonlinear-scale-space keypoints with float descriptors (slow, accurate)."""
+
+    name = "kaze"
+
+    def _create(self) -> Any:
+        return cv2.KAZE_create()
+
+
+class Akaze(OpenCVFeatures):
+    """AKAZE keypoints with binary MLDB descriptors."""
+
+    name = "akaze"
+    binary = True
+
+    def _create(self) -> Any:
+        return cv2.AKAZE_create()
+
+
+#: class -> OpenCV factory it needs; registered only where this OpenCV build has it
+OPTIONAL = {Brisk: "BRISK_create", Kaze: "KAZE_create", Akaze: "AKAZE_create"}
+
+
+@hookimpl
+def slamkit_register_features(registry: Any) -> None:
+    registry.add(Sift)
+    registry.add(Orb)
+    for cls, factory in OPTIONAL.items():
+        if hasattr(cv2, factory):
+            registry.add(cls)

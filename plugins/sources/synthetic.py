@@ -1,0 +1,315 @@
+"""A procedural indoor scene that slamkit renders itself, with exact ground truth.
+
+A room (textured walls, floor, ceiling) with furniture-like boxes is ray cast for every pixel at once
+(numpy, no per-pixel loop). Depth gets the Kinect v1 axial noise model (Nguyen et al. 2012), missing
+readings at depth edges, at grazing angles and outside the range limits. Colour is texture-mapped from a
+seeded procedural atlas rich enough for SIFT. The same seed renders the same frames, bit for bit.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+from functools import lru_cache
+from typing import Any, Literal
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+from pydantic import Field
+from scipy.spatial.transform import Rotation
+
+from slamkit import CameraModel, PluginConfig, RGBDFrame, Source, StampedPose, hookimpl
+from slamkit.geometry import kinect_sigma_z, pixel_rays, se3
+
+TEXELS_PER_M = 150.0
+ATLAS = 2048
+
+
+@dataclass(frozen=True)
+class Box:
+    center: tuple[float, float, float]
+    half: tuple[float, float, float]
+    yaw: float = 0.0
+
+
+@dataclass(frozen=True)
+class Scene:
+    """A room [0, size] (world z up) with boxes inside; all geometry in metres."""
+
+    size: tuple[float, float, float]
+    boxes: tuple[Box, ...]
+    seed: int
+
+    @staticmethod
+    def room(seed: int = 0, size: tuple[float, float, float] = (6.0, 5.0, 2.8), n_boxes: int = 7) -> Scene:
+        rng = np.random.default_rng(seed)
+        sx, sy, _ = size
+        boxes = []
+        for k in range(n_boxes):
+            # furniture stands on the floor along the walls, leaving the middle free for the camera path
+            w, d, h = rng.uniform(0.4, 1.4), rng.uniform(0.3, 0.8), rng.uniform(0.4, 1.9)
+            side = k % 4
+            along = rng.uniform(0.15, 0.85)
+            gap = rng.uniform(0.05, 0.5)
+            if side == 0:
+                c = (along * sx, d / 2 + gap, h / 2)
+            elif side == 1:
+                c = (sx - d / 2 - gap, along * sy, h / 2)
+            elif side == 2:
+                c = (along * sx, sy - d / 2 - gap, h / 2)
+            else:
+                c = (d / 2 + gap, along * sy, h / 2)
+            yaw = (0.0 if side in (0, 2) else np.pi / 2) + rng.uniform(-0.3, 0.3)
+            boxes.append(Box(c, (w / 2, d / 2, h / 2), float(yaw)))
+        return Scene(size, tuple(boxes), seed)
+
+
+@lru_cache(maxsize=4)
+def texture_atlas(seed: int) -> NDArray[np.uint8]:
+    """A seeded ATLAS x ATLAS BGR texture: colour noise at several scales plus thousands of shapes."""
+    rng = np.random.default_rng(seed + 7919)
+    img = np.zeros((ATLAS, ATLAS, 3), np.float32)
+    for cells, amp in ((8, 90.0), (48, 50.0), (256, 25.0)):
+        noise = rng.uniform(-1, 1, (cells, cells, 3)).astype(np.float32)
+        img += amp * cv2.resize(noise, (ATLAS, ATLAS), interpolation=cv2.INTER_CUBIC)
+    img = np.clip(img + 128.0, 0, 255).astype(np.uint8)
+    n = 24000
+    centers = rng.integers(0, ATLAS, (n, 2))
+    sizes = np.minimum(rng.geometric(0.15, n) + 2, 40)
+    colors = rng.integers(0, 256, (n, 3))
+    kinds = rng.integers(0, 3, n)
+    for (x, y), s, col, kind in zip(centers, sizes, colors, kinds):  # texture is built once per seed
+        c = tuple(int(v) for v in col)
+        if kind == 0:
+            cv2.circle(img, (int(x), int(y)), int(s), c, -1, cv2.LINE_AA)
+        elif kind == 1:
+            cv2.rectangle(img, (int(x), int(y)), (int(x + s * 1.5), int(y + s)), c, -1, cv2.LINE_AA)
+        else:
+            cv2.line(img, (int(x), int(y)), (int(x + s * 2), int(y + s)), c, max(2, int(s) // 6), cv2.LINE_AA)
+    img = cv2.GaussianBlur(img, (0, 0), 1.0)
+    img.setflags(write=False)
+    return img
+
+
+def _face_uv(p: NDArray[np.float64], axis: NDArray[np.intp]) -> NDArray[np.float64]:
+    """Surface coordinates (metres) on a face: the two coordinates other than the face's axis."""
+    first = np.where(axis == 0, p[:, 1], p[:, 0])
+    second = np.where(axis == 2, p[:, 1], p[:, 2])
+    return np.stack([first, second], axis=1)
+
+
+def _room_hits(o: NDArray[np.float64], d: NDArray[np.float64], size: NDArray[np.float64]) -> tuple[Any, Any]:
+    """Distance and axis of the wall each ray meets from inside the room box."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (np.where(d > 0, size, 0.0) - o) / d
+    t[~(t > 0)] = np.inf
+    axis = np.argmin(t, axis=1)
+    return t[np.arange(len(t)), axis], axis
+
+
+def _box_hits(o: NDArray[np.float64], d_local: NDArray[np.float64], box: Box) -> tuple[Any, Any]:
+    """Entry distance into an oriented box (inf where missed) and the axis of the entry face.
+
+    Slab test, one contiguous column per axis (row-wise reductions over Nx3 arrays are several times slower).
+    """
+    ol = o - np.asarray(box.center)
+    t_enter = np.full(len(d_local), -np.inf)
+    t_exit = np.full(len(d_local), np.inf)
+    axis = np.zeros(len(d_local), np.intp)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for a in range(3):
+            inv = 1.0 / np.ascontiguousarray(d_local[:, a])
+            t1 = (-box.half[a] - ol[a]) * inv
+            t2 = (box.half[a] - ol[a]) * inv
+            near = np.minimum(t1, t2)
+            np.minimum(t_exit, np.maximum(t1, t2), out=t_exit)
+            later = near > t_enter
+            axis[later] = a
+            np.maximum(t_enter, near, out=t_enter)
+    hit = (t_enter <= t_exit) & (t_enter > 1e-6)
+    return np.where(hit, t_enter, np.inf), axis
+
+
+class Renderer:
+    """Ray casts a :class:`Scene` for a camera; ``render(T_world_cam)`` returns colour, clean depth, normals."""
+
+    def __init__(self, scene: Scene, camera: CameraModel) -> None:
+        self.scene = scene
+        self.camera = camera
+        rays = pixel_rays(camera).reshape(-1, 2).astype(np.float64)
+        self._rays_cam = np.concatenate([rays, np.ones((len(rays), 1))], axis=1)  # z = 1: t is depth
+        self._atlas = texture_atlas(scene.seed)
+        frng = np.random.default_rng(scene.seed + 31)
+        n_faces = 6 + 6 * len(scene.boxes)
+        self._face_offset = frng.uniform(0, ATLAS, (n_faces, 2))
+        self._face_tint = frng.uniform(0.7, 1.05, (n_faces, 3))
+        self._light = np.array([0.3, 0.5, 0.8]) / np.linalg.norm([0.3, 0.5, 0.8])
+
+    def render(self, T_world_cam: NDArray[np.float64]) -> tuple[NDArray[np.uint8], NDArray[np.float32], NDArray[np.float64]]:
+        """Colour (BGR), clean depth (metres along the optical axis) and |cos| of the incidence angle."""
+        cam = self.camera
+        R, o = T_world_cam[:3, :3], T_world_cam[:3, 3]
+        d = self._rays_cam @ R.T
+        n = len(d)
+        t, axis = _room_hits(o, d, np.asarray(self.scene.size))
+        owner = np.full(n, -1)  # -1 room, else box index
+        box_frames = []
+        for b, box in enumerate(self.scene.boxes):
+            Rb = Rotation.from_euler("z", box.yaw).as_matrix()
+            o_local = o @ Rb  # box frame: rotate the rays, not the box
+            tb, ab = _box_hits(o_local, d @ Rb, Box(tuple(np.asarray(box.center) @ Rb), box.half))
+            closer = tb < t
+            t[closer], axis[closer], owner[closer] = tb[closer], ab[closer], b
+            box_frames.append((Rb, np.asarray(box.center) @ Rb))
+        hit = o + t[:, None] * d
+        normal = np.zeros((n, 3))
+        face = np.empty(n, np.intp)
+        uv = np.empty((n, 2))
+        room = owner < 0
+        sign = -np.sign(d[np.arange(n), axis])
+        normal[room, axis[room]] = sign[room]
+        face[room] = axis[room] * 2 + (sign[room] < 0)
+        uv[room] = _face_uv(hit[room], axis[room])
+        for b, (Rb, _c) in enumerate(box_frames):
+            m = np.flatnonzero(owner == b)
+            if m.size == 0:
+                continue
+            local_p = hit[m] @ Rb
+            local_d = d[m] @ Rb
+            ab = axis[m]
+            s = -np.sign(local_d[np.arange(m.size), ab])
+            nl = np.zeros((m.size, 3))
+            nl[np.arange(m.size), ab] = s
+            normal[m] = nl @ Rb.T
+            face[m] = 6 + 6 * b + ab * 2 + (s < 0)
+            uv[m] = _face_uv(local_p, ab)
+        tex = uv * TEXELS_PER_M + self._face_offset[face]
+        maps = tex.reshape(cam.height, cam.width, 2).astype(np.float32)
+        color = cv2.remap(self._atlas, maps[..., 0], maps[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+        shade = 0.6 + 0.4 * np.abs(normal @ self._light)
+        gain = (shade[:, None] * self._face_tint[face]).reshape(cam.height, cam.width, 3)
+        color = np.clip(color * gain, 0, 255).astype(np.uint8)
+        depth = t.reshape(cam.height, cam.width).astype(np.float32)
+        cos = np.abs(np.einsum("ij,ij->i", normal, d)) / np.linalg.norm(d, axis=1)
+        return color, depth, cos.reshape(cam.height, cam.width)
+
+
+def kinect_depth(
+    depth: NDArray[np.float32],
+    cos_incidence: NDArray[np.float64],
+    rng: np.random.Generator,
+    min_range: float,
+    max_range: float,
+    noise: bool = True,
+) -> NDArray[np.float32]:
+    """Kinect-like measurement of a clean depth image: axial noise, edge/grazing/range dropouts, 1 mm steps."""
+    z = depth.astype(np.float64)
+    if noise:
+        z = z + rng.standard_normal(z.shape) * kinect_sigma_z(z)
+    # depth discontinuities: the sensor returns nothing on the boundary between near and far surfaces
+    dz = np.zeros_like(depth)
+    dz[:, 1:] = np.maximum(dz[:, 1:], np.abs(np.diff(depth, axis=1)))
+    dz[1:, :] = np.maximum(dz[1:, :], np.abs(np.diff(depth, axis=0)))
+    edge = dz > 0.04 * depth
+    edge = cv2.dilate(edge.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    invalid = edge | (cos_incidence < 0.15) | (z < min_range) | (z > max_range) | ~np.isfinite(z)
+    if noise:
+        invalid |= rng.random(z.shape) < 0.005
+    z = np.round(z * 1000.0) / 1000.0
+    z[invalid] = 0.0
+    return z.astype(np.float32)
+
+
+def camera_path(
+    kind: str, n: int, fps: float, scene: Scene, translation_m: float, rotation_deg: float, speed: float
+) -> NDArray[np.float64]:
+    """n camera-to-world poses along a smooth path inside the scene's free middle."""
+    sx, sy, sz = scene.size
+    t = np.arange(n) / fps * speed
+    center = np.array([sx / 2, sy / 2, 1.3])
+    if kind == "loop":
+        # a closed circle, looking outwards, one full turn: the start view returns at the end
+        phase = 2 * np.pi * np.arange(n) / max(n - 1, 1)
+        radius = translation_m
+        pos = center + np.stack([radius * np.cos(phase), radius * np.sin(phase), 0.05 * np.sin(2 * phase)], 1)
+        yaw = phase
+        pitch = np.radians(rotation_deg) * 0.3 * np.sin(3 * phase)
+        roll = np.radians(rotation_deg) * 0.2 * np.sin(2 * phase)
+    else:  # sweep: hand-held motion facing a wall, translation and rotation on all axes
+        a, r = translation_m, np.radians(rotation_deg)
+        pos = center + np.stack(
+            [0.5 * a * np.sin(2 * np.pi * 0.11 * t) - 0.6, a * np.sin(2 * np.pi * 0.07 * t),
+             0.4 * a * np.sin(2 * np.pi * 0.13 * t + 1.0)], 1
+        )
+        yaw = -np.pi / 2 + r * np.sin(2 * np.pi * 0.09 * t)
+        pitch = 0.5 * r * np.sin(2 * np.pi * 0.12 * t + 0.5)
+        roll = 0.4 * r * np.sin(2 * np.pi * 0.1 * t + 2.0)
+    out = np.empty((n, 4, 4))
+    for i in range(n):  # one 3x3 product per frame, not per pixel
+        fwd = np.array([np.cos(yaw[i]), np.sin(yaw[i]), 0.0])
+        right = np.array([np.sin(yaw[i]), -np.cos(yaw[i]), 0.0])
+        down = np.array([0.0, 0.0, -1.0])
+        R0 = np.stack([right, down, fwd], axis=1)
+        R = R0 @ Rotation.from_euler("xz", [pitch[i], roll[i]]).as_matrix()
+        out[i] = se3(R, pos[i])
+    return out
+
+
+class SyntheticSource(Source):
+    """Procedural textured room rendered by ray casting, Kinect-like depth noise, exact ground truth."""
+
+    name = "synthetic"
+
+    class Config(PluginConfig):
+        n_frames: int = Field(60, ge=1, description="number of frames")
+        fps: float = Field(30.0, gt=0, description="frame rate of the recording (s between stamps)")
+        width: int = Field(640, ge=32)
+        height: int = Field(480, ge=24)
+        fx: float = Field(525.0, gt=0)
+        fy: float = Field(525.0, gt=0)
+        path: Literal["sweep", "loop"] = Field("sweep", description="camera path: hand-held sweep or closed loop")
+        translation_m: float = Field(0.4, ge=0, description="translation amplitude (sweep) or loop radius")
+        rotation_deg: float = Field(15.0, ge=0, description="rotation amplitude")
+        speed: float = Field(1.0, gt=0, description="time scale of the sweep motion")
+        noise: bool = Field(True, description="Kinect depth noise, dropouts and colour noise")
+        min_range_m: float = Field(0.5, ge=0)
+        max_range_m: float = Field(4.5, gt=0)
+        seed: int = Field(0, description="scene layout, textures and noise")
+        start_time: float = Field(1000.0, description="timestamp of the first frame (s)")
+
+    def __init__(self, config: PluginConfig | None = None) -> None:
+        super().__init__(config)
+        c: SyntheticSource.Config = self.config  # type: ignore[assignment]
+        self.camera = CameraModel(c.width, c.height, c.fx * c.width / 640, c.fy * c.height / 480,
+                                  (c.width - 1) / 2, (c.height - 1) / 2, (), 5000.0)
+        self.scene = Scene.room(c.seed)
+        self.poses = camera_path(c.path, c.n_frames, c.fps, self.scene, c.translation_m, c.rotation_deg, c.speed)
+        self.stamps = c.start_time + np.arange(c.n_frames) / c.fps
+        self._renderer: Renderer | None = None
+
+    def __len__(self) -> int:
+        return len(self.poses)
+
+    def render(self, index: int) -> RGBDFrame:
+        c: SyntheticSource.Config = self.config  # type: ignore[assignment]
+        if self._renderer is None:
+            self._renderer = Renderer(self.scene, self.camera)
+        color, depth, cos = self._renderer.render(self.poses[index])
+        rng = np.random.default_rng([c.seed, index])
+        depth = kinect_depth(depth, cos, rng, c.min_range_m, c.max_range_m, c.noise)
+        if c.noise:
+            color = np.clip(color + rng.normal(0, 2.0, color.shape), 0, 255).astype(np.uint8)
+        return RGBDFrame(index, float(self.stamps[index]), color, depth, self.camera, {"synthetic": True})
+
+    def frames(self) -> Iterator[RGBDFrame]:
+        for i in range(len(self.poses)):
+            yield self.render(i)
+
+    def ground_truth(self) -> list[StampedPose]:
+        return [StampedPose(float(t), T) for t, T in zip(self.stamps, self.poses)]
+
+
+@hookimpl
+def slamkit_register_sources(registry: Any) -> None:
+    registry.add(SyntheticSource)

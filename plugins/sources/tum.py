@@ -1,0 +1,111 @@
+"""TUM RGB-D benchmark folders: ``rgb.txt``, ``depth.txt``, ``rgb/``, ``depth/``, ``groundtruth.txt``."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+from pydantic import Field
+
+from slamkit import PluginConfig, RGBDFrame, Source, SourceError, StampedPose, hookimpl
+from slamkit.camera import resolve_camera
+from slamkit.evaluation import associate
+from slamkit.trajectory import read_tum
+
+
+def read_file_list(path: Path) -> tuple[np.ndarray, list[str]]:
+    """``timestamp filename`` lines (comments and blanks skipped), sorted by time."""
+    if not path.exists():
+        raise SourceError(f"{path} is missing (a TUM folder needs rgb.txt and depth.txt)")
+    stamps: list[float] = []
+    names: list[str] = []
+    for no, line in enumerate(path.read_text().splitlines(), 1):
+        s = line.strip()
+        if not s or s.startswith("#"):
+            continue
+        parts = s.split()
+        try:
+            stamps.append(float(parts[0]))
+            names.append(parts[1])
+        except (ValueError, IndexError):
+            raise SourceError(f"{path}:{no}: expected 'timestamp filename', got {s!r}") from None
+    order = np.argsort(stamps, kind="stable")
+    return np.asarray(stamps)[order], [names[i] for i in order]
+
+
+class TumSource(Source):
+    """TUM RGB-D layout folder, colour/depth associated by nearest timestamp, ground truth when present."""
+
+    name = "tum"
+
+    class Config(PluginConfig):
+        path: Path | None = Field(None, description="the TUM folder (set from RECORDING)")
+        camera: str | dict[str, Any] = Field(
+            "auto", description="freiburg1|freiburg2|freiburg3|ros_default|auto|camera.yaml path|mapping"
+        )
+        max_dt: float = Field(0.02, gt=0, description="max colour/depth timestamp difference (s)")
+        start: int = Field(0, ge=0, description="first associated frame to use")
+        stride: int = Field(1, ge=1, description="use every n-th frame")
+
+    @classmethod
+    def probe(cls, path: Path) -> bool:
+        return path.is_dir() and (path / "rgb.txt").exists() and (path / "depth.txt").exists()
+
+    def __init__(self, config: PluginConfig | None = None) -> None:
+        super().__init__(config)
+        cfg: TumSource.Config = self.config  # type: ignore[assignment]
+        if cfg.path is None:
+            raise SourceError("tum source: no folder given (pass RECORDING or --set source.path=DIR)")
+        self.root = Path(cfg.path)
+        if not self.root.is_dir():
+            raise SourceError(f"TUM folder {self.root} does not exist")
+        self.camera = resolve_camera(cfg.camera, self.root)
+        t_rgb, rgb = read_file_list(self.root / "rgb.txt")
+        t_depth, depth = read_file_list(self.root / "depth.txt")
+        i, j = associate(t_rgb, t_depth, cfg.max_dt)
+        if len(i) == 0:
+            raise SourceError(f"{self.root}: no colour/depth pair within {cfg.max_dt} s")
+        sel = slice(cfg.start, None, cfg.stride)
+        self._pairs = [(float(t_rgb[a]), rgb[a], depth[b]) for a, b in zip(i[sel], j[sel])]
+
+    def __len__(self) -> int:
+        return len(self._pairs)
+
+    def frames(self) -> Iterator[RGBDFrame]:
+        cam = self.camera
+        for index, (stamp, rgb_name, depth_name) in enumerate(self._pairs):
+            color = cv2.imread(str(self.root / rgb_name), cv2.IMREAD_COLOR)
+            if color is None:
+                raise SourceError(f"{self.root / rgb_name}: missing or not a readable image (frame {index})")
+            raw = cv2.imread(str(self.root / depth_name), cv2.IMREAD_UNCHANGED)
+            if raw is None:
+                raise SourceError(f"{self.root / depth_name}: missing or not a readable image (frame {index})")
+            if raw.ndim != 2 or raw.dtype != np.uint16:
+                raise SourceError(f"{self.root / depth_name}: depth must be a 16-bit single-channel PNG")
+            if raw.shape != color.shape[:2]:
+                raise SourceError(
+                    f"frame {index}: depth {raw.shape[1]}x{raw.shape[0]} ({depth_name}) and colour "
+                    f"{color.shape[1]}x{color.shape[0]} ({rgb_name}) differ in size"
+                )
+            if raw.shape != (cam.height, cam.width):
+                raise SourceError(
+                    f"frame {index}: image {raw.shape[1]}x{raw.shape[0]} does not match the camera "
+                    f"{cam.width}x{cam.height}; set source.camera"
+                )
+            depth = raw.astype(np.float32) * np.float32(1.0 / cam.depth_scale)
+            yield RGBDFrame(index, stamp, color, depth, cam, {"rgb": rgb_name, "depth": depth_name})
+
+    def ground_truth(self) -> list[StampedPose] | None:
+        path = self.root / "groundtruth.txt"
+        if not path.exists():
+            return None
+        t, T = read_tum(path)
+        return [StampedPose(float(a), b) for a, b in zip(t, T)]
+
+
+@hookimpl
+def slamkit_register_sources(registry: Any) -> None:
+    registry.add(TumSource)

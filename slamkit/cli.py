@@ -1,0 +1,144 @@
+"""The ``slamkit`` command line. Known errors become one line and a non-zero exit (``--debug`` for more)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import traceback
+from collections.abc import Sequence
+from pathlib import Path
+
+from ._version import __version__
+from .errors import SlamkitError, SourceError
+
+EXIT_USER = 2
+EXIT_INTERRUPT = 130
+
+SAMPLE = "sample_room"
+
+
+def sample_recording() -> Path:
+    """The built-in sample recording shipped in the source tree's ``recordings/``."""
+    root = Path(__file__).resolve().parent.parent / "recordings"
+    path = root / SAMPLE
+    if not path.exists():
+        raise SourceError(
+            f"the built-in sample {path} is missing (install slamkit from its source tree with "
+            "`pip install -e .`, or pass a RECORDING path)"
+        )
+    return path
+
+
+def _version_text() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    parts = [f"slamkit {__version__}"]
+    for mod, dist in (("cv2", "opencv-python-headless"), ("gtsam", "gtsam"), ("small_gicp", "small-gicp"),
+                      ("kiss_icp", "kiss-icp"), ("numpy", "numpy")):
+        __import__(mod)  # proves the native library loads
+        try:
+            parts.append(f"{dist} {version(dist)}")
+        except PackageNotFoundError:
+            parts.append(f"{dist} (version unknown)")
+    return ", ".join(parts)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from .config import load_config
+    from .registry import PluginCatalog
+    from .run import default_output_dir, detect_source, run_pipeline
+
+    catalog = PluginCatalog()
+    overrides = list(args.set or [])
+    recording = Path(args.recording) if args.recording else None
+    explicit_source = any(o.startswith("source.type=") for o in overrides)
+    if recording is None and args.config is None and not explicit_source:
+        recording = sample_recording()
+    if recording is not None:
+        if not explicit_source:
+            overrides.insert(0, f"source.type={detect_source(catalog, recording)}")
+        elif not recording.exists():
+            raise SourceError(f"recording {recording} does not exist")
+        overrides.insert(1 if not explicit_source else 0, f"source.path={json.dumps(str(recording))}")
+    config = load_config(Path(args.config) if args.config else None, overrides, catalog)
+    out = Path(args.output) if args.output else default_output_dir()
+    print(f"slamkit {__version__}: {config.stage('source').info.name} source -> {out}", file=sys.stderr)  # type: ignore[union-attr]
+    summary = run_pipeline(config, out, progress=False if args.quiet else None)
+    for line in summary.lines():
+        print(line)
+    return EXIT_INTERRUPT if summary.interrupted else 0
+
+
+def cmd_plugins(args: argparse.Namespace) -> int:
+    from .registry import KINDS, PluginCatalog
+
+    catalog = PluginCatalog()
+    infos = catalog.all()
+    if args.kind:
+        if args.kind not in KINDS:
+            from .registry import unknown_message
+
+            raise SlamkitError(unknown_message("plugin kind", args.kind, KINDS))
+        infos = [i for i in infos if i.kind == args.kind]
+    if args.json:
+        print(json.dumps([i.describe() for i in infos], indent=2))
+        return 0
+    for kind in KINDS:
+        group = [i for i in infos if i.kind == kind]
+        if not group:
+            continue
+        print(f"{kind}:")
+        for info in group:
+            d = info.describe()
+            print(f"  {info.name:<24} {d['description']}  [{info.origin}]")
+            for fname, f in d["config"].items():
+                default = "required" if f["required"] else f"= {f['default']!r}"
+                print(f"      {fname}: {f['type']} {default}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="slamkit", description="RGB-D mapping without odometry.")
+    p.add_argument("--version", action="store_true", help="print versions (and check native libraries load)")
+    p.add_argument("--debug", action="store_true", help="show tracebacks for errors")
+    sub = p.add_subparsers(dest="command")
+
+    r = sub.add_parser("run", help="run the pipeline on a recording (default: the built-in sample)")
+    r.add_argument("recording", nargs="?", help="TUM-layout folder (or another recording a source accepts)")
+    r.add_argument("--config", "-c", help="pipeline YAML (defaults fill what it omits)")
+    r.add_argument("--set", "-s", action="append", metavar="KEY=VALUE", help="override a config value")
+    r.add_argument("--output", "-o", help="output folder (default: runs/<timestamp>)")
+    r.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
+    r.set_defaults(func=cmd_run)
+
+    pl = sub.add_parser("plugins", help="list the installed plugins and their config fields")
+    pl.add_argument("--kind", help="only this kind (source, features, registration, ...)")
+    pl.add_argument("--json", action="store_true", help="machine-readable output")
+    pl.set_defaults(func=cmd_plugins)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        if args.version:
+            print(_version_text())
+            return 0
+        if not getattr(args, "func", None):
+            parser.print_help()
+            return EXIT_USER
+        return int(args.func(args))
+    except SlamkitError as exc:
+        if args.debug:
+            traceback.print_exc()
+        print(f"slamkit: error: {exc}", file=sys.stderr)
+        return EXIT_USER
+    except KeyboardInterrupt:
+        print("slamkit: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPT
+
+
+if __name__ == "__main__":
+    sys.exit(main())

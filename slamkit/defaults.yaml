@@ -1,0 +1,22 @@
+# slamkit's default pipeline: the thesis's method in its honest form.
+# SIFT features -> ratio-test matching -> 3D-3D RANSAC initial motion -> ICP refinement, frame to frame.
+source:
+  type: tum
+preprocess:
+  - type: depth_range
+    min_m: 0.3
+    max_m: 4.5
+features:
+  type: sift
+  max_features: 1000
+matcher:
+  type: bf_ratio
+  ratio: 0.8
+estimator:
+  type: ransac_3d
+registration:
+  type: point_to_plane
+  voxel_m: 0.02
+  max_correspondence_m: 0.05
+pipeline:
+  min_inliers: 12

@@ -1,0 +1,245 @@
+"""Pure geometry on numpy arrays: SE(3), rotations, rigid fits, back-projection.
+
+Every function is vectorized; shapes are stated in the docstrings.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial.transform import Rotation
+
+from .types import CameraModel
+
+__all__ = [
+    "backproject_depth",
+    "kinect_sigma_z",
+    "organized_normals",
+    "voxel_downsample",
+    "lift_pixels",
+    "pixel_rays",
+    "quat_xyzw_from_rotation",
+    "rotation_angle_deg",
+    "rotation_from_quat_xyzw",
+    "se3",
+    "se3_exp",
+    "se3_inverse",
+    "transform_points",
+    "umeyama",
+]
+
+
+def se3(R: NDArray[np.float64], t: NDArray[np.float64]) -> NDArray[np.float64]:
+    """4x4 transform from a 3x3 rotation and a 3-vector."""
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = np.asarray(t, dtype=np.float64).reshape(3)
+    return T
+
+
+def se3_inverse(T: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Inverse of a rigid 4x4 transform (exact, no general matrix inverse)."""
+    R = T[:3, :3]
+    return se3(R.T, -R.T @ T[:3, 3])
+
+
+def se3_exp(xi: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Transform from a 6-vector (rotation vector, translation), applied as a small left update."""
+    xi = np.asarray(xi, dtype=np.float64)
+    return se3(Rotation.from_rotvec(xi[:3]).as_matrix(), xi[3:6])
+
+
+def transform_points(T: NDArray[np.float64], points: NDArray[np.floating]) -> NDArray[np.float64]:
+    """Apply a 4x4 transform to Nx3 points."""
+    return np.asarray(points, dtype=np.float64) @ T[:3, :3].T + T[:3, 3]
+
+
+def rotation_from_quat_xyzw(q: NDArray[np.float64]) -> NDArray[np.float64]:
+    """3x3 (or Nx3x3) rotation from quaternion(s) ordered x, y, z, w."""
+    return Rotation.from_quat(q).as_matrix()
+
+
+def quat_xyzw_from_rotation(R: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Quaternion(s) x, y, z, w with w >= 0 from a 3x3 (or Nx3x3) rotation."""
+    q = Rotation.from_matrix(R).as_quat()
+    return np.where(q[..., 3:4] < 0, -q, q)
+
+
+def rotation_angle_deg(R: NDArray[np.float64]) -> float:
+    """Angle of a rotation matrix in degrees (numerically safe near 0 and 180)."""
+    return float(np.degrees(np.linalg.norm(Rotation.from_matrix(R).as_rotvec())))
+
+
+def umeyama(
+    src: NDArray[np.floating],
+    dst: NDArray[np.floating],
+    weights: NDArray[np.floating] | None = None,
+    with_scale: bool = False,
+) -> NDArray[np.float64]:
+    """Closed-form (weighted) least-squares rigid (or similarity) transform ``T`` with ``dst ~ T @ src``.
+
+    src, dst: Nx3 corresponding points (N >= 3, not collinear). Umeyama 1991, with the reflection fix.
+    """
+    src = np.asarray(src, dtype=np.float64)
+    dst = np.asarray(dst, dtype=np.float64)
+    if src.shape != dst.shape or src.ndim != 2 or src.shape[1] != 3:
+        raise ValueError(f"umeyama needs two Nx3 arrays of equal shape, got {src.shape} and {dst.shape}")
+    w = np.ones(len(src)) if weights is None else np.asarray(weights, dtype=np.float64)
+    wsum = w.sum()
+    if len(src) < 3 or wsum <= 0:
+        raise ValueError("umeyama needs at least 3 points with positive weight")
+    w = w / wsum
+    mu_s = w @ src
+    mu_d = w @ dst
+    xs = src - mu_s
+    xd = dst - mu_d
+    cov = (xd * w[:, None]).T @ xs
+    U, S, Vt = np.linalg.svd(cov)
+    D = np.eye(3)
+    if np.linalg.det(U) * np.linalg.det(Vt) < 0:
+        D[2, 2] = -1.0
+    R = U @ D @ Vt
+    scale = 1.0
+    if with_scale:
+        var_s = float(w @ np.einsum("ij,ij->i", xs, xs))
+        scale = float(np.trace(np.diag(S) @ D) / var_s)
+    T = se3(scale * R, mu_d - scale * R @ mu_s)
+    return T
+
+
+@lru_cache(maxsize=16)
+def _rays_cached(camera: CameraModel) -> NDArray[np.float32]:
+    u, v = np.meshgrid(np.arange(camera.width, dtype=np.float64), np.arange(camera.height, dtype=np.float64))
+    if camera.has_distortion:
+        pts = np.stack([u.ravel(), v.ravel()], axis=1).reshape(-1, 1, 2)
+        und = cv2.undistortPoints(pts, camera.K, np.asarray(camera.distortion, dtype=np.float64))
+        rays = und.reshape(camera.height, camera.width, 2)
+    else:
+        rays = np.stack([(u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy], axis=-1)
+    rays = rays.astype(np.float32)
+    rays.setflags(write=False)
+    return rays
+
+
+def pixel_rays(camera: CameraModel) -> NDArray[np.float32]:
+    """HxWx2 normalized image coordinates (x/z, y/z) of every pixel centre, undistorted; cached per camera."""
+    return _rays_cached(camera)
+
+
+def backproject_depth(
+    depth_m: NDArray[np.float32],
+    camera: CameraModel,
+    stride: int = 1,
+    min_depth: float = 0.0,
+    max_depth: float = np.inf,
+) -> tuple[NDArray[np.float32], NDArray[np.intp]]:
+    """Organized depth image (HxW metres) to camera-frame points.
+
+    Returns (Nx3 float32 points of the valid pixels, N flat pixel indices into the full image).
+    ``stride`` subsamples rows and columns.
+    """
+    rays = pixel_rays(camera)
+    if stride > 1:
+        depth_m = depth_m[::stride, ::stride]
+        rays = rays[::stride, ::stride]
+    z = depth_m.ravel()
+    valid = np.isfinite(z) & (z > min_depth) & (z < max_depth) & (z > 0)
+    idx = np.flatnonzero(valid)
+    zv = z[idx]
+    r = rays.reshape(-1, 2)[idx]
+    pts = np.empty((idx.size, 3), dtype=np.float32)
+    pts[:, 0] = r[:, 0] * zv
+    pts[:, 1] = r[:, 1] * zv
+    pts[:, 2] = zv
+    if stride > 1:
+        h, w = depth_m.shape
+        full_w = camera.width
+        idx = (idx // w) * stride * full_w + (idx % w) * stride
+    return pts, idx
+
+
+def lift_pixels(
+    uv: NDArray[np.float32], depth_m: NDArray[np.float32], camera: CameraModel
+) -> NDArray[np.float32]:
+    """Lift Nx2 pixel coordinates (distorted image) to Nx3 camera points with the depth at the nearest pixel.
+
+    Rows whose depth is missing are NaN. Undistortion uses the exact (sub-pixel) coordinates.
+    """
+    n = len(uv)
+    out = np.full((n, 3), np.nan, dtype=np.float32)
+    if n == 0:
+        return out
+    uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
+    cols = np.clip(np.rint(uv[:, 0]).astype(np.intp), 0, camera.width - 1)
+    rows = np.clip(np.rint(uv[:, 1]).astype(np.intp), 0, camera.height - 1)
+    z = depth_m[rows, cols].astype(np.float64)
+    if camera.has_distortion:
+        xy = cv2.undistortPoints(uv.reshape(-1, 1, 2), camera.K, np.asarray(camera.distortion)).reshape(-1, 2)
+    else:
+        xy = np.stack([(uv[:, 0] - camera.cx) / camera.fx, (uv[:, 1] - camera.cy) / camera.fy], axis=1)
+    ok = np.isfinite(z) & (z > 0)
+    out[ok, 0] = xy[ok, 0] * z[ok]
+    out[ok, 1] = xy[ok, 1] * z[ok]
+    out[ok, 2] = z[ok]
+    return out
+
+
+def kinect_sigma_z(z: NDArray[np.floating]) -> NDArray[np.float64]:
+    """Axial depth noise standard deviation of a Kinect v1 (Nguyen, Izadi, Lovell 2012), metres."""
+    z = np.asarray(z, dtype=np.float64)
+    return 0.0012 + 0.0019 * (z - 0.4) ** 2
+
+
+def voxel_downsample(
+    points: NDArray[np.floating], voxel: float, normals: NDArray[np.floating] | None = None
+) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
+    """Centroid of the points in each occupied voxel (and the renormalized mean normal).
+
+    points: Nx3; returns (Mx3 float64, Mx3 float64 or None). Sort-based, no Python loop.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    if voxel <= 0 or len(pts) == 0:
+        return pts, None if normals is None else np.asarray(normals, dtype=np.float64)
+    keys = np.floor(pts / voxel).astype(np.int64)
+    keys -= keys.min(axis=0)
+    span = keys.max(axis=0) + 1
+    flat = (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]
+    _, inverse, counts = np.unique(flat, return_inverse=True, return_counts=True)
+    m = len(counts)
+    out = np.empty((m, 3))
+    for a in range(3):
+        out[:, a] = np.bincount(inverse, weights=pts[:, a], minlength=m) / counts
+    if normals is None:
+        return out, None
+    nrm = np.asarray(normals, dtype=np.float64)
+    nout = np.empty((m, 3))
+    for a in range(3):
+        nout[:, a] = np.bincount(inverse, weights=nrm[:, a], minlength=m)
+    nout /= np.maximum(np.linalg.norm(nout, axis=1, keepdims=True), 1e-12)
+    return out, nout
+
+
+def organized_normals(points_img: NDArray[np.float32], max_jump: float = 0.05) -> NDArray[np.float32]:
+    """Normals of an organized HxWx3 camera-frame cloud (NaN where invalid) from central differences.
+
+    Normals face the camera. Pixels whose neighbours are missing or jump by more than ``max_jump`` (metres,
+    scaled by depth) get NaN.
+    """
+    p = points_img
+    dx = np.full_like(p, np.nan)
+    dy = np.full_like(p, np.nan)
+    dx[:, 1:-1] = p[:, 2:] - p[:, :-2]
+    dy[1:-1, :] = p[2:, :] - p[:-2, :]
+    n = np.cross(dx, dy)
+    norm = np.linalg.norm(n, axis=2, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        n = n / norm
+        z = p[..., 2:3]
+        jump = (np.abs(dx[..., 2:3]) > max_jump * z) | (np.abs(dy[..., 2:3]) > max_jump * z)
+    n[np.broadcast_to(jump, n.shape)] = np.nan
+    flip = np.einsum("ijk,ijk->ij", n, p) > 0
+    n[flip] *= -1
+    return n.astype(np.float32)

@@ -1,0 +1,211 @@
+"""A pipeline run: source -> odometry -> trajectory, stats and sinks in an output folder.
+
+Everything is written as it is computed (the trajectory line by line) and ``stats.json`` is written
+however the run ends (finished, Ctrl-C, or an error), so nothing already computed is lost.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from dataclasses import dataclass, field
+from datetime import datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ._version import __version__
+from .config import ResolvedConfig
+from .errors import SlamkitError, SourceError
+from .evaluation import absolute_trajectory_error
+from .pipeline import Odometry
+from .registry import PluginCatalog
+from .stages import Sink, Source
+from .trajectory import TrajectoryWriter
+
+__all__ = ["RunSummary", "default_output_dir", "detect_source", "run_pipeline"]
+
+STAGES = ("decode", "preprocess", "features", "matching", "estimation", "icp_prepare", "icp")
+
+
+def detect_source(catalog: PluginCatalog, path: Path) -> str:
+    """Name of the source plugin that can open ``path``; an error lists what the sources accept."""
+    if not path.exists():
+        raise SourceError(f"recording {path} does not exist")
+    hits = [info.name for info in catalog.registry("source") if info.cls.probe(path)]  # type: ignore[attr-defined]
+    if not hits:
+        names = ", ".join(catalog.registry("source").names())
+        raise SourceError(
+            f"no source plugin recognizes {path} (sources: {names}); for a TUM folder it needs rgb.txt "
+            "and depth.txt, or name the source with --set source.type=NAME"
+        )
+    return hits[0]
+
+
+def default_output_dir(root: Path = Path("runs")) -> Path:
+    stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+    out = root / stamp
+    n = 1
+    while out.exists():
+        n += 1
+        out = root / f"{stamp}-{n}"
+    return out
+
+
+@dataclass
+class RunSummary:
+    output_dir: Path
+    frames: int = 0
+    tracked: int = 0
+    lost: int = 0
+    wall_s: float = 0.0
+    interrupted: bool = False
+    error: str | None = None
+    stage_ms: dict[str, dict[str, float]] = field(default_factory=dict)
+    evaluation: dict[str, Any] | None = None
+
+    @property
+    def fps(self) -> float:
+        return self.frames / self.wall_s if self.wall_s > 0 else 0.0
+
+    def lines(self) -> list[str]:
+        out = [
+            f"{self.frames} frames: {self.tracked} tracked, {self.lost} lost, {self.fps:.1f} frames/s "
+            f"({self.wall_s:.1f} s)" + (" [interrupted]" if self.interrupted else ""),
+        ]
+        if self.stage_ms:
+            parts = [f"{k} {v['median']:.1f}" for k, v in self.stage_ms.items() if k != "total"]
+            out.append("median ms/frame: " + ", ".join(parts) + f"; total {self.stage_ms['total']['median']:.1f}")
+        if self.evaluation and "ate" in self.evaluation:
+            a = self.evaluation["ate"]
+            out.append(f"ATE vs ground truth: RMSE {a['rmse_m'] * 100:.2f} cm over {a['n_pairs']} poses")
+        if self.error:
+            out.append(f"stopped on error: {self.error}")
+        out.append(f"outputs in {self.output_dir}")
+        return out
+
+
+def _stage_stats(records: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
+    out: dict[str, dict[str, float]] = {}
+    for stage in (*STAGES, "total"):
+        vals = np.array([r["timings_ms"][stage] for r in records if stage in r.get("timings_ms", {})])
+        if vals.size:
+            out[stage] = {
+                "median": float(np.median(vals)),
+                "p95": float(np.percentile(vals, 95)),
+                "mean": float(vals.mean()),
+            }
+    return out
+
+
+def run_pipeline(config: ResolvedConfig, output_dir: Path, progress: bool | None = None) -> RunSummary:
+    output_dir.mkdir(parents=True, exist_ok=True)
+    config.dump(output_dir / "config.yaml")
+    summary = RunSummary(output_dir)
+    records: list[dict[str, Any]] = []
+    source: Source = config.stage("source").build()  # type: ignore[union-attr, assignment]
+    sinks: list[Sink] = [s.build() for s in config.stage_list("sinks")]  # type: ignore[misc]
+    t_start = time.perf_counter()
+    traj = TrajectoryWriter(output_dir / "trajectory.txt")
+    tracked_t: list[float] = []
+    tracked_T: list[np.ndarray] = []
+    bar = None
+    try:
+        odometry = Odometry(config)
+        for sink in sinks:
+            sink.open(output_dir)
+        show = config.pipeline.progress if progress is None else progress
+        limit = config.pipeline.max_frames
+        total = min(len(source), limit) if limit and len(source) else (limit or len(source) or None)
+        if show:
+            from tqdm import tqdm
+
+            bar = tqdm(total=total, unit="frame", file=sys.stderr, dynamic_ncols=True, leave=False)
+        frames = iter(source.frames())
+        while limit is None or summary.frames < limit:
+            t0 = time.perf_counter()
+            frame = next(frames, None)
+            decode_ms = (time.perf_counter() - t0) * 1e3
+            if frame is None:
+                break
+            t1 = time.perf_counter()
+            result = odometry.process(frame)
+            rec = result.record
+            rec["timings_ms"]["decode"] = decode_ms
+            rec["timings_ms"]["total"] = (time.perf_counter() - t1) * 1e3
+            if result.T_world_cam is not None:
+                traj.write(frame.timestamp, result.T_world_cam)
+                tracked_t.append(frame.timestamp)
+                tracked_T.append(result.T_world_cam)
+                summary.tracked += 1
+            else:
+                summary.lost += 1
+            for sink in sinks:
+                sink.write(frame, result.T_world_cam, rec)
+            records.append(rec)
+            summary.frames += 1
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(lost=summary.lost, refresh=False)
+    except KeyboardInterrupt:
+        summary.interrupted = True
+    except SlamkitError as exc:
+        summary.error = str(exc)
+        raise
+    finally:
+        if bar is not None:
+            bar.close()
+        traj.close()
+        for sink in sinks:
+            sink.close()
+        summary.wall_s = time.perf_counter() - t_start
+        summary.stage_ms = _stage_stats(records)
+        try:
+            gt = source.ground_truth()
+        except SlamkitError:
+            gt = None
+        source.close()
+        if gt and len(tracked_t) >= 3:
+            try:
+                ate = absolute_trajectory_error(
+                    np.array(tracked_t),
+                    np.array(tracked_T),
+                    np.array([p.timestamp for p in gt]),
+                    np.array([p.T_world_cam for p in gt]),
+                )
+                summary.evaluation = {"ate": ate.as_dict()}
+            except SlamkitError as exc:
+                summary.evaluation = {"error": str(exc)}
+        _write_stats(output_dir / "stats.json", summary, records)
+    return summary
+
+
+def _write_stats(path: Path, summary: RunSummary, records: list[dict[str, Any]]) -> None:
+    doc = {
+        "slamkit_version": __version__,
+        "frames": summary.frames,
+        "tracked": summary.tracked,
+        "lost": summary.lost,
+        "lost_frames": [r["index"] for r in records if r.get("status") != "ok"],
+        "fallbacks": sum(1 for r in records if r.get("fallback")),
+        "wall_s": round(summary.wall_s, 3),
+        "fps": round(summary.fps, 2),
+        "interrupted": summary.interrupted,
+        "error": summary.error,
+        "stage_ms": summary.stage_ms,
+        "evaluation": summary.evaluation,
+        "per_frame": records,
+    }
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(doc, indent=1, default=_json_default))
+    tmp.replace(path)
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    return str(value)

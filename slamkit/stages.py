@@ -1,0 +1,153 @@
+"""The stage interfaces a plugin implements, one base class per pipeline stage.
+
+A plugin class sets a class-level ``name`` (its key in YAML ``type:``) and a ``Config`` pydantic model
+(derive it from :class:`PluginConfig`, which forbids unknown keys). The pipeline constructs it with a
+validated config instance. The first line of the class docstring is its description in ``slamkit plugins``.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+from numpy.typing import NDArray
+from pydantic import BaseModel, ConfigDict
+
+from .types import (
+    Features,
+    Matches,
+    MotionEstimate,
+    RegistrationResult,
+    RGBDFrame,
+    StampedPose,
+)
+
+__all__ = [
+    "FeatureExtractor",
+    "Matcher",
+    "MotionEstimator",
+    "Plugin",
+    "PluginConfig",
+    "Preprocessor",
+    "Registration",
+    "Sink",
+    "Source",
+]
+
+
+class PluginConfig(BaseModel):
+    """Base of every plugin's config model: unknown keys are errors, values are validated on assignment."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class Plugin(ABC):
+    name: ClassVar[str]
+    Config: ClassVar[type[PluginConfig]] = PluginConfig
+
+    def __init__(self, config: PluginConfig | None = None) -> None:
+        self.config = config if config is not None else self.Config()
+
+    @classmethod
+    def description(cls) -> str:
+        doc = (cls.__doc__ or "").strip()
+        return doc.splitlines()[0] if doc else ""
+
+
+class Source(Plugin):
+    """Yields RGB-D frames in time order."""
+
+    @classmethod
+    def probe(cls, path: Path) -> bool:
+        """Whether this source can open the recording at ``path`` (used to detect RECORDING's kind).
+
+        A source that opens paths has a ``path`` field in its config; the CLI sets it.
+        """
+        return False
+
+    @abstractmethod
+    def frames(self) -> Iterator[RGBDFrame]:
+        """Frames in time order; raise :class:`~slamkit.errors.SourceError` for unreadable input."""
+
+    def __len__(self) -> int:
+        """Number of frames if known in advance, else 0."""
+        return 0
+
+    def ground_truth(self) -> list[StampedPose] | None:
+        """Ground-truth camera-to-world poses, if the recording has them."""
+        return None
+
+    def close(self) -> None:
+        """Release files or devices."""
+
+
+class Preprocessor(Plugin):
+    """Transforms a frame before feature extraction and registration (depth filtering, undistortion...)."""
+
+    @abstractmethod
+    def apply(self, frame: RGBDFrame) -> RGBDFrame: ...
+
+
+class FeatureExtractor(Plugin):
+    """Finds keypoints and descriptors in the colour image and lifts them to 3D with depth."""
+
+    @abstractmethod
+    def extract(self, frame: RGBDFrame) -> Features: ...
+
+
+class Matcher(Plugin):
+    """Finds putative correspondences from ``query`` (current frame) to ``train`` (reference frame)."""
+
+    @abstractmethod
+    def match(self, query: Features, train: Features) -> Matches: ...
+
+
+class MotionEstimator(Plugin):
+    """Rejects outlier matches and estimates the initial relative motion T_train_query."""
+
+    @abstractmethod
+    def estimate(
+        self, query: Features, train: Features, matches: Matches, frame: RGBDFrame
+    ) -> MotionEstimate: ...
+
+
+class Registration(Plugin):
+    """Refines the relative motion of two frames from their depth (an ICP variant).
+
+    ``prepare`` turns a frame into whatever the variant aligns (downsampled cloud, normals, k-d tree); the
+    pipeline calls it once per frame and reuses the result when that frame becomes the reference.
+    """
+
+    @abstractmethod
+    def prepare(self, frame: RGBDFrame) -> Any: ...
+
+    @abstractmethod
+    def register(
+        self,
+        source: Any,
+        target: Any,
+        T_init: NDArray[np.float64],
+        correspondences: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
+    ) -> RegistrationResult:
+        """Align ``source`` to ``target`` starting at ``T_init`` (T_target_source).
+
+        ``correspondences``: (source Nx3, target Nx3) feature inlier pairs in camera frames, when the
+        feature stage found them; variants that seed from matched points use them, others ignore them.
+        """
+
+
+class Sink(Plugin):
+    """Receives every tracked frame and its pose (visualizers, recorders, exporters)."""
+
+    def open(self, run_dir: Path) -> None:
+        """Called once before the first frame with the run's output folder."""
+
+    @abstractmethod
+    def write(self, frame: RGBDFrame, T_world_cam: NDArray[np.float64] | None, record: dict[str, Any]) -> None:
+        """``T_world_cam`` is None for a frame that could not be tracked."""
+
+    def close(self) -> None:
+        """Flush and release; called also when the run stops on an error."""

@@ -1,0 +1,203 @@
+"""Public value types passed between pipeline stages.
+
+Conventions carried by names:
+- ``T_a_b`` is a 4x4 homogeneous transform that maps points expressed in frame ``b`` into frame ``a``
+  (``p_a = T_a_b @ p_b``). ``T_world_cam`` is therefore the camera-to-world pose (TUM convention).
+- Camera frames are optical: +x right, +y down, +z forward.
+- Depth is float32 metres; 0 (or non-finite) means "no reading".
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = [
+    "CameraModel",
+    "Features",
+    "Matches",
+    "MotionEstimate",
+    "PointCloud",
+    "RGBDFrame",
+    "RegistrationResult",
+    "StampedPose",
+]
+
+F32 = NDArray[np.float32]
+F64 = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class CameraModel:
+    """Pinhole camera with optional OpenCV (k1, k2, p1, p2, k3) distortion.
+
+    ``depth_scale`` is the number of raw depth units per metre in the recording (TUM: 5000).
+    """
+
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    distortion: tuple[float, ...] = ()
+    depth_scale: float = 1000.0
+
+    @property
+    def K(self) -> F64:  # noqa: N802 - the field's name for the intrinsic matrix
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    @property
+    def has_distortion(self) -> bool:
+        return any(abs(d) > 0.0 for d in self.distortion)
+
+    def scaled(self, factor: float) -> CameraModel:
+        """The same camera for an image resized by ``factor`` (pixel-centre convention)."""
+        return replace(
+            self,
+            width=round(self.width * factor),
+            height=round(self.height * factor),
+            fx=self.fx * factor,
+            fy=self.fy * factor,
+            cx=(self.cx + 0.5) * factor - 0.5,
+            cy=(self.cy + 0.5) * factor - 0.5,
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class RGBDFrame:
+    """One colour image and its registered depth image, taken (nearly) at ``timestamp`` seconds."""
+
+    index: int
+    timestamp: float
+    color: NDArray[np.uint8]  # HxWx3, BGR (OpenCV order)
+    depth_m: F32  # HxW, metres, 0 = invalid
+    camera: CameraModel
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.color.shape[:2] != self.depth_m.shape[:2]:
+            raise ValueError(
+                f"frame {self.index}: colour {self.color.shape[1]}x{self.color.shape[0]} and depth "
+                f"{self.depth_m.shape[1]}x{self.depth_m.shape[0]} differ in size; depth must be registered "
+                "to colour"
+            )
+
+    @property
+    def gray(self) -> NDArray[np.uint8]:
+        import cv2
+
+        return cv2.cvtColor(self.color, cv2.COLOR_BGR2GRAY)
+
+    def with_depth(self, depth_m: F32) -> RGBDFrame:
+        return replace(self, depth_m=depth_m)
+
+
+@dataclass(frozen=True, eq=False)
+class Features:
+    """Keypoints of one frame and their descriptors.
+
+    ``keypoints_px``: Nx2 float32 pixel coordinates (x=column, y=row) in the *distorted* image.
+    ``points_cam``: Nx3 float32 camera-frame points lifted with depth (NaN where depth is missing).
+    """
+
+    keypoints_px: F32
+    descriptors: NDArray[Any]  # NxD, float32 (SIFT) or uint8 (binary)
+    points_cam: F32
+    binary: bool = False
+    sizes: F32 | None = None
+    responses: F32 | None = None
+
+    def __len__(self) -> int:
+        return int(self.keypoints_px.shape[0])
+
+    @property
+    def has_depth(self) -> NDArray[np.bool_]:
+        return np.isfinite(self.points_cam[:, 2]) if len(self) else np.zeros(0, bool)
+
+
+@dataclass(frozen=True, eq=False)
+class Matches:
+    """Putative correspondences between a *query* (source, current) and *train* (target, reference) set."""
+
+    query_idx: NDArray[np.int64]
+    train_idx: NDArray[np.int64]
+    distance: F32
+
+    def __len__(self) -> int:
+        return int(self.query_idx.shape[0])
+
+    def subset(self, mask: NDArray[np.bool_] | NDArray[np.int64]) -> Matches:
+        return Matches(self.query_idx[mask], self.train_idx[mask], self.distance[mask])
+
+
+@dataclass(frozen=True, eq=False)
+class MotionEstimate:
+    """The initial relative motion from features: ``T_target_source`` maps current-frame points into the
+    reference frame. ``inliers`` indexes into the ``Matches`` it was estimated from."""
+
+    success: bool
+    T_target_source: F64
+    inliers: NDArray[np.bool_]
+    confidence: float = 0.0
+    rmse: float = float("nan")
+    reason: str = ""
+
+    @property
+    def n_inliers(self) -> int:
+        return int(np.count_nonzero(self.inliers))
+
+    @staticmethod
+    def failed(reason: str, n_matches: int = 0) -> MotionEstimate:
+        return MotionEstimate(False, np.eye(4), np.zeros(n_matches, bool), 0.0, float("nan"), reason)
+
+
+@dataclass(frozen=True, eq=False)
+class PointCloud:
+    """An unorganized cloud: Nx3 float64 points, optional Nx3 normals and Nx3 uint8 colours (BGR)."""
+
+    points: F64
+    normals: F64 | None = None
+    colors: NDArray[np.uint8] | None = None
+
+    def __len__(self) -> int:
+        return int(self.points.shape[0])
+
+
+@dataclass(frozen=True, eq=False)
+class RegistrationResult:
+    """Outcome of aligning a source (current) frame to a target (reference) frame.
+
+    ``fitness`` is the fraction of source points with a correspondence within the maximum distance;
+    ``rmse`` the root mean square distance of those correspondences (metres); ``information`` the 6x6
+    information matrix of the estimate in the order (rotation x, y, z, translation x, y, z), the order GTSAM
+    uses for Pose3.
+    """
+
+    T_target_source: F64
+    fitness: float
+    rmse: float
+    iterations: int
+    converged: bool
+    information: F64 = field(default_factory=lambda: np.eye(6))
+    reason: str = ""
+
+    @property
+    def success(self) -> bool:
+        return self.converged and np.isfinite(self.rmse) and bool(np.all(np.isfinite(self.T_target_source)))
+
+    @staticmethod
+    def failed(reason: str, T_init: F64 | None = None) -> RegistrationResult:
+        T = np.eye(4) if T_init is None else T_init
+        return RegistrationResult(T, 0.0, float("nan"), 0, False, np.zeros((6, 6)), reason)
+
+
+@dataclass(frozen=True)
+class StampedPose:
+    """A camera-to-world pose at a time."""
+
+    timestamp: float
+    T_world_cam: F64
