@@ -70,6 +70,35 @@ def cmd_run(args: argparse.Namespace) -> int:
     return EXIT_INTERRUPT if summary.interrupted else 0
 
 
+def cmd_record(args: argparse.Namespace) -> int:
+    from .config import load_config
+    from .recording import write_tum_folder
+    from .registry import PluginCatalog
+    from .run import detect_source
+
+    catalog = PluginCatalog()
+    overrides = list(args.set or [])
+    if args.recording:
+        recording = Path(args.recording)
+        if not any(o.startswith("source.type=") for o in overrides):
+            overrides.insert(0, f"source.type={detect_source(catalog, recording)}")
+        overrides.append(f"source.path={json.dumps(str(recording))}")
+    elif not any(o.startswith("source.type=") for o in overrides):
+        raise SlamkitError("record needs a RECORDING or --set source.type=NAME (see `slamkit plugins --kind source`)")
+    config = load_config(Path(args.config) if args.config else None, overrides, catalog)
+    source = config.stage("source").build()  # type: ignore[union-attr]
+    try:
+        from tqdm import tqdm
+
+        frames = tqdm(source.frames(), total=len(source) or None, unit="frame", file=sys.stderr, leave=False,
+                      disable=args.quiet)
+        n = write_tum_folder(frames, Path(args.out), source.ground_truth())
+    finally:
+        source.close()
+    print(f"wrote {n} frames to {args.out}")
+    return 0
+
+
 def cmd_plugins(args: argparse.Namespace) -> int:
     from .registry import KINDS, PluginCatalog
 
@@ -111,6 +140,14 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--output", "-o", help="output folder (default: runs/<timestamp>)")
     r.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
     r.set_defaults(func=cmd_run)
+
+    rec = sub.add_parser("record", help="write a recording (or a rendered synthetic scene) as a TUM folder")
+    rec.add_argument("recording", nargs="?", help="input recording (omit with --set source.type=synthetic)")
+    rec.add_argument("--out", required=True, help="output folder (TUM layout)")
+    rec.add_argument("--config", "-c", help="pipeline YAML whose source section is used")
+    rec.add_argument("--set", "-s", action="append", metavar="KEY=VALUE", help="override a source value")
+    rec.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
+    rec.set_defaults(func=cmd_record)
 
     pl = sub.add_parser("plugins", help="list the installed plugins and their config fields")
     pl.add_argument("--kind", help="only this kind (source, features, registration, ...)")

@@ -70,7 +70,10 @@ def _call(plugin: Any, kind: str, method: str, *args: Any) -> Any:
     except SlamkitError:
         raise
     except Exception as exc:
-        raise PluginError(f"{kind} plugin {type(plugin).name!r} raised in {method}(): {type(exc).__name__}: {exc}") from exc
+        first_line = (str(exc).strip().splitlines() or [""])[0]
+        raise PluginError(
+            f"{kind} plugin {type(plugin).name!r} raised in {method}(): {type(exc).__name__}: {first_line}"
+        ) from exc
 
 
 class Odometry:

@@ -7,6 +7,7 @@ and registered with one pluggy manager; the core never imports a plugin by name.
 from __future__ import annotations
 
 import difflib
+import importlib.metadata
 import inspect
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -165,14 +166,7 @@ class PluginCatalog:
         self.pm.add_hookspecs(hookspecs)
         self._origins: dict[str, str] = {}
         if load_entry_points:
-            try:
-                self.pm.load_setuptools_entrypoints(ENTRY_POINT_GROUP)
-            except Exception as exc:  # a broken third-party plugin must name itself
-                raise PluginError(f"loading plugins from entry-point group {ENTRY_POINT_GROUP}: {exc}") from exc
-            for plugin, dist in self.pm.list_plugin_distinfo():
-                name = self.pm.get_name(plugin)
-                if name is not None:
-                    self._origins[name] = getattr(dist, "project_name", None) or dist.metadata["Name"]
+            self._load_entry_points()
         for plugin in extra_plugins:
             name = self.pm.register(plugin)
             if name is not None:
@@ -185,7 +179,7 @@ class PluginCatalog:
         for kind in KINDS.values():
             registry: Registry[Any] = Registry(kind)
             caller = getattr(self.pm.hook, kind.hook)
-            for impl in reversed(caller.get_hookimpls()):  # registration order
+            for impl in caller.get_hookimpls():  # registration order
                 registry._origin = self._origins.get(impl.plugin_name, impl.plugin_name)
                 try:
                     impl.function(registry=registry)
@@ -195,6 +189,30 @@ class PluginCatalog:
                     raise PluginError(f"plugin {registry._origin} failed in {kind.hook}: {exc}") from exc
             registry._origin = "<unknown>"
             self.registries[kind.name] = registry
+
+    def _load_entry_points(self) -> None:
+        """Register every module of the entry-point group, named ``distribution:entry-point``.
+
+        (pluggy's own loader keys plugins by entry-point name alone, so two packages that chose the same
+        name would silently shadow each other.)
+        """
+        for dist in importlib.metadata.distributions():
+            dist_name = dist.metadata["Name"] or "<unnamed distribution>"
+            for ep in dist.entry_points:
+                if ep.group != ENTRY_POINT_GROUP:
+                    continue
+                key = f"{dist_name}:{ep.name}"
+                if self.pm.has_plugin(key):  # the same distribution seen twice on sys.path
+                    continue
+                try:
+                    plugin = ep.load()
+                except Exception as exc:
+                    raise PluginError(
+                        f"plugin {ep.name!r} of package {dist_name} failed to import ({ep.value}): "
+                        f"{type(exc).__name__}: {exc}"
+                    ) from exc
+                self.pm.register(plugin, name=key)
+                self._origins[key] = dist_name
 
     def registry(self, kind: str) -> Registry[Any]:
         try:

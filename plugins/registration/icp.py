@@ -372,8 +372,9 @@ class SmallGicp(DenseIcp):
         prepared = super().prepare(frame)
         for k, level in enumerate(prepared.levels):
             cloud = small_gicp.PointCloud(level.points)
-            small_gicp.estimate_normals_covariances(cloud, c.num_neighbors, c.threads)
-            level_extra = {"cloud": cloud, "tree": small_gicp.KdTree(cloud, c.threads)}
+            tree = small_gicp.KdTree(cloud, c.threads)
+            small_gicp.estimate_normals_covariances(cloud, tree, c.num_neighbors, c.threads)
+            level_extra = {"cloud": cloud, "tree": tree}
             if c.method == "VGICP":
                 vmap = small_gicp.GaussianVoxelMap(max(c.vgicp_voxel_m, level.voxel))
                 vmap.insert(cloud)

@@ -1,0 +1,154 @@
+from __future__ import annotations
+
+import importlib.metadata
+import sys
+import types
+
+import pytest
+
+import slamkit
+from slamkit.errors import PluginError
+from slamkit.registry import PluginCatalog
+
+BUILTIN = {
+    "source": {"tum", "synthetic"},
+    "features": {"sift", "orb"},
+    "matcher": {"bf_ratio", "flann"},
+    "estimator": {"ransac_3d", "homography_ransac", "pnp_ransac"},
+    "registration": {
+        "point_to_point_random", "point_to_point_matched", "point_to_point_kdtree", "irls",
+        "point_to_plane", "gicp", "kiss_icp",
+    },
+    "preprocessor": {"depth_range", "bilateral"},
+}
+
+
+def test_builtins_come_from_the_entry_point_group(catalog):
+    for kind, names in BUILTIN.items():
+        reg = catalog.registry(kind)
+        assert names <= set(reg.names()), kind
+        for name in names:
+            assert reg.get(name).origin == "slamkit"  # registered by the slamkit distribution's entry points
+
+
+class _FakeEntryPoint:
+    def __init__(self, name, module):
+        self.name, self.group, self.value, self._module = name, "slamkit.plugins", module.__name__, module
+
+    def load(self):
+        return self._module
+
+
+class _FakeDist:
+    def __init__(self, name, entry_points):
+        self.metadata = {"Name": name}
+        self.entry_points = entry_points
+        self.version = "1.0"
+
+
+def _third_party_module(name="thirdparty_plugin", feature_name="fancy"):
+    mod = types.ModuleType(name)
+
+    class Fancy(slamkit.FeatureExtractor):
+        """A third-party feature extractor."""
+
+        name = feature_name
+
+        class Config(slamkit.PluginConfig):
+            strength: float = 1.0
+
+        def extract(self, frame):
+            raise NotImplementedError
+
+    @slamkit.hookimpl
+    def slamkit_register_features(registry):
+        registry.add(Fancy)
+
+    mod.slamkit_register_features = slamkit_register_features
+    mod.Fancy = Fancy
+    return mod
+
+
+def _fake_distributions(monkeypatch, *dists):
+    real = list(importlib.metadata.distributions())
+    monkeypatch.setattr(importlib.metadata, "distributions", lambda: [*real, *dists])
+
+
+def test_third_party_distribution_is_discovered(monkeypatch):
+    mod = _third_party_module()
+    _fake_distributions(monkeypatch, _FakeDist("acme-slam", [_FakeEntryPoint("fancy", mod)]))
+    catalog = PluginCatalog()
+    info = catalog.get("features", "fancy")
+    assert info.origin == "acme-slam"
+    assert info.describe()["config"]["strength"]["default"] == 1.0
+    assert "sift" in catalog.registry("features")  # built-ins still there
+
+
+def test_same_entry_point_name_in_two_packages_does_not_shadow(monkeypatch):
+    a = _third_party_module("mod_a", "feat_a")
+    b = _third_party_module("mod_b", "feat_b")
+    _fake_distributions(
+        monkeypatch, _FakeDist("pkg-a", [_FakeEntryPoint("feat", a)]), _FakeDist("pkg-b", [_FakeEntryPoint("feat", b)])
+    )
+    catalog = PluginCatalog()
+    assert catalog.get("features", "feat_a").origin == "pkg-a"
+    assert catalog.get("features", "feat_b").origin == "pkg-b"
+
+
+def test_duplicate_plugin_name_is_an_error_naming_both(monkeypatch):
+    mod = _third_party_module(feature_name="sift")
+    _fake_distributions(monkeypatch, _FakeDist("acme-slam", [_FakeEntryPoint("dup", mod)]))
+    with pytest.raises(PluginError, match=r"duplicate features plugin 'sift'") as err:
+        PluginCatalog()
+    assert "by slamkit (Sift)" in str(err.value) and "by acme-slam" in str(err.value)
+
+
+def test_broken_plugin_import_names_the_package(monkeypatch):
+    class Broken(_FakeEntryPoint):
+        def load(self):
+            raise ImportError("No module named 'missing_dep'")
+
+    _fake_distributions(monkeypatch, _FakeDist("broken-pkg", [Broken("oops", types.ModuleType("x"))]))
+    with pytest.raises(PluginError, match="broken-pkg.*missing_dep"):
+        PluginCatalog()
+
+
+def test_unknown_name_lists_what_exists_with_closest_match(catalog):
+    with pytest.raises(PluginError, match=r"unknown registration plugin 'irl'; did you mean 'irls'\?.*gicp"):
+        catalog.get("registration", "irl")
+
+
+def test_hook_without_spec_is_rejected():
+    mod = types.ModuleType("typo_plugin")
+
+    @slamkit.hookimpl
+    def slamkit_register_feature(registry):  # misspelt hook name
+        pass
+
+    mod.slamkit_register_feature = slamkit_register_feature
+    with pytest.raises(PluginError, match="does not define"):
+        PluginCatalog(extra_plugins=[mod], load_entry_points=False)
+
+
+def test_class_of_wrong_kind_is_rejected():
+    mod = types.ModuleType("wrong_kind")
+
+    class NotAMatcher:
+        name = "nope"
+
+    @slamkit.hookimpl
+    def slamkit_register_matchers(registry):
+        registry.add(NotAMatcher)
+
+    mod.slamkit_register_matchers = slamkit_register_matchers
+    with pytest.raises(PluginError, match="does not derive from slamkit.stages.Matcher"):
+        PluginCatalog(extra_plugins=[mod], load_entry_points=False)
+
+
+def test_core_imports_no_plugin_module():
+    import subprocess
+
+    code = "import slamkit, slamkit.run, slamkit.cli, slamkit.pipeline, sys; " \
+           "print([m for m in sys.modules if m.startswith('slamkit_plugins')])"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"
