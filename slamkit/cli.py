@@ -86,7 +86,7 @@ def cmd_record(args: argparse.Namespace) -> int:
     elif not any(o.startswith("source.type=") for o in overrides):
         raise SlamkitError("record needs a RECORDING or --set source.type=NAME (see `slamkit plugins --kind source`)")
     config = load_config(Path(args.config) if args.config else None, overrides, catalog)
-    source = config.stage("source").build()  # type: ignore[union-attr]
+    source = config.build_source()
     try:
         from tqdm import tqdm
 

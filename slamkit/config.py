@@ -12,14 +12,14 @@ import copy
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, cast
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from .errors import ConfigError, PluginError
 from .registry import PluginCatalog, PluginInfo, unknown_message
-from .stages import Plugin, PluginConfig
+from .stages import Plugin, PluginConfig, Source
 
 __all__ = ["PipelineSettings", "ResolvedConfig", "StageSpec", "load_config", "parse_override"]
 
@@ -91,6 +91,11 @@ class ResolvedConfig:
         spec = self.stages[section]
         assert isinstance(spec, list)
         return spec
+
+    def build_source(self) -> Source:
+        spec = self.stage("source")
+        assert spec is not None  # load_config guarantees a source
+        return cast(Source, spec.build())
 
     def to_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {}

@@ -17,9 +17,8 @@ from .types import CameraModel
 __all__ = [
     "backproject_depth",
     "kinect_sigma_z",
-    "organized_normals",
-    "voxel_downsample",
     "lift_pixels",
+    "organized_normals",
     "pixel_rays",
     "quat_xyzw_from_rotation",
     "rotation_angle_deg",
@@ -29,6 +28,7 @@ __all__ = [
     "se3_inverse",
     "transform_points",
     "umeyama",
+    "voxel_downsample",
 ]
 
 
@@ -155,9 +155,8 @@ def backproject_depth(
     pts[:, 1] = r[:, 1] * zv
     pts[:, 2] = zv
     if stride > 1:
-        h, w = depth_m.shape
-        full_w = camera.width
-        idx = (idx // w) * stride * full_w + (idx % w) * stride
+        w = depth_m.shape[1]
+        idx = (idx // w) * stride * camera.width + (idx % w) * stride
     return pts, idx
 
 
@@ -222,13 +221,30 @@ def voxel_downsample(
     return out, nout
 
 
-def organized_normals(points_img: NDArray[np.float32], max_jump: float = 0.05) -> NDArray[np.float32]:
-    """Normals of an organized HxWx3 camera-frame cloud (NaN where invalid) from central differences.
+def organized_normals(points_img: NDArray[np.float32], max_jump: float = 0.05, window: int = 5) -> NDArray[np.float32]:
+    """Normals of an organized HxWx3 camera-frame cloud (NaN where invalid).
 
-    Normals face the camera. Pixels whose neighbours are missing or jump by more than ``max_jump`` (metres,
-    scaled by depth) get NaN.
+    The cloud is first averaged over a ``window`` x ``window`` neighbourhood (normalized box filter over
+    the valid pixels, so holes do not bleed in), then normals are the cross product of central
+    differences. Normals face the camera. Pixels next to a jump of more than ``max_jump`` (relative to
+    depth) or to missing readings are NaN. Cost: a few box filters, no Python loop.
     """
     p = points_img
+    valid = np.isfinite(p[..., 2])
+    if window > 1:
+        w = valid.astype(np.float32)
+        filled = np.where(valid[..., None], p, 0).astype(np.float32)
+        num = cv2.boxFilter(filled, -1, (window, window), normalize=False, borderType=cv2.BORDER_CONSTANT)
+        den = cv2.boxFilter(w, -1, (window, window), normalize=False, borderType=cv2.BORDER_CONSTANT)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            smooth = num / den[..., None]
+        # keep only pixels whose whole window was valid and continuous
+        smooth[den < window * window] = np.nan
+        zmin = -cv2.erode(np.where(valid, -p[..., 2], -np.inf).astype(np.float32), np.ones((window, window)))
+        zmax = cv2.dilate(np.where(valid, p[..., 2], np.inf).astype(np.float32), np.ones((window, window)))
+        with np.errstate(invalid="ignore"):
+            smooth[(zmax - zmin) > max_jump * p[..., 2]] = np.nan
+        p = smooth
     dx = np.full_like(p, np.nan)
     dy = np.full_like(p, np.nan)
     dx[:, 1:-1] = p[:, 2:] - p[:, :-2]
@@ -240,6 +256,6 @@ def organized_normals(points_img: NDArray[np.float32], max_jump: float = 0.05) -
         z = p[..., 2:3]
         jump = (np.abs(dx[..., 2:3]) > max_jump * z) | (np.abs(dy[..., 2:3]) > max_jump * z)
     n[np.broadcast_to(jump, n.shape)] = np.nan
-    flip = np.einsum("ijk,ijk->ij", n, p) > 0
+    flip = np.einsum("ijk,ijk->ij", n, points_img) > 0
     n[flip] *= -1
     return n.astype(np.float32)

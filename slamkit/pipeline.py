@@ -186,7 +186,7 @@ class Odometry:
     def _reject_icp(self, result: RegistrationResult, estimate: MotionEstimate | None) -> str | None:
         s = self.settings
         if not result.success:
-            return result.reason or "did not converge"
+            return result.reason or "no usable result"
         if result.fitness < s.min_fitness:
             return f"fitness {result.fitness:.2f} < pipeline.min_fitness={s.min_fitness}"
         if result.rmse > s.max_rmse_m:

@@ -22,7 +22,7 @@ from .errors import SlamkitError, SourceError
 from .evaluation import absolute_trajectory_error
 from .pipeline import Odometry
 from .registry import PluginCatalog
-from .stages import Sink, Source
+from .stages import Sink
 from .trajectory import TrajectoryWriter
 
 __all__ = ["RunSummary", "default_output_dir", "detect_source", "run_pipeline"]
@@ -105,7 +105,7 @@ def run_pipeline(config: ResolvedConfig, output_dir: Path, progress: bool | None
     config.dump(output_dir / "config.yaml")
     summary = RunSummary(output_dir)
     records: list[dict[str, Any]] = []
-    source: Source = config.stage("source").build()  # type: ignore[union-attr, assignment]
+    source = config.build_source()
     sinks: list[Sink] = [s.build() for s in config.stage_list("sinks")]  # type: ignore[misc]
     t_start = time.perf_counter()
     traj = TrajectoryWriter(output_dir / "trajectory.txt")

@@ -51,6 +51,6 @@ def run_synthetic(
 def make_tum_folder(out: Path, overrides: Sequence[str] = ()) -> Path:
     """Render the synthetic scene into a TUM-layout folder at ``out`` (with camera.yaml and ground truth)."""
     resolved = resolve([*SMALL_SYNTHETIC, *overrides])
-    source = resolved.stage("source").build()  # type: ignore[union-attr]
-    write_tum_folder(source.frames(), Path(out), source.ground_truth())  # type: ignore[attr-defined]
+    source = resolved.build_source()
+    write_tum_folder(source.frames(), Path(out), source.ground_truth())
     return Path(out)

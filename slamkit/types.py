@@ -47,7 +47,7 @@ class CameraModel:
     depth_scale: float = 1000.0
 
     @property
-    def K(self) -> F64:  # noqa: N802 - the field's name for the intrinsic matrix
+    def K(self) -> F64:
         return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
 
     @property
@@ -171,6 +171,8 @@ class PointCloud:
 class RegistrationResult:
     """Outcome of aligning a source (current) frame to a target (reference) frame.
 
+    ``converged`` says whether the variant met its convergence thresholds before its iteration limit; a
+    result that did not converge can still be usable. ``reason`` is set when the result must not be used.
     ``fitness`` is the fraction of source points with a correspondence within the maximum distance;
     ``rmse`` the root mean square distance of those correspondences (metres); ``information`` the 6x6
     information matrix of the estimate in the order (rotation x, y, z, translation x, y, z), the order GTSAM
@@ -187,7 +189,7 @@ class RegistrationResult:
 
     @property
     def success(self) -> bool:
-        return self.converged and np.isfinite(self.rmse) and bool(np.all(np.isfinite(self.T_target_source)))
+        return not self.reason and np.isfinite(self.rmse) and bool(np.all(np.isfinite(self.T_target_source)))
 
     @staticmethod
     def failed(reason: str, T_init: F64 | None = None) -> RegistrationResult:

@@ -115,11 +115,18 @@ def test_voxel_downsample_takes_centroids():
 
 
 def test_organized_normals_of_a_tilted_plane_face_the_camera():
-    h, w = 40, 50
+    h, w = 80, 100
     v, u = np.mgrid[0:h, 0:w].astype(np.float32)
     x, y = (u - w / 2) / 50, (v - h / 2) / 50
     z = 2.0 / (1 + 0.5 * x)  # plane z + 0.5 x z = 2  -> normal ~ (0.5, 0, 1)
     img = np.stack([x * z, y * z, z], axis=2).astype(np.float32)
-    n = organized_normals(img)[1:-1, 1:-1].reshape(-1, 3)
+    n = organized_normals(img).reshape(-1, 3)
+    ok = np.isfinite(n).all(axis=1)
+    assert ok.mean() > 0.8  # only the border (window not full) is left out
     expected = -np.array([0.5, 0, 1]) / np.linalg.norm([0.5, 0, 1])
-    np.testing.assert_allclose(n, np.broadcast_to(expected, n.shape), atol=1e-4)
+    np.testing.assert_allclose(n[ok], np.broadcast_to(expected, n[ok].shape), atol=1e-3)
+    img[10:14, 10:14] = np.nan  # holes stay holes and do not bleed into their neighbours' normals
+    n2 = organized_normals(img)
+    assert np.isnan(n2[10:14, 10:14]).all()
+    ok2 = np.isfinite(n2).all(axis=2)
+    np.testing.assert_allclose(n2[ok2], np.broadcast_to(expected, n2[ok2].shape), atol=1e-3)

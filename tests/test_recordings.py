@@ -4,8 +4,8 @@ import hashlib
 import re
 from pathlib import Path
 
-from slamkit.testing import resolve
 from slamkit.recording import write_tum_folder
+from slamkit.testing import resolve
 
 RECORDINGS = Path(__file__).resolve().parents[1] / "recordings"
 

@@ -2,8 +2,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from conftest import real_sequence
+
 from slamkit.camera import KNOWN_CAMERAS
 from slamkit.errors import SourceError
 from slamkit.testing import resolve

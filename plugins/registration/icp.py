@@ -18,7 +18,6 @@ from scipy.spatial import cKDTree
 
 from slamkit import PluginConfig, Registration, RegistrationResult, RGBDFrame, hookimpl
 from slamkit.geometry import (
-    backproject_depth,
     organized_normals,
     pixel_rays,
     se3_exp,
@@ -45,6 +44,9 @@ class IcpConfig(PluginConfig):
     rotation_eps_rad: float = Field(1e-5, gt=0, description="... and turns less than this")
     use_initial_guess: bool = Field(True, description="start from the feature estimate (else identity)")
     threads: int = Field(2, ge=1, description="threads for neighbour search")
+    min_constraint: float = Field(
+        0.01, ge=0, description="reject as degenerate when the weakest normal direction has less than this share"
+    )
 
 
 @dataclass
@@ -94,26 +96,29 @@ class DenseIcp(Registration):
     """Shared machinery of the ICP variants; subclasses implement :meth:`_align`."""
 
     Config: ClassVar[type[PluginConfig]] = IcpConfig
-    needs_normals: ClassVar[bool] = False
 
     @property
     def cfg(self) -> IcpConfig:
         return self.config  # type: ignore[return-value]
+
+    def _initial(self, T_init: F64) -> F64:
+        T = np.asarray(T_init, dtype=np.float64)
+        if not self.cfg.use_initial_guess or T.shape != (4, 4) or not np.all(np.isfinite(T)):
+            return np.eye(4)
+        return T.copy()
 
     def _voxels(self) -> list[float]:
         return list(self.cfg.schedule) if self.cfg.schedule else [self.cfg.voxel_m]
 
     def prepare(self, frame: RGBDFrame) -> PreparedFrame:
         c = self.cfg
-        pts, idx = backproject_depth(frame.depth_m, frame.camera, c.pixel_stride, c.min_depth_m, c.max_depth_m)
-        normals = None
-        if self.needs_normals:
-            img = _organized(frame, c.pixel_stride)
-            nimg = organized_normals(img).reshape(-1, 3)
-            flat = (idx // frame.camera.width // c.pixel_stride) * img.shape[1] + (idx % frame.camera.width) // c.pixel_stride
-            normals = nimg[flat]
-            ok = np.isfinite(normals).all(axis=1)
-            pts, normals = pts[ok], normals[ok]
+        # normals from the organized image (every variant gets them: point-to-plane uses them, and the
+        # degeneracy check of every variant needs them)
+        img = _organized(frame, c.pixel_stride)
+        z = img[..., 2]
+        normals_img = organized_normals(img)
+        ok = np.isfinite(normals_img).all(axis=2) & (z > c.min_depth_m) & (z < c.max_depth_m)
+        pts, normals = img[ok], normals_img[ok]
         levels = []
         for voxel in self._voxels():
             p, n = voxel_downsample(pts, voxel, normals)
@@ -133,8 +138,7 @@ class DenseIcp(Registration):
         T_init: F64,
         correspondences: tuple[F64, F64] | None = None,
     ) -> RegistrationResult:
-        c = self.cfg
-        T = np.array(T_init, dtype=np.float64) if c.use_initial_guess else np.eye(4)
+        T = self._initial(T_init)
         if len(source.finest.points) < MIN_POINTS or len(target.finest.points) < MIN_POINTS:
             return RegistrationResult.failed(
                 f"too few points ({len(source.finest.points)} source, {len(target.finest.points)} target)", T
@@ -162,8 +166,13 @@ class DenseIcp(Registration):
         rmse = float(np.sqrt(np.mean(d[m] ** 2)))
         normals = tgt.normals[j[m]] if tgt.normals is not None else None
         info = _information(p[m], tgt.points[j[m]], normals, rmse)
-        return RegistrationResult(T, fitness, rmse, iterations, converged, info,
-                                  "" if converged else "hit max_iterations")
+        if normals is not None:
+            # translation along a direction no surface normal faces is unobservable (a plane, a corridor)
+            ev = np.linalg.eigvalsh(normals.T @ normals / len(normals))
+            if ev[0] < self.cfg.min_constraint * ev[-1]:
+                return RegistrationResult(T, fitness, rmse, iterations, False, info,
+                                          f"degenerate geometry: translation unconstrained (normal spread {ev[0]:.1e})")
+        return RegistrationResult(T, fitness, rmse, iterations, converged, info)
 
     def _small_step(self, dT: F64) -> bool:
         c = self.cfg
@@ -228,7 +237,6 @@ class PointToPlane(DenseIcp):
     """Point-to-plane ICP with target normals from the organized depth image."""
 
     name = "point_to_plane"
-    needs_normals = True
 
     def _align(self, src, tgt, T, max_d, corr, level):  # type: ignore[no-untyped-def, override]
         return self._nn_loop(src.points, tgt, T, max_d, lambda p, q, n, d: _point_to_plane_step(p, q, n))
@@ -251,8 +259,10 @@ class PointToPointRandom(DenseIcp):
         rng = np.random.default_rng(c.seed)
         tsub = tgt.points[rng.choice(len(tgt.points), min(c.target_samples, len(tgt.points)), replace=False)]
         tsq = np.einsum("ij,ij->i", tsub, tsub)
+        # one random source subset per alignment (Rusinkiewicz & Levoy 2001): resampling every iteration
+        # makes the update jitter so it never meets the convergence thresholds
+        s = src.points[rng.choice(len(src.points), min(c.source_samples, len(src.points)), replace=False)]
         for it in range(1, c.max_iterations + 1):
-            s = src.points[rng.choice(len(src.points), min(c.source_samples, len(src.points)), replace=False)]
             p = transform_points(T, s)
             d2 = np.einsum("ij,ij->i", p, p)[:, None] - 2.0 * p @ tsub.T + tsq[None, :]
             j = np.argmin(d2, axis=1)
@@ -281,7 +291,7 @@ class PointToPointMatched(DenseIcp):
         if len(src_pts) < 3:
             return RegistrationResult.failed("fewer than 3 matched points with depth", T_init)
         level = Level(0.0, tgt_pts, None)
-        T = np.array(T_init) if self.cfg.use_initial_guess else np.eye(4)
+        T = self._initial(T_init)
         step = lambda p, q, n, d: umeyama(p, q)  # noqa: E731
         T, it, converged, why = _sparse_loop(self, src_pts, level, T, self.cfg.max_correspondence_m, step)
         if why:
@@ -334,10 +344,6 @@ class Irls(DenseIcp):
     name = "irls"
     Config = IrlsConfig
 
-    @property
-    def needs_normals(self) -> bool:  # type: ignore[override]
-        return self.config.metric == "point_to_plane"  # type: ignore[attr-defined]
-
     def _align(self, src, tgt, T, max_d, corr, level):  # type: ignore[no-untyped-def, override]
         c: IrlsConfig = self.config  # type: ignore[assignment]
 
@@ -386,7 +392,7 @@ class SmallGicp(DenseIcp):
         import small_gicp
 
         c: GicpConfig = self.config  # type: ignore[assignment]
-        T = np.array(T_init) if c.use_initial_guess else np.eye(4)
+        T = self._initial(T_init)
         if len(source.finest.points) < MIN_POINTS or len(target.finest.points) < MIN_POINTS:
             return RegistrationResult.failed("too few points for GICP", T)
         iterations, converged = 0, False
@@ -443,7 +449,7 @@ class KissIcp(DenseIcp):
 
     def register(self, source, target, T_init, correspondences=None):  # type: ignore[no-untyped-def, override]
         c: KissConfig = self.config  # type: ignore[assignment]
-        T = np.array(T_init) if c.use_initial_guess else np.eye(4)
+        T = self._initial(T_init)
         if len(source.finest.points) < MIN_POINTS or len(target.finest.points) < MIN_POINTS:
             return RegistrationResult.failed("too few points for KISS-ICP", T)
         T = np.asarray(

@@ -42,26 +42,31 @@ class Scene:
     seed: int
 
     @staticmethod
-    def room(seed: int = 0, size: tuple[float, float, float] = (6.0, 5.0, 2.8), n_boxes: int = 7) -> Scene:
+    def room(seed: int = 0, size: tuple[float, float, float] = (6.0, 5.0, 2.8), per_wall: int = 5) -> Scene:
+        """Furniture along every wall: cabinets on the floor and shelves on the wall, so that every view
+        has surfaces facing several directions (a bare wall alone leaves ICP sliding)."""
         rng = np.random.default_rng(seed)
         sx, sy, _ = size
         boxes = []
-        for k in range(n_boxes):
-            # furniture stands on the floor along the walls, leaving the middle free for the camera path
-            w, d, h = rng.uniform(0.4, 1.4), rng.uniform(0.3, 0.8), rng.uniform(0.4, 1.9)
-            side = k % 4
-            along = rng.uniform(0.15, 0.85)
-            gap = rng.uniform(0.05, 0.5)
-            if side == 0:
-                c = (along * sx, d / 2 + gap, h / 2)
-            elif side == 1:
-                c = (sx - d / 2 - gap, along * sy, h / 2)
-            elif side == 2:
-                c = (along * sx, sy - d / 2 - gap, h / 2)
-            else:
-                c = (d / 2 + gap, along * sy, h / 2)
-            yaw = (0.0 if side in (0, 2) else np.pi / 2) + rng.uniform(-0.3, 0.3)
-            boxes.append(Box(c, (w / 2, d / 2, h / 2), float(yaw)))
+        for side in range(4):
+            length = sx if side in (0, 2) else sy
+            slots = (np.arange(per_wall) + rng.uniform(0.2, 0.8, per_wall)) / per_wall
+            for k, along in enumerate(slots):
+                shelf = k % 2 == 1
+                w = rng.uniform(0.35, 0.9)
+                if shelf:  # mounted on the wall at head height
+                    d, h = rng.uniform(0.18, 0.35), rng.uniform(0.08, 0.5)
+                    zc = rng.uniform(0.9, 2.0)
+                    gap = 0.0
+                else:  # standing on the floor
+                    d, h = rng.uniform(0.3, 0.7), rng.uniform(0.4, 1.6)
+                    zc = h / 2
+                    gap = rng.uniform(0.0, 0.4)
+                off = d / 2 + gap
+                a = along * length
+                c = {0: (a, off, zc), 1: (sx - off, a, zc), 2: (a, sy - off, zc), 3: (off, a, zc)}[side]
+                yaw = (0.0 if side in (0, 2) else np.pi / 2) + (0.0 if shelf else rng.uniform(-0.35, 0.35))
+                boxes.append(Box(c, (w / 2, d / 2, h / 2), float(yaw)))
         return Scene(size, tuple(boxes), seed)
 
 
@@ -225,7 +230,7 @@ def camera_path(
     kind: str, n: int, fps: float, scene: Scene, translation_m: float, rotation_deg: float, speed: float
 ) -> NDArray[np.float64]:
     """n camera-to-world poses along a smooth path inside the scene's free middle."""
-    sx, sy, sz = scene.size
+    sx, sy, _ = scene.size
     t = np.arange(n) / fps * speed
     center = np.array([sx / 2, sy / 2, 1.3])
     if kind == "loop":
@@ -234,16 +239,17 @@ def camera_path(
         radius = translation_m
         pos = center + np.stack([radius * np.cos(phase), radius * np.sin(phase), 0.05 * np.sin(2 * phase)], 1)
         yaw = phase
-        pitch = np.radians(rotation_deg) * 0.3 * np.sin(3 * phase)
+        pitch = -0.25 + np.radians(rotation_deg) * 0.3 * np.sin(3 * phase)  # slightly down: floor in view
         roll = np.radians(rotation_deg) * 0.2 * np.sin(2 * phase)
-    else:  # sweep: hand-held motion facing a wall, translation and rotation on all axes
+    else:  # sweep: hand-held motion facing a wall (about 2 m away), translation and rotation on all axes
         a, r = translation_m, np.radians(rotation_deg)
+        center = center - [0.0, 0.5, 0.1]
         pos = center + np.stack(
             [0.5 * a * np.sin(2 * np.pi * 0.11 * t) - 0.6, a * np.sin(2 * np.pi * 0.07 * t),
              0.4 * a * np.sin(2 * np.pi * 0.13 * t + 1.0)], 1
         )
         yaw = -np.pi / 2 + r * np.sin(2 * np.pi * 0.09 * t)
-        pitch = 0.5 * r * np.sin(2 * np.pi * 0.12 * t + 0.5)
+        pitch = -0.3 + 0.5 * r * np.sin(2 * np.pi * 0.12 * t + 0.5)  # looking down: floor, wall and furniture
         roll = 0.4 * r * np.sin(2 * np.pi * 0.1 * t + 2.0)
     out = np.empty((n, 4, 4))
     for i in range(n):  # one 3x3 product per frame, not per pixel
