@@ -8,9 +8,12 @@ from ._version import __version__
 from .errors import ConfigError, DataError, PluginError, RegistrationError, SlamkitError, SourceError
 from .registry import hookimpl
 from .stages import (
+    Backend,
     FeatureExtractor,
+    KeyframePolicy,
     Matcher,
     MotionEstimator,
+    PlaceRecognizer,
     PluginConfig,
     Preprocessor,
     Registration,
@@ -29,15 +32,18 @@ from .types import (
 )
 
 __all__ = [
+    "Backend",
     "CameraModel",
     "ConfigError",
     "DataError",
     "FeatureExtractor",
     "Features",
+    "KeyframePolicy",
     "Matcher",
     "Matches",
     "MotionEstimate",
     "MotionEstimator",
+    "PlaceRecognizer",
     "PluginConfig",
     "PluginError",
     "PointCloud",

@@ -21,7 +21,7 @@ from .errors import ConfigError, PluginError
 from .registry import PluginCatalog, PluginInfo, unknown_message
 from .stages import Plugin, PluginConfig, Source
 
-__all__ = ["PipelineSettings", "ResolvedConfig", "StageSpec", "load_config", "parse_override"]
+__all__ = ["MappingSettings", "PipelineSettings", "ResolvedConfig", "StageSpec", "load_config", "parse_override"]
 
 #: YAML section -> (plugin kind, is a list, may be null)
 SECTIONS: dict[str, tuple[str, bool, bool]] = {
@@ -31,6 +31,9 @@ SECTIONS: dict[str, tuple[str, bool, bool]] = {
     "matcher": ("matcher", False, True),
     "estimator": ("estimator", False, True),
     "registration": ("registration", False, True),
+    "keyframes": ("keyframe", False, False),
+    "backend": ("backend", False, False),
+    "loop_closure": ("place_recognition", False, True),
     "sinks": ("sink", True, False),
 }
 
@@ -57,6 +60,25 @@ class PipelineSettings(BaseModel):
     progress: bool = Field(True, description="show a progress bar on stderr")
 
 
+class MappingSettings(BaseModel):
+    """The core's mapping settings: extra pose-graph edges, loop-closure verification, map outputs."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    local_edges: int = Field(2, ge=0, description="also register each new keyframe to this many earlier ones")
+    loop_candidates: int = Field(3, ge=0, description="place-recognition candidates verified per keyframe")
+    loop_min_separation: int = Field(10, ge=1, description="keyframes between the two ends of a loop")
+    loop_min_similarity: float = Field(0.5, ge=0, le=1, description="place-recognition score to try a candidate")
+    loop_min_inliers: int = Field(40, ge=6, description="feature inliers a loop closure needs")
+    map_voxel_m: float = Field(0.02, gt=0, description="voxel size of the fused map.ply")
+    map_max_depth_m: float = Field(3.5, gt=0, description="depth beyond which points are left out of the map")
+    floorplan_cell_m: float = Field(0.02, gt=0, description="cell size of floorplan.png")
+
+
+#: the core's own settings sections
+SETTINGS: dict[str, type[BaseModel]] = {"pipeline": PipelineSettings, "mapping": MappingSettings}
+
+
 @dataclass(frozen=True)
 class StageSpec:
     section: str
@@ -81,6 +103,7 @@ class StageSpec:
 class ResolvedConfig:
     stages: dict[str, StageSpec | list[StageSpec] | None]
     pipeline: PipelineSettings
+    mapping: MappingSettings = MappingSettings()
 
     def stage(self, section: str) -> StageSpec | None:
         spec = self.stages[section]
@@ -105,6 +128,7 @@ class ResolvedConfig:
             else:
                 out[section] = None if spec is None else spec.to_dict()
         out["pipeline"] = self.pipeline.model_dump(mode="json")
+        out["mapping"] = self.mapping.model_dump(mode="json")
         return out
 
     def dump(self, path: Path) -> None:
@@ -229,15 +253,15 @@ def load_config(
     if path is not None:
         user = _read_yaml(Path(path))
         where = str(path)
-        valid = [*SECTIONS, "pipeline"]
+        valid = [*SECTIONS, *SETTINGS]
         for key, value in user.items():
             if key not in valid:
                 raise ConfigError(f"{where}: {unknown_message('section', str(key), valid)}")
             raw[key] = _merge_section(raw.get(key), value)
     for text in overrides:
         keys, value = parse_override(text)
-        if keys[0] not in SECTIONS and keys[0] != "pipeline":
-            raise ConfigError(f"--set {text}: {unknown_message('section', keys[0], [*SECTIONS, 'pipeline'])}")
+        if keys[0] not in SECTIONS and keys[0] not in SETTINGS:
+            raise ConfigError(f"--set {text}: {unknown_message('section', keys[0], [*SECTIONS, *SETTINGS])}")
         if len(keys) == 1:
             raw[keys[0]] = value
         else:
@@ -260,12 +284,14 @@ def load_config(
             stages[section] = None
         else:
             stages[section] = _resolve_stage(catalog, section, kind, value, where, section)
-    try:
-        settings = PipelineSettings.model_validate(raw.get("pipeline") or {})
-    except ValidationError as exc:
-        raise ConfigError(f"{where}: {_format_validation(exc, 'pipeline')}") from None
+    settings = {}
+    for name, model in SETTINGS.items():
+        try:
+            settings[name] = model.model_validate(raw.get(name) or {})
+        except ValidationError as exc:
+            raise ConfigError(f"{where}: {_format_validation(exc, name)}") from None
     if stages["features"] is not None and (stages["matcher"] is None or stages["estimator"] is None):
         raise ConfigError(f"{where}: features needs a matcher and an estimator (or set features: null)")
     if stages["features"] is None and stages["registration"] is None:
         raise ConfigError(f"{where}: features and registration are both off; nothing would estimate motion")
-    return ResolvedConfig(stages, settings)
+    return ResolvedConfig(stages, settings["pipeline"], settings["mapping"])  # type: ignore[arg-type]

@@ -20,3 +20,9 @@ registration:
   max_correspondence_m: 0.05
 pipeline:
   min_inliers: 12
+keyframes:
+  type: motion
+backend:
+  type: gtsam
+loop_closure:
+  type: thumbnail

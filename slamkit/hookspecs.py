@@ -17,9 +17,12 @@ import pluggy
 if TYPE_CHECKING:
     from .registry import Registry
     from .stages import (
+        Backend,
         FeatureExtractor,
+        KeyframePolicy,
         Matcher,
         MotionEstimator,
+        PlaceRecognizer,
         Preprocessor,
         Registration,
         Sink,
@@ -61,6 +64,22 @@ def slamkit_register_estimators(registry: Registry[MotionEstimator]) -> None:
 @hookspec
 def slamkit_register_registrations(registry: Registry[Registration]) -> None:
     """Add :class:`~slamkit.stages.Registration` classes (ICP variants)."""
+
+
+# -- mapping: keyframes, pose graph, loop closure ---------------------------------------------------------
+@hookspec
+def slamkit_register_keyframe_policies(registry: Registry[KeyframePolicy]) -> None:
+    """Add :class:`~slamkit.stages.KeyframePolicy` classes."""
+
+
+@hookspec
+def slamkit_register_backends(registry: Registry[Backend]) -> None:
+    """Add :class:`~slamkit.stages.Backend` classes (pose-graph optimizers)."""
+
+
+@hookspec
+def slamkit_register_place_recognizers(registry: Registry[PlaceRecognizer]) -> None:
+    """Add :class:`~slamkit.stages.PlaceRecognizer` classes (loop-closure candidate search)."""
 
 
 # -- output ----------------------------------------------------------------------------------------------

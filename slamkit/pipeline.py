@@ -1,9 +1,9 @@
-"""Frame-to-frame RGB-D odometry composed from the configured stage plugins.
+"""RGB-D odometry against keyframes, composed from the configured stage plugins.
 
-For each frame: preprocess -> features -> match against the reference frame -> outlier rejection and
-initial motion -> ICP refinement seeded with it -> chain the relative pose onto the reference's pose.
-A frame that cannot be registered keeps no pose (it is reported, never invented), and the next frame is
-registered against the last frame that was tracked.
+For each frame: preprocess -> features -> match against the current keyframe -> outlier rejection and
+initial motion -> ICP refinement seeded with it -> chain the relative pose onto the keyframe's pose.
+A frame that cannot be registered keeps no pose (it is reported, never invented); the next frame is again
+registered against the keyframe. The keyframe policy decides when a tracked frame becomes the keyframe.
 """
 
 from __future__ import annotations
@@ -17,27 +17,40 @@ from numpy.typing import NDArray
 
 from .config import ResolvedConfig
 from .errors import PluginError, SlamkitError
-from .stages import FeatureExtractor, Matcher, MotionEstimator, Preprocessor, Registration
+from .geometry import se3_inverse
+from .stages import FeatureExtractor, KeyframePolicy, Matcher, MotionEstimator, Preprocessor, Registration
 from .types import Features, MotionEstimate, RegistrationResult, RGBDFrame
 
-__all__ = ["FrameResult", "Odometry"]
+__all__ = ["FrameResult", "Keyframe", "Odometry"]
 
 
 @dataclass
-class _Reference:
+class Keyframe:
+    """A frame later frames register to; ``T_prev_kf`` and ``information`` describe its odometry edge."""
+
+    kf_id: int
     frame: RGBDFrame
     features: Features | None
     prepared: Any
-    T_world_cam: NDArray[np.float64]
+    T_world_kf: NDArray[np.float64]
+    T_prev_kf: NDArray[np.float64] | None = None
+    information: NDArray[np.float64] | None = None
 
 
 @dataclass
 class FrameResult:
-    """What the odometry decided for one frame; ``record`` is its row in ``stats.json``."""
+    """What the odometry decided for one frame; ``record`` is its row in ``stats.json``.
+
+    ``T_world_cam`` is the odometry (chained) pose, None when the frame is lost; ``kf_id`` and ``T_kf_cur``
+    anchor the frame to its keyframe, so its pose follows when the backend moves the keyframe.
+    """
 
     frame: RGBDFrame
     T_world_cam: NDArray[np.float64] | None
     record: dict[str, Any] = field(default_factory=dict)
+    kf_id: int | None = None
+    T_kf_cur: NDArray[np.float64] | None = None
+    new_keyframe: Keyframe | None = None
 
     @property
     def tracked(self) -> bool:
@@ -77,28 +90,71 @@ def _call(plugin: Any, kind: str, method: str, *args: Any) -> Any:
 
 
 class Odometry:
-    """Stateful frame-to-frame tracker. Feed frames in time order to :meth:`process`."""
+    """Stateful tracker. Feed frames in time order to :meth:`process`.
+
+    Each frame is registered to the current keyframe (so drift grows per keyframe, not per frame); the
+    keyframe policy decides when the frame becomes the new keyframe. Every new keyframe is reported with its
+    relative pose to the previous keyframe and the registration's information matrix, for the backend.
+    """
 
     def __init__(self, config: ResolvedConfig) -> None:
         self.settings = config.pipeline
         self.preprocessors: list[Preprocessor] = [s.build() for s in config.stage_list("preprocess")]  # type: ignore[misc]
-        self.features: FeatureExtractor | None = _build(config, "features")  # type: ignore[assignment]
-        self.matcher: Matcher | None = _build(config, "matcher") if self.features else None  # type: ignore[assignment]
-        self.estimator: MotionEstimator | None = _build(config, "estimator") if self.features else None  # type: ignore[assignment]
-        self.registration: Registration | None = _build(config, "registration")  # type: ignore[assignment]
-        self._ref: _Reference | None = None
-        self._velocity = np.eye(4)  # last accepted relative motion T_prev_cur
+        self.features: FeatureExtractor | None = _build(config, "features")
+        self.matcher: Matcher | None = _build(config, "matcher") if self.features else None
+        self.estimator: MotionEstimator | None = _build(config, "estimator") if self.features else None
+        self.registration: Registration | None = _build(config, "registration")
+        self.policy: KeyframePolicy = _build(config, "keyframes")
+        self.keyframe: Keyframe | None = None
+        self._n_keyframes = 0
+        self._T_kf_last = np.eye(4)  # pose of the last tracked frame in the keyframe
+        self._velocity = np.eye(4)  # last relative motion between consecutive tracked frames
 
+    # -- one frame ---------------------------------------------------------------------------------------
     def process(self, frame: RGBDFrame) -> FrameResult:
         timings: dict[str, float] = {}
         timed = _Timer(timings)
         rec: dict[str, Any] = {"index": frame.index, "timestamp": frame.timestamp}
+        frame, feats, prepared = self.observe(frame, timed, rec)
 
+        kf = self.keyframe
+        if kf is None:
+            if not rec["valid_depth"]:
+                return self._fail(frame, rec, timings, "no valid depth in the first frame")
+            new = self._make_keyframe(frame, feats, prepared, np.eye(4))
+            rec.update(status="ok", method="first_frame", keyframe=new.kf_id, new_keyframe=True)
+            rec["timings_ms"] = timings
+            return FrameResult(frame, np.eye(4), rec, kf_id=new.kf_id, T_kf_cur=np.eye(4), new_keyframe=new)
+        if not rec["valid_depth"]:
+            return self._fail(frame, rec, timings, "no valid depth")
+
+        guess = self._T_kf_last @ self._velocity
+        outcome = self.register(frame, feats, prepared, kf, guess, timed, rec)
+        if outcome is None:
+            reasons = [r for r in (rec.get("feature_failure"), rec.get("icp", {}).get("rejected")) if r]
+            return self._fail(frame, rec, timings, "; ".join(reasons) or "no estimator produced a pose")
+        T_kf_cur, information, overlap = outcome
+        T_world_cam = kf.T_world_kf @ T_kf_cur
+        self._velocity = se3_inverse(self._T_kf_last) @ T_kf_cur
+        self._T_kf_last = T_kf_cur
+        rec.update(status="ok", keyframe=kf.kf_id)
+        result = FrameResult(frame, T_world_cam, rec, kf_id=kf.kf_id, T_kf_cur=T_kf_cur)
+        if self.policy.is_keyframe(T_kf_cur, frame.timestamp - kf.frame.timestamp, overlap):
+            new = self._make_keyframe(frame, feats, prepared, T_world_cam)
+            new.T_prev_kf, new.information = T_kf_cur, information
+            rec["new_keyframe"] = True
+            result.new_keyframe = new
+            result.kf_id, result.T_kf_cur = new.kf_id, np.eye(4)
+        rec["timings_ms"] = timings
+        return result
+
+    def observe(self, frame: RGBDFrame, timed: _Timer, rec: dict[str, Any]) -> tuple[RGBDFrame, Features | None, Any]:
+        """Preprocess a frame, extract its features and prepare it for ICP."""
         with timed("preprocess"):
             for p in self.preprocessors:
                 frame = _call(p, "preprocessor", "apply", frame)
         n_valid = int(np.count_nonzero(frame.depth_m > 0))
-        rec["valid_depth"] = n_valid / frame.depth_m.size
+        rec["valid_depth"] = round(n_valid / frame.depth_m.size, 4)
         feats = None
         if self.features is not None:
             with timed("features"):
@@ -108,19 +164,19 @@ class Odometry:
         if self.registration is not None and n_valid:
             with timed("icp_prepare"):
                 prepared = _call(self.registration, "registration", "prepare", frame)
+        return frame, feats, prepared
 
-        ref = self._ref
-        if ref is None:
-            if n_valid == 0:
-                return self._fail(frame, rec, timings, "no valid depth in the first frame")
-            T_world_cam = np.eye(4)
-            rec.update(status="ok", method="first_frame")
-            self._ref = _Reference(frame, feats, prepared, T_world_cam)
-            rec["timings_ms"] = timings
-            return FrameResult(frame, T_world_cam, rec)
-        if n_valid == 0:
-            return self._fail(frame, rec, timings, "no valid depth")
-
+    def register(
+        self,
+        frame: RGBDFrame,
+        feats: Features | None,
+        prepared: Any,
+        ref: Keyframe,
+        guess: NDArray[np.float64],
+        timed: _Timer,
+        rec: dict[str, Any],
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], float] | None:
+        """Relative pose T_ref_frame (with its information and overlap), or None; details go into ``rec``."""
         estimate: MotionEstimate | None = None
         correspondences = None
         if feats is not None and ref.features is not None:
@@ -147,13 +203,12 @@ class Odometry:
         if estimate is not None and estimate.success:
             T_init, rec["initial_guess"] = estimate.T_target_source, "features"
         elif self.settings.fallback == "constant_velocity":
-            T_init, rec["initial_guess"] = self._velocity, "constant_velocity"
+            T_init, rec["initial_guess"] = guess, "constant_velocity"
         else:
             T_init, rec["initial_guess"] = np.eye(4), "identity"
         if rec["initial_guess"] != "features" and self.features is not None:
             rec["fallback"] = rec["initial_guess"]
 
-        T_rel: NDArray[np.float64] | None = None
         if self.registration is not None and prepared is not None and ref.prepared is not None:
             with timed("icp"):
                 result: RegistrationResult = _call(
@@ -167,21 +222,21 @@ class Odometry:
             }
             why = self._reject_icp(result, estimate)
             if why is None:
-                T_rel, rec["method"] = result.T_target_source, "icp"
-            else:
-                rec["icp"]["rejected"] = why
-        if T_rel is None and estimate is not None and estimate.success:
-            T_rel, rec["method"] = estimate.T_target_source, "features"
-        if T_rel is None:
-            reasons = [r for r in (rec.get("feature_failure"), rec.get("icp", {}).get("rejected")) if r]
-            return self._fail(frame, rec, timings, "; ".join(reasons) or "no estimator produced a pose")
+                rec["method"] = "icp"
+                return result.T_target_source, result.information, float(result.fitness)
+            rec["icp"]["rejected"] = why
+        if estimate is not None and estimate.success:
+            rec["method"] = "features"
+            return estimate.T_target_source, _feature_information(estimate), estimate.confidence
+        return None
 
-        T_world_cam = ref.T_world_cam @ T_rel
-        rec["status"] = "ok"
-        rec["timings_ms"] = timings
-        self._velocity = T_rel
-        self._ref = _Reference(frame, feats, prepared, T_world_cam)
-        return FrameResult(frame, T_world_cam, rec)
+    # -- helpers -----------------------------------------------------------------------------------------
+    def _make_keyframe(self, frame: RGBDFrame, feats: Features | None, prepared: Any, T_world: NDArray[np.float64]) -> Keyframe:
+        kf = Keyframe(self._n_keyframes, frame, feats, prepared, T_world)
+        self._n_keyframes += 1
+        self.keyframe = kf
+        self._T_kf_last = np.eye(4)
+        return kf
 
     def _reject_icp(self, result: RegistrationResult, estimate: MotionEstimate | None) -> str | None:
         s = self.settings
@@ -200,6 +255,13 @@ class Odometry:
     def _fail(self, frame: RGBDFrame, rec: dict[str, Any], timings: dict[str, float], reason: str) -> FrameResult:
         rec.update(status="lost", reason=reason, timings_ms=timings)
         return FrameResult(frame, None, rec)
+
+
+def _feature_information(estimate: MotionEstimate) -> NDArray[np.float64]:
+    """Information of a feature-only estimate: isotropic, from its inlier count and residual."""
+    sigma_t = max(float(estimate.rmse) if np.isfinite(estimate.rmse) else 0.01, 0.003) / np.sqrt(max(estimate.n_inliers, 1))
+    sigma_r = sigma_t / 1.5  # about the scene depth, in radians per metre of lever
+    return np.diag([sigma_r**-2] * 3 + [sigma_t**-2] * 3)
 
 
 def _build(config: ResolvedConfig, section: str) -> Any:

@@ -19,9 +19,12 @@ import pluggy
 from . import hookspecs
 from .errors import PluginError
 from .stages import (
+    Backend,
     FeatureExtractor,
+    KeyframePolicy,
     Matcher,
     MotionEstimator,
+    PlaceRecognizer,
     Plugin,
     PluginConfig,
     Preprocessor,
@@ -55,6 +58,9 @@ KINDS: dict[str, Kind] = {
         Kind("matcher", Matcher, "slamkit_register_matchers"),
         Kind("estimator", MotionEstimator, "slamkit_register_estimators"),
         Kind("registration", Registration, "slamkit_register_registrations"),
+        Kind("keyframe", KeyframePolicy, "slamkit_register_keyframe_policies"),
+        Kind("backend", Backend, "slamkit_register_backends"),
+        Kind("place_recognition", PlaceRecognizer, "slamkit_register_place_recognizers"),
         Kind("sink", Sink, "slamkit_register_sinks"),
     )
 }

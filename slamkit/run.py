@@ -20,6 +20,7 @@ from ._version import __version__
 from .config import ResolvedConfig
 from .errors import SlamkitError, SourceError
 from .evaluation import absolute_trajectory_error
+from .mapping import Mapper
 from .pipeline import Odometry
 from .registry import PluginCatalog
 from .stages import Sink
@@ -27,7 +28,7 @@ from .trajectory import TrajectoryWriter
 
 __all__ = ["RunSummary", "default_output_dir", "detect_source", "run_pipeline"]
 
-STAGES = ("decode", "preprocess", "features", "matching", "estimation", "icp_prepare", "icp")
+STAGES = ("decode", "preprocess", "features", "matching", "estimation", "icp_prepare", "icp", "backend")
 
 
 def detect_source(catalog: PluginCatalog, path: Path) -> str:
@@ -65,6 +66,7 @@ class RunSummary:
     error: str | None = None
     stage_ms: dict[str, dict[str, float]] = field(default_factory=dict)
     evaluation: dict[str, Any] | None = None
+    mapping: dict[str, Any] | None = None
 
     @property
     def fps(self) -> float:
@@ -78,9 +80,13 @@ class RunSummary:
         if self.stage_ms:
             parts = [f"{k} {v['median']:.1f}" for k, v in self.stage_ms.items() if k != "total"]
             out.append("median ms/frame: " + ", ".join(parts) + f"; total {self.stage_ms['total']['median']:.1f}")
+        if self.mapping and "keyframes" in self.mapping:
+            m = self.mapping
+            out.append(f"{m['keyframes']} keyframes, {m['loops_accepted']} loop closures, map {m['map_points']} points")
         if self.evaluation and "ate" in self.evaluation:
-            a = self.evaluation["ate"]
-            out.append(f"ATE vs ground truth: RMSE {a['rmse_m'] * 100:.2f} cm over {a['n_pairs']} poses")
+            a, o = self.evaluation["ate"], self.evaluation["ate_odometry"]
+            out.append(f"ATE vs ground truth: RMSE {a['rmse_m'] * 100:.2f} cm optimized, {o['rmse_m'] * 100:.2f} cm odometry "
+                       f"over {a['n_pairs']} poses")
         if self.error:
             out.append(f"stopped on error: {self.error}")
         out.append(f"outputs in {self.output_dir}")
@@ -109,11 +115,15 @@ def run_pipeline(config: ResolvedConfig, output_dir: Path, progress: bool | None
     sinks: list[Sink] = [s.build() for s in config.stage_list("sinks")]  # type: ignore[misc]
     t_start = time.perf_counter()
     traj = TrajectoryWriter(output_dir / "trajectory.txt")
+    odo_writer = TrajectoryWriter(output_dir / "trajectory_odometry.txt")
     tracked_t: list[float] = []
     tracked_T: list[np.ndarray] = []
     bar = None
+    mapper: Mapper | None = None
     try:
         odometry = Odometry(config)
+        mapper = Mapper(odometry, config.stage("backend").build(), _optional(config, "loop_closure"),  # type: ignore[union-attr, arg-type]
+                        config.mapping, odometry_writer=odo_writer)
         for sink in sinks:
             sink.open(output_dir)
         show = config.pipeline.progress if progress is None else progress
@@ -134,9 +144,10 @@ def run_pipeline(config: ResolvedConfig, output_dir: Path, progress: bool | None
             result = odometry.process(frame)
             rec = result.record
             rec["timings_ms"]["decode"] = decode_ms
+            mapper.on_frame(result, rec["timings_ms"])
             rec["timings_ms"]["total"] = (time.perf_counter() - t1) * 1e3
             if result.T_world_cam is not None:
-                traj.write(frame.timestamp, result.T_world_cam)
+                traj.write(frame.timestamp, result.T_world_cam)  # replaced by the optimized one at the end
                 tracked_t.append(frame.timestamp)
                 tracked_T.append(result.T_world_cam)
                 summary.tracked += 1
@@ -158,6 +169,14 @@ def run_pipeline(config: ResolvedConfig, output_dir: Path, progress: bool | None
         if bar is not None:
             bar.close()
         traj.close()
+        odo_writer.close()
+        optimized: list[np.ndarray] | None = None
+        if mapper is not None and mapper.anchors:
+            try:
+                summary.mapping = mapper.finalize(output_dir)
+                optimized = [mapper.poses[k] @ T for _, k, T in mapper.anchors]
+            except Exception as exc:  # the odometry trajectory is on disk already; say what failed
+                summary.mapping = {"error": f"{type(exc).__name__}: {exc}"}
         for sink in sinks:
             sink.close()
         summary.wall_s = time.perf_counter() - t_start
@@ -168,18 +187,23 @@ def run_pipeline(config: ResolvedConfig, output_dir: Path, progress: bool | None
             gt = None
         source.close()
         if gt and len(tracked_t) >= 3:
+            t_gt = np.array([p.timestamp for p in gt])
+            T_gt = np.array([p.T_world_cam for p in gt])
             try:
-                ate = absolute_trajectory_error(
-                    np.array(tracked_t),
-                    np.array(tracked_T),
-                    np.array([p.timestamp for p in gt]),
-                    np.array([p.T_world_cam for p in gt]),
-                )
-                summary.evaluation = {"ate": ate.as_dict()}
+                ev: dict[str, Any] = {}
+                ev["ate_odometry"] = absolute_trajectory_error(np.array(tracked_t), np.array(tracked_T), t_gt, T_gt).as_dict()
+                final = optimized if optimized is not None else tracked_T
+                ev["ate"] = absolute_trajectory_error(np.array(tracked_t), np.array(final), t_gt, T_gt).as_dict()
+                summary.evaluation = ev
             except SlamkitError as exc:
                 summary.evaluation = {"error": str(exc)}
         _write_stats(output_dir / "stats.json", summary, records)
     return summary
+
+
+def _optional(config: ResolvedConfig, section: str) -> Any:
+    spec = config.stage(section)
+    return None if spec is None else spec.build()
 
 
 def _write_stats(path: Path, summary: RunSummary, records: list[dict[str, Any]]) -> None:
@@ -196,6 +220,7 @@ def _write_stats(path: Path, summary: RunSummary, records: list[dict[str, Any]])
         "error": summary.error,
         "stage_ms": summary.stage_ms,
         "evaluation": summary.evaluation,
+        "mapping": summary.mapping,
         "per_frame": records,
     }
     tmp = path.with_suffix(".json.tmp")

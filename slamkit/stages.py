@@ -26,9 +26,12 @@ from .types import (
 )
 
 __all__ = [
+    "Backend",
     "FeatureExtractor",
+    "KeyframePolicy",
     "Matcher",
     "MotionEstimator",
+    "PlaceRecognizer",
     "Plugin",
     "PluginConfig",
     "Preprocessor",
@@ -137,6 +140,62 @@ class Registration(Plugin):
         ``correspondences``: (source Nx3, target Nx3) feature inlier pairs in camera frames, when the
         feature stage found them; variants that seed from matched points use them, others ignore them.
         """
+
+
+class KeyframePolicy(Plugin):
+    """Decides when the current frame becomes the new keyframe (the reference later frames register to)."""
+
+    @abstractmethod
+    def is_keyframe(self, T_kf_cur: NDArray[np.float64], dt: float, overlap: float) -> bool:
+        """``T_kf_cur``: motion since the keyframe; ``dt``: seconds since it; ``overlap``: ICP fitness or
+        feature inlier ratio of the current frame against the keyframe (0 when unknown)."""
+
+
+class Backend(Plugin):
+    """Keeps the keyframe pose graph and optimizes it (or keeps the raw chain).
+
+    Keyframe ids are consecutive integers from 0. ``T_a_b`` edges map points of keyframe ``b`` into ``a``.
+    ``information`` is 6x6 in (rotation, translation) order.
+    """
+
+    @abstractmethod
+    def add_keyframe(self, kf_id: int, T_world_kf: NDArray[np.float64]) -> None: ...
+
+    @abstractmethod
+    def add_edge(
+        self, a: int, b: int, T_a_b: NDArray[np.float64], information: NDArray[np.float64], kind: str
+    ) -> None:
+        """``kind``: "odometry" (consecutive keyframes), "local" (to a recent keyframe) or "loop"."""
+
+    def update(self) -> None:
+        """Called after each new keyframe and its edges (incremental optimization, if any)."""
+
+    @abstractmethod
+    def poses(self) -> dict[int, NDArray[np.float64]]:
+        """Current best T_world_kf of every keyframe."""
+
+    def finalize(self) -> dict[int, NDArray[np.float64]]:
+        """Final optimization at the end of the run; returns the final poses."""
+        return self.poses()
+
+    def save(self, path: Path) -> Path | None:
+        """Write the graph in a standard format (g2o); returns the file written, if any."""
+        return None
+
+    def edge_residuals(self) -> list[dict[str, Any]]:
+        """Per edge after optimization: endpoints, kind, and its whitened error (for reports)."""
+        return []
+
+
+class PlaceRecognizer(Plugin):
+    """Proposes earlier keyframes that may show the same place (loop-closure candidates)."""
+
+    @abstractmethod
+    def add(self, kf_id: int, frame: RGBDFrame, features: Features | None) -> None: ...
+
+    @abstractmethod
+    def query(self, frame: RGBDFrame, features: Features | None, exclude_after: int, k: int) -> list[tuple[int, float]]:
+        """Up to ``k`` (kf_id, similarity in [0, 1]) among keyframes with id <= ``exclude_after``, best first."""
 
 
 class Sink(Plugin):

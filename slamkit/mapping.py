@@ -1,0 +1,199 @@
+"""Keyframe pose graph, loop closure and the global map, fed by the odometry's frame results.
+
+The odometry reports each new keyframe with its edge to the previous one; the mapper adds edges to a few
+recent keyframes, asks the place recognizer for loop candidates and verifies each geometrically (feature
+RANSAC, then ICP) before it becomes an edge. At the end the backend optimizes the graph, and every tracked
+frame's pose follows its keyframe: T_world_frame = T_world_kf (optimized) @ T_kf_frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .config import MappingSettings
+from .geometry import backproject_depth, se3_inverse, transform_points
+from .pipeline import FrameResult, Keyframe, Odometry, _Timer
+from .stages import Backend, PlaceRecognizer
+from .trajectory import TrajectoryWriter
+
+__all__ = ["Mapper", "VoxelMap"]
+
+F64 = NDArray[np.float64]
+
+
+class VoxelMap:
+    """A coloured point map fused on a voxel grid: one centroid and mean colour per occupied voxel.
+
+    Memory is bounded by the occupied volume of the scene, not by how many clouds were added.
+    """
+
+    def __init__(self, voxel: float) -> None:
+        self.voxel = voxel
+        self._keys = np.zeros(0, np.int64)
+        self._sum = np.zeros((0, 3))
+        self._col = np.zeros((0, 3))
+        self._n = np.zeros(0)
+
+    def _encode(self, pts: F64) -> NDArray[np.int64]:
+        k = np.floor(pts / self.voxel).astype(np.int64) + (1 << 20)  # +-10 km at 1 cm
+        return (k[:, 0] << 42) | (k[:, 1] << 21) | k[:, 2]
+
+    def add(self, points_world: F64, colors: NDArray[np.uint8]) -> None:
+        if len(points_world) == 0:
+            return
+        keys = np.concatenate([self._keys, self._encode(points_world)])
+        uniq, inv = np.unique(keys, return_inverse=True)
+        m = len(uniq)
+        w = np.concatenate([self._n, np.ones(len(points_world))])
+        s = np.concatenate([self._sum, points_world])
+        c = np.concatenate([self._col, colors.astype(np.float64)])
+        self._n = np.bincount(inv, weights=w, minlength=m)
+        self._sum = np.stack([np.bincount(inv, weights=s[:, a], minlength=m) for a in range(3)], axis=1)
+        self._col = np.stack([np.bincount(inv, weights=c[:, a], minlength=m) for a in range(3)], axis=1)
+        self._keys = uniq
+
+    def __len__(self) -> int:
+        return len(self._keys)
+
+    @property
+    def points(self) -> F64:
+        return self._sum / self._n[:, None]
+
+    @property
+    def colors_bgr(self) -> NDArray[np.uint8]:
+        return np.clip(self._col / self._n[:, None], 0, 255).astype(np.uint8)
+
+    @property
+    def nbytes(self) -> int:
+        return self._keys.nbytes + self._sum.nbytes + self._col.nbytes + self._n.nbytes
+
+    def write_ply(self, path: Path) -> None:
+        from plyfile import PlyData, PlyElement
+
+        pts, col = self.points, self.colors_bgr
+        v = np.empty(len(pts), dtype=[("x", "f4"), ("y", "f4"), ("z", "f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1")])
+        v["x"], v["y"], v["z"] = pts[:, 0], pts[:, 1], pts[:, 2]
+        v["red"], v["green"], v["blue"] = col[:, 2], col[:, 1], col[:, 0]
+        PlyData([PlyElement.describe(v, "vertex")], byte_order="<").write(str(path))
+
+
+@dataclass
+class _KeyframeRecord:
+    """What is kept of a keyframe after it stops being the odometry's reference."""
+
+    kf: Keyframe
+    cloud_cam: NDArray[np.float32]
+    colors: NDArray[np.uint8]
+
+
+@dataclass
+class Mapper:
+    odometry: Odometry
+    backend: Backend
+    place: PlaceRecognizer | None
+    settings: MappingSettings
+    keyframes: list[_KeyframeRecord] = field(default_factory=list)
+    anchors: list[tuple[float, int, F64]] = field(default_factory=list)
+    loops: list[dict[str, Any]] = field(default_factory=list)
+    odometry_writer: TrajectoryWriter | None = None
+
+    def on_frame(self, result: FrameResult, timings: dict[str, float]) -> None:
+        if result.T_world_cam is None:
+            return
+        if self.odometry_writer is not None:
+            self.odometry_writer.write(result.frame.timestamp, result.T_world_cam)
+        kf = result.new_keyframe
+        if kf is not None:
+            timed = _Timer(timings)
+            with timed("backend"):
+                self._add_keyframe(kf, result.record)
+        assert result.kf_id is not None and result.T_kf_cur is not None
+        self.anchors.append((result.frame.timestamp, result.kf_id, result.T_kf_cur))
+
+    def _add_keyframe(self, kf: Keyframe, rec: dict[str, Any]) -> None:
+        s = self.settings
+        self.backend.add_keyframe(kf.kf_id, kf.T_world_kf)
+        if kf.kf_id > 0:
+            assert kf.T_prev_kf is not None and kf.information is not None
+            self.backend.add_edge(kf.kf_id - 1, kf.kf_id, kf.T_prev_kf, kf.information, "odometry")
+        estimate = self.backend.poses()
+        # edges to a few earlier keyframes (RGBDSLAMv2-style), seeded with the current estimate
+        for other in self.keyframes[-(s.local_edges + 1):-1][::-1]:
+            guess = se3_inverse(estimate[other.kf.kf_id]) @ kf.T_world_kf
+            edge = self._verify(kf, other.kf, guess, min_inliers=0)
+            if edge is not None:
+                self.backend.add_edge(other.kf.kf_id, kf.kf_id, edge[0], edge[1], "local")
+        # loop closure: appearance candidates, then geometric verification
+        if self.place is not None and kf.kf_id > s.loop_min_separation:
+            for cand, score in self.place.query(kf.frame, kf.features, kf.kf_id - s.loop_min_separation, s.loop_candidates):
+                entry: dict[str, Any] = {"keyframe": kf.kf_id, "candidate": cand, "similarity": round(score, 3)}
+                if score < s.loop_min_similarity:
+                    entry.update(accepted=False, reason=f"similarity {score:.2f} < mapping.loop_min_similarity")
+                else:
+                    other = self.keyframes[cand].kf
+                    guess = se3_inverse(estimate[cand]) @ kf.T_world_kf
+                    info: dict[str, Any] = {}
+                    edge = self._verify(kf, other, guess, s.loop_min_inliers, info)
+                    entry.update(info)
+                    entry["accepted"] = edge is not None
+                    if edge is not None:
+                        self.backend.add_edge(cand, kf.kf_id, edge[0], edge[1], "loop")
+                self.loops.append(entry)
+        if self.place is not None:
+            self.place.add(kf.kf_id, kf.frame, kf.features)
+        self.backend.update()
+        # the keyframe's share of the map: one coloured point per map voxel, in the keyframe's camera frame
+        pts, idx = backproject_depth(kf.frame.depth_m, kf.frame.camera, 1, 0.0, s.map_max_depth_m)
+        keep = np.unique(np.floor(pts / s.map_voxel_m).astype(np.int64), axis=0, return_index=True)[1]
+        colors = kf.frame.color.reshape(-1, 3)[idx[keep]]
+        self.keyframes.append(_KeyframeRecord(kf, pts[keep], colors))
+
+    def _verify(self, kf: Keyframe, other: Keyframe, guess: F64, min_inliers: int, info: dict[str, Any] | None = None) -> tuple[F64, F64] | None:
+        """Register keyframe ``kf`` to ``other``: (T_other_kf, information) or None."""
+        rec: dict[str, Any] = {}
+        out = self.odometry.register(kf.frame, kf.features, kf.prepared, other, guess, _Timer({}), rec)
+        if info is not None:
+            info.update({k: rec[k] for k in ("n_matches", "n_inliers", "method") if k in rec})
+            if "icp" in rec:
+                info["icp_fitness"] = rec["icp"]["fitness"]
+        if out is None:
+            if info is not None:
+                info["reason"] = rec.get("feature_failure") or rec.get("icp", {}).get("rejected") or "not registered"
+            return None
+        if min_inliers and rec.get("n_inliers", 0) < min_inliers:
+            if info is not None:
+                info["reason"] = f"{rec.get('n_inliers', 0)} inliers < mapping.loop_min_inliers={min_inliers}"
+            return None
+        if min_inliers and rec.get("method") != "icp":
+            if info is not None:
+                info["reason"] = "ICP did not confirm the feature estimate"
+            return None
+        return out[0], out[1]
+
+    def finalize(self, out: Path) -> dict[str, Any]:
+        poses = self.backend.finalize()
+        with TrajectoryWriter(out / "trajectory.txt") as traj:
+            for stamp, kf_id, T_kf_cur in self.anchors:
+                traj.write(stamp, poses[kf_id] @ T_kf_cur)
+        saved = self.backend.save(out / "keyframes.g2o")
+        vmap = VoxelMap(self.settings.map_voxel_m)
+        for r in self.keyframes:
+            vmap.add(transform_points(poses[r.kf.kf_id], r.cloud_cam), r.colors)
+        if len(vmap):
+            vmap.write_ply(out / "map.ply")
+        self.map = vmap
+        self.poses = poses
+        return {
+            "keyframes": len(self.keyframes),
+            "loop_candidates": self.loops,
+            "loops_accepted": sum(1 for lp in self.loops if lp.get("accepted")),
+            "graph_file": saved.name if saved else None,
+            "map_points": len(vmap),
+            "map_bytes": vmap.nbytes,
+            "edges": self.backend.edge_residuals(),
+        }
