@@ -159,7 +159,6 @@ def icp_table(pairs: dict[str, list[tuple]], variants: list[str]) -> None:
 
 def equal_work_table(pairs: dict[str, list[tuple]], iterations: int = 10) -> None:
     import small_gicp
-
     from slamkit_plugins.registration.icp import IcpConfig  # noqa: F401  (documents where the defaults live)
 
     print(f"\n### Equal work: {iterations} iterations, 2 cm voxels, 5 cm correspondence distance, 2 threads\n")

@@ -66,9 +66,9 @@ class MappingSettings(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     local_edges: int = Field(2, ge=0, description="also register each new keyframe to this many earlier ones")
-    loop_candidates: int = Field(3, ge=0, description="place-recognition candidates verified per keyframe")
+    loop_candidates: int = Field(2, ge=0, description="place-recognition candidates verified per keyframe")
     loop_min_separation: int = Field(10, ge=1, description="keyframes between the two ends of a loop")
-    loop_min_similarity: float = Field(0.5, ge=0, le=1, description="place-recognition score to try a candidate")
+    loop_min_similarity: float = Field(0.35, ge=0, le=1, description="place-recognition score to try a candidate")
     loop_min_inliers: int = Field(40, ge=6, description="feature inliers a loop closure needs")
     map_voxel_m: float = Field(0.02, gt=0, description="voxel size of the fused map.ply")
     map_max_depth_m: float = Field(3.5, gt=0, description="depth beyond which points are left out of the map")

@@ -169,7 +169,7 @@ class Mapper:
             if info is not None:
                 info["reason"] = f"{rec.get('n_inliers', 0)} inliers < mapping.loop_min_inliers={min_inliers}"
             return None
-        if min_inliers and rec.get("method") != "icp":
+        if min_inliers and self.odometry.registration is not None and rec.get("method") != "icp":
             if info is not None:
                 info["reason"] = "ICP did not confirm the feature estimate"
             return None

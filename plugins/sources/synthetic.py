@@ -227,7 +227,8 @@ def kinect_depth(
 
 
 def camera_path(
-    kind: str, n: int, fps: float, scene: Scene, translation_m: float, rotation_deg: float, speed: float
+    kind: str, n: int, fps: float, scene: Scene, translation_m: float, rotation_deg: float, speed: float,
+    turns: float = 1.0,
 ) -> NDArray[np.float64]:
     """n camera-to-world poses along a smooth path inside the scene's free middle."""
     sx, sy, _ = scene.size
@@ -235,7 +236,7 @@ def camera_path(
     center = np.array([sx / 2, sy / 2, 1.3])
     if kind == "loop":
         # a closed circle, looking outwards, one full turn: the start view returns at the end
-        phase = 2 * np.pi * np.arange(n) / max(n - 1, 1)
+        phase = 2 * np.pi * turns * np.arange(n) / max(n - 1, 1)
         radius = translation_m
         pos = center + np.stack([radius * np.cos(phase), radius * np.sin(phase), 0.05 * np.sin(2 * phase)], 1)
         yaw = phase
@@ -277,6 +278,7 @@ class SyntheticSource(Source):
         path: Literal["sweep", "loop"] = Field("sweep", description="camera path: hand-held sweep or closed loop")
         translation_m: float = Field(0.4, ge=0, description="translation amplitude (sweep) or loop radius")
         rotation_deg: float = Field(15.0, ge=0, description="rotation amplitude")
+        turns: float = Field(1.0, gt=0, description="loop path: number of turns (above 1 revisits the start)")
         speed: float = Field(1.0, gt=0, description="time scale of the sweep motion")
         noise: bool = Field(True, description="Kinect depth noise, dropouts and colour noise")
         min_range_m: float = Field(0.5, ge=0)
@@ -290,7 +292,7 @@ class SyntheticSource(Source):
         self.camera = CameraModel(c.width, c.height, c.fx * c.width / 640, c.fy * c.height / 480,
                                   (c.width - 1) / 2, (c.height - 1) / 2, (), 5000.0)
         self.scene = Scene.room(c.seed)
-        self.poses = camera_path(c.path, c.n_frames, c.fps, self.scene, c.translation_m, c.rotation_deg, c.speed)
+        self.poses = camera_path(c.path, c.n_frames, c.fps, self.scene, c.translation_m, c.rotation_deg, c.speed, c.turns)
         self.stamps = c.start_time + np.arange(c.n_frames) / c.fps
         self._renderer: Renderer | None = None
 

@@ -1,0 +1,139 @@
+"""Pose graph, loop closure and map outputs."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from slamkit.geometry import se3, se3_inverse
+from slamkit.mapping import VoxelMap
+from slamkit.testing import resolve, run_synthetic
+from slamkit.trajectory import read_tum
+
+
+def _backend(*overrides):
+    return resolve(["source.type=synthetic", "backend.type=gtsam", *overrides]).stage("backend").build()
+
+
+def _square_loop(n=16):
+    """Keyframe poses around a 2 m square (closed), camera-to-world."""
+    poses = []
+    for i in range(n):
+        yaw = 2 * np.pi * i / n
+        poses.append(se3(Rotation.from_euler("z", yaw).as_matrix(), [np.cos(yaw), np.sin(yaw), 0.1 * np.sin(2 * yaw)]))
+    return poses
+
+
+INFO = np.diag([1 / 0.01**2] * 3 + [1 / 0.02**2] * 3)
+
+
+def _odometry_edges(backend, truth, rng, noise=(0.01, 0.02)):
+    for i, T in enumerate(truth):
+        backend.add_keyframe(i, T if i == 0 else backend.poses()[i - 1] @ _noisy(se3_inverse(truth[i - 1]) @ T, rng, noise))
+        if i:
+            backend.add_edge(i - 1, i, _noisy(se3_inverse(truth[i - 1]) @ T, rng, noise), INFO, "odometry")
+        backend.update()
+
+
+def _noisy(T, rng, noise):
+    return T @ se3(Rotation.from_rotvec(rng.normal(0, noise[0], 3)).as_matrix(), rng.normal(0, noise[1], 3))
+
+
+def _ate(poses, truth):
+    return float(np.sqrt(np.mean([np.sum((poses[i][:3, 3] - T[:3, 3]) ** 2) for i, T in enumerate(truth)])))
+
+
+def test_gtsam_recovers_perturbed_graph_with_loop_edge():
+    rng = np.random.default_rng(0)
+    truth = _square_loop()
+    b = _backend()
+    _odometry_edges(b, truth, rng)
+    drifted = _ate(b.poses(), truth)
+    b.add_edge(0, len(truth) - 1, se3_inverse(truth[0]) @ truth[-1], INFO, "loop")
+    b.update()
+    final = b.finalize()
+    assert _ate(final, truth) < 0.5 * drifted, (drifted, _ate(final, truth))
+    np.testing.assert_allclose(final[0], truth[0], atol=1e-6)  # gauge fixed at the first keyframe
+
+
+def test_false_loop_is_absorbed_by_the_robust_kernel():
+    truth = _square_loop()
+    good_edge = se3_inverse(truth[0]) @ truth[-1]
+    wrong = se3_inverse(truth[3]) @ truth[11] @ se3(np.eye(3), [1.0, -0.8, 0.3])  # a 1.3 m wrong loop closure
+    results = {}
+    for label, kernel, edges in (("clean", "cauchy", []), ("cauchy", "cauchy", [wrong]), ("none", "none", [wrong])):
+        b = _backend(f"backend.loop_robust={kernel}")
+        _odometry_edges(b, truth, np.random.default_rng(1))
+        b.add_edge(0, len(truth) - 1, good_edge, INFO, "loop")
+        for e in edges:
+            b.add_edge(3, 11, e, INFO, "loop")
+        results[label] = _ate(b.finalize(), truth)
+    assert results["cauchy"] < 1.5 * results["clean"] + 0.005, results  # the trajectory stays intact
+    assert results["none"] > 3 * results["cauchy"], results  # without the kernel the false edge wrecks it
+
+
+def test_g2o_file_is_written(tmp_path):
+    b = _backend()
+    _odometry_edges(b, _square_loop(6), np.random.default_rng(2))
+    b.finalize()
+    path = b.save(tmp_path / "kf.g2o")
+    text = path.read_text()
+    assert text.count("VERTEX_SE3:QUAT") == 6 and text.count("EDGE_SE3:QUAT") == 5
+
+
+def test_voxel_map_memory_is_bounded_by_the_scene():
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(0, 1, (20000, 3))
+    col = rng.integers(0, 255, (20000, 3)).astype(np.uint8)
+    m = VoxelMap(0.05)
+    m.add(pts, col)
+    n, nbytes = len(m), m.nbytes
+    for _ in range(5):
+        m.add(pts + rng.normal(0, 0.001, pts.shape), col)  # the same room seen again
+    assert len(m) <= n * 1.05 and m.nbytes <= nbytes * 1.05
+    assert n <= 21**3
+
+
+@pytest.fixture(scope="module")
+def loop_run(tmp_path_factory):
+    """A closed synthetic loop (1.15 turns), feature-only odometry so that it drifts measurably."""
+    out = tmp_path_factory.mktemp("loop")
+    summary = run_synthetic(out, ["source.path=loop", "source.n_frames=80", "source.turns=1.15", "source.translation_m=0.5",
+                                  "registration=null", "features.max_features=300"])
+    return out, summary
+
+
+def test_synthetic_loop_is_closed_and_improves_the_trajectory(loop_run):
+    out, summary = loop_run
+    stats = json.loads((out / "stats.json").read_text())
+    loops = [lp for lp in stats["mapping"]["loop_candidates"] if lp["accepted"]]
+    assert loops, "no loop closure accepted"
+    # every accepted loop really connects views of the same place (the start of the circle)
+    assert all(lp["candidate"] <= 8 for lp in loops), loops
+    ate, ate_odo = stats["evaluation"]["ate"]["rmse_m"], stats["evaluation"]["ate_odometry"]["rmse_m"]
+    assert ate < 0.85 * ate_odo, (ate, ate_odo)
+
+
+def test_run_folder_has_every_mapping_output(loop_run):
+    out, _ = loop_run
+    for name in ("trajectory.txt", "trajectory_odometry.txt", "keyframes.g2o", "map.ply", "stats.json", "config.yaml"):
+        assert (out / name).exists(), name
+    t, _ = read_tum(out / "trajectory.txt")
+    t_odo, _ = read_tum(out / "trajectory_odometry.txt")
+    assert len(t) == len(t_odo) == 80
+    from plyfile import PlyData
+
+    ply = PlyData.read(str(out / "map.ply"))
+    v = ply["vertex"]
+    assert len(v) > 1000 and {"x", "y", "z", "red", "green", "blue"} <= set(v.data.dtype.names)
+
+
+def test_backend_none_keeps_the_raw_chain(tmp_path):
+    summary = run_synthetic(tmp_path, ["backend.type=none"])
+    t, T = read_tum(tmp_path / "trajectory.txt")
+    t2, T2 = read_tum(tmp_path / "trajectory_odometry.txt")
+    np.testing.assert_allclose(T, T2, atol=1e-6)
+    assert summary.lost == 0
