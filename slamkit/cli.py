@@ -99,6 +99,14 @@ def cmd_record(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_measure(args: argparse.Namespace) -> int:
+    from .measure import measure
+
+    for line in measure(Path(args.run_dir), args.length, args.pixels, args.area):
+        print(line)
+    return 0
+
+
 def cmd_plugins(args: argparse.Namespace) -> int:
     from .registry import KINDS, PluginCatalog
 
@@ -148,6 +156,14 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("--set", "-s", action="append", metavar="KEY=VALUE", help="override a source value")
     rec.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
     rec.set_defaults(func=cmd_record)
+
+    me = sub.add_parser("measure", help="lengths and areas on a run's map (the thesis's map accuracy)")
+    me.add_argument("run_dir", help="a run folder written by `slamkit run`")
+    me.add_argument("--length", nargs=2, metavar="X,Y,Z", help="distance between two world points (metres)")
+    me.add_argument("--pixels", nargs=3, metavar=("FRAME", "U1,V1", "U2,V2"),
+                    help="distance between two pixels of a frame (by index), lifted with its depth")
+    me.add_argument("--area", nargs="+", metavar="COL,ROW", help="area of a polygon given in floorplan.png pixels")
+    me.set_defaults(func=cmd_measure)
 
     pl = sub.add_parser("plugins", help="list the installed plugins and their config fields")
     pl.add_argument("--kind", help="only this kind (source, features, registration, ...)")

@@ -16,6 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .config import MappingSettings
+from .floorplan import find_floor, render_floorplan
 from .geometry import backproject_depth, se3_inverse, transform_points
 from .pipeline import FrameResult, Keyframe, Odometry, _Timer
 from .stages import Backend, PlaceRecognizer
@@ -184,8 +185,13 @@ class Mapper:
         vmap = VoxelMap(self.settings.map_voxel_m)
         for r in self.keyframes:
             vmap.add(transform_points(poses[r.kf.kf_id], r.cloud_cam), r.colors)
+        floor = None
         if len(vmap):
             vmap.write_ply(out / "map.ply")
+            cams = np.array([poses[k] @ T for _, k, T in self.anchors])
+            frame = find_floor(vmap.points, cams)
+            render_floorplan(vmap.points, cams[:, :3, 3], frame, self.settings.floorplan_cell_m, out / "floorplan.png")
+            floor = {"seen": frame.floor_seen, "support": round(frame.support, 3)}
         self.map = vmap
         self.poses = poses
         return {
@@ -195,5 +201,6 @@ class Mapper:
             "graph_file": saved.name if saved else None,
             "map_points": len(vmap),
             "map_bytes": vmap.nbytes,
+            "floor": floor,
             "edges": self.backend.edge_residuals(),
         }

@@ -107,7 +107,7 @@ def loop_run(tmp_path_factory):
 
 
 def test_synthetic_loop_is_closed_and_improves_the_trajectory(loop_run):
-    out, summary = loop_run
+    out, _summary = loop_run
     stats = json.loads((out / "stats.json").read_text())
     loops = [lp for lp in stats["mapping"]["loop_candidates"] if lp["accepted"]]
     assert loops, "no loop closure accepted"
@@ -133,7 +133,45 @@ def test_run_folder_has_every_mapping_output(loop_run):
 
 def test_backend_none_keeps_the_raw_chain(tmp_path):
     summary = run_synthetic(tmp_path, ["backend.type=none"])
-    t, T = read_tum(tmp_path / "trajectory.txt")
-    t2, T2 = read_tum(tmp_path / "trajectory_odometry.txt")
+    _t, T = read_tum(tmp_path / "trajectory.txt")
+    _t2, T2 = read_tum(tmp_path / "trajectory_odometry.txt")
     np.testing.assert_allclose(T, T2, atol=1e-6)
     assert summary.lost == 0
+
+
+def test_floorplan_measures_the_room(loop_run):
+    """The thesis's map accuracy on a scene whose size is known exactly: the room is 6 m x 5 m."""
+    import cv2
+    from plyfile import PlyData
+
+    from slamkit.floorplan import FloorFrame
+
+    out, _ = loop_run
+    meta = json.loads((out / "floorplan.json").read_text())
+    floor = FloorFrame(**{k: tuple(v) if isinstance(v, list) else v for k, v in meta["floor"].items()})
+    assert floor.floor_seen and floor.support > 0.05
+    v = PlyData.read(str(out / "map.ply"))["vertex"].data
+    fp = floor.to_floor(np.stack([v["x"], v["y"], v["z"]], axis=1).astype(float))
+    walls = fp[(fp[:, 2] > 0.3) & (fp[:, 2] < 2.0)]
+    extent = sorted(np.percentile(walls[:, a], 99.8) - np.percentile(walls[:, a], 0.2) for a in (0, 1))
+    assert extent[0] == pytest.approx(5.0, abs=0.1) and extent[1] == pytest.approx(6.0, abs=0.1), extent
+    img = cv2.imread(str(out / "floorplan.png"))
+    assert img.shape[0] == meta["height_px"] and img.shape[1] == meta["width_px"]
+    colours = {tuple(c) for c in img.reshape(-1, 3)[:: max(1, img.size // 30000)]}
+    assert {(255, 255, 255), (0, 0, 0), (205, 205, 205)} <= colours  # free, occupied, unknown
+
+
+def test_measure_command_prints_lengths_and_areas(loop_run, capsys):
+    from slamkit.cli import main
+
+    out, _ = loop_run
+    assert main(["measure", str(out), "--length", "0,0,0", "3,4,0", "--area", "0,0", "50,0", "50,100", "0,100"]) == 0
+    text = capsys.readouterr().out
+    cell = json.loads((out / "floorplan.json").read_text())["cell_m"]
+    assert "length: 5.0000 m" in text
+    assert f"area: {50 * 100 * cell**2:.4f} m^2" in text
+    # pixels of frame 0 lifted with its depth: distance independent of the pose, so compare to the lifted points
+    assert main(["measure", str(out), "--pixels", "0", "40,120", "280,120"]) == 0
+    assert "length:" in capsys.readouterr().out
+    assert main(["measure", str(out), "--area", "1,1", "2,2"]) == 2
+    assert "at least 3 polygon corners" in capsys.readouterr().err

@@ -67,12 +67,15 @@ class GtsamGraph(Backend):
     def cfg(self) -> GtsamConfig:
         return self.config  # type: ignore[return-value]
 
-    def _noise(self, information: F64, kind: str) -> Any:
-        gtsam = self.gtsam
+    def _gaussian(self, information: F64) -> Any:
+        """Edge covariance: the registration's, symmetrized, plus a floor (registration is overconfident)."""
         cov = np.linalg.pinv(information) if np.all(np.isfinite(information)) and np.any(information) else np.eye(6)
         floor = np.array([self.cfg.min_sigma_rot_rad] * 3 + [self.cfg.min_sigma_trans_m] * 3) ** 2
-        cov = 0.5 * (cov + cov.T) + np.diag(floor)
-        base = gtsam.noiseModel.Gaussian.Covariance(cov)
+        return self.gtsam.noiseModel.Gaussian.Covariance(0.5 * (cov + cov.T) + np.diag(floor))
+
+    def _noise(self, information: F64, kind: str) -> Any:
+        gtsam = self.gtsam
+        base = self._gaussian(information)
         robust = self.cfg.loop_robust if kind == "loop" else self.cfg.robust
         if robust == "none":
             return base
@@ -128,7 +131,7 @@ class GtsamGraph(Backend):
 
     def edge_residuals(self) -> list[dict[str, Any]]:
         out = []
-        for a, b, T_a_b, info, kind in self._edges:
+        for a, b, T_a_b, _info, kind in self._edges:
             D = np.linalg.inv(T_a_b) @ np.linalg.inv(self._estimate[a]) @ self._estimate[b]
             out.append({"a": a, "b": b, "kind": kind, "translation_error_m": float(np.linalg.norm(D[:3, 3]))})
         return out
@@ -138,9 +141,7 @@ class GtsamGraph(Backend):
         gtsam = self.gtsam
         graph = gtsam.NonlinearFactorGraph()
         for a, b, T_a_b, info, _kind in self._edges:
-            cov = np.linalg.pinv(info) if np.any(info) else np.eye(6)
-            floor = np.array([self.cfg.min_sigma_rot_rad] * 3 + [self.cfg.min_sigma_trans_m] * 3) ** 2
-            graph.add(gtsam.BetweenFactorPose3(a, b, gtsam.Pose3(T_a_b), gtsam.noiseModel.Gaussian.Covariance(0.5 * (cov + cov.T) + np.diag(floor))))
+            graph.add(gtsam.BetweenFactorPose3(a, b, gtsam.Pose3(T_a_b), self._gaussian(info)))
         values = gtsam.Values()
         for k, T in self._estimate.items():
             values.insert(k, gtsam.Pose3(T))
