@@ -164,7 +164,7 @@ def equal_work_table(pairs: dict[str, list[tuple]], iterations: int = 10) -> Non
     print(f"\n### Equal work: {iterations} iterations, 2 cm voxels, 5 cm correspondence distance, 2 threads\n")
     print(row(["implementation", "pairs", "median ms", "p95 ms", "points (median)"]))
     print(row(["---"] * 5))
-    eq = ["registration.max_iterations=%d" % iterations, "registration.translation_eps_m=1e-12",
+    eq = [f"registration.max_iterations={iterations}", "registration.translation_eps_m=1e-12",
           "registration.rotation_eps_rad=1e-12", "registration.voxel_m=0.02", "registration.max_correspondence_m=0.05"]
     big = [p for key, plist in pairs.items() for p in plist if p[0].camera.width == 640]
     ours = {"point_to_point_kdtree": build("registration", "point_to_point_kdtree", *eq),

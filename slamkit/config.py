@@ -9,7 +9,7 @@ core's own settings (:class:`PipelineSettings`). The packaged ``defaults.yaml`` 
 from __future__ import annotations
 
 import copy
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any, Literal, cast
@@ -103,7 +103,7 @@ class StageSpec:
 class ResolvedConfig:
     stages: dict[str, StageSpec | list[StageSpec] | None]
     pipeline: PipelineSettings
-    mapping: MappingSettings = MappingSettings()
+    mapping: MappingSettings = field(default_factory=MappingSettings)
 
     def stage(self, section: str) -> StageSpec | None:
         spec = self.stages[section]

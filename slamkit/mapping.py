@@ -154,7 +154,9 @@ class Mapper:
         colors = kf.frame.color.reshape(-1, 3)[idx[keep]]
         self.keyframes.append(_KeyframeRecord(kf, pts[keep], colors))
 
-    def _verify(self, kf: Keyframe, other: Keyframe, guess: F64, min_inliers: int, info: dict[str, Any] | None = None) -> tuple[F64, F64] | None:
+    def _verify(
+        self, kf: Keyframe, other: Keyframe, guess: F64, min_inliers: int, info: dict[str, Any] | None = None
+    ) -> tuple[F64, F64] | None:
         """Register keyframe ``kf`` to ``other``: (T_other_kf, information) or None."""
         rec: dict[str, Any] = {}
         out = self.odometry.register(kf.frame, kf.features, kf.prepared, other, guess, _Timer({}), rec)
