@@ -52,7 +52,7 @@ class PipelineSettings(BaseModel):
     max_icp_deviation_m: float = Field(
         0.10,
         gt=0,
-        description="reject ICP if it moves further than this from a trusted feature estimate (metres)",
+        description="when ICP moves further than this from the feature estimate, keep the one that fits the depth better",
     )
     fallback: Literal["constant_velocity", "identity"] = Field(
         "constant_velocity", description="initial guess for ICP when the feature estimate fails"

@@ -1,5 +1,7 @@
 # slamkit's default pipeline: the thesis's method in its honest form.
-# SIFT features -> ratio-test matching -> 3D-3D RANSAC initial motion -> ICP refinement, frame to frame.
+# SIFT features -> ratio-test matching -> 3D-3D RANSAC initial motion -> ICP refinement against the current
+# keyframe (GICP: the most accurate and the fastest variant in benchmarks/registration.py) -> GTSAM pose graph
+# with local edges and verified loop closures.
 source:
   type: tum
 preprocess:
@@ -15,7 +17,8 @@ matcher:
 estimator:
   type: ransac_3d
 registration:
-  type: point_to_plane
+  type: gicp
+  method: GICP
   voxel_m: 0.02
   max_correspondence_m: 0.05
 pipeline:

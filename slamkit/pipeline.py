@@ -220,7 +220,7 @@ class Odometry:
                 "rmse_m": None if not np.isfinite(result.rmse) else round(float(result.rmse), 5),
                 "converged": bool(result.converged),
             }
-            why = self._reject_icp(result, estimate)
+            why = self._reject_icp(result, estimate, prepared, ref.prepared)
             if why is None:
                 rec["method"] = "icp"
                 return result.T_target_source, result.information, float(result.fitness)
@@ -238,7 +238,9 @@ class Odometry:
         self._T_kf_last = np.eye(4)
         return kf
 
-    def _reject_icp(self, result: RegistrationResult, estimate: MotionEstimate | None) -> str | None:
+    def _reject_icp(
+        self, result: RegistrationResult, estimate: MotionEstimate | None, source: Any, target: Any
+    ) -> str | None:
         s = self.settings
         if not result.success:
             return result.reason or "no usable result"
@@ -249,7 +251,12 @@ class Odometry:
         if estimate is not None and estimate.success:
             dev = float(np.linalg.norm(result.T_target_source[:3, 3] - estimate.T_target_source[:3, 3]))
             if dev > s.max_icp_deviation_m:
-                return f"moved {dev * 100:.1f} cm from the feature estimate > pipeline.max_icp_deviation_m"
+                # they disagree: keep whichever explains the depth better (same dense evidence for both)
+                assert self.registration is not None
+                alt = self.registration.evaluate(source, target, estimate.T_target_source)
+                if alt is None or (alt.success and alt.rmse < result.rmse and alt.fitness >= result.fitness - 0.02):
+                    return (f"moved {dev * 100:.1f} cm from the feature estimate (> pipeline.max_icp_deviation_m) "
+                            "and fits the depth no better")
         return None
 
     def _fail(self, frame: RGBDFrame, rec: dict[str, Any], timings: dict[str, float], reason: str) -> FrameResult:

@@ -141,6 +141,11 @@ class Registration(Plugin):
         feature stage found them; variants that seed from matched points use them, others ignore them.
         """
 
+    def evaluate(self, source: Any, target: Any, T_target_source: NDArray[np.float64]) -> RegistrationResult | None:
+        """Score a given alignment on the prepared clouds (fitness, RMSE) without iterating; None if the
+        variant cannot. The pipeline uses it to arbitrate when ICP and the feature estimate disagree."""
+        return None
+
 
 class KeyframePolicy(Plugin):
     """Decides when the current frame becomes the new keyframe (the reference later frames register to)."""

@@ -127,7 +127,8 @@ def test_plugin_that_raises_is_named(tmp_path, capsys, monkeypatch):
         raise RuntimeError("kaboom")
 
     monkeypatch.setattr(PointToPlane, "register", boom)
-    code = main(["run", "--set", "source.type=synthetic", "--set", "source.n_frames=3", "--set", "source.width=160",
+    code = main(["run", "--set", "source.type=synthetic", "--set", "registration.type=point_to_plane",
+                 "--set", "source.n_frames=3", "--set", "source.width=160",
                  "--set", "source.height=120", "-o", str(tmp_path / "r"), "-q"])
     assert code == 2
     err = capsys.readouterr().err

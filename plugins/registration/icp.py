@@ -152,6 +152,9 @@ class DenseIcp(Registration):
                 return RegistrationResult.failed(why, T)
         return self._evaluate(source.finest, target.finest, T, total_it, converged)
 
+    def evaluate(self, source: PreparedFrame, target: PreparedFrame, T_target_source: F64) -> RegistrationResult:
+        return self._evaluate(source.finest, target.finest, np.asarray(T_target_source, dtype=np.float64), 0, True)
+
     def _evaluate(self, src: Level, tgt: Level, T: F64, iterations: int, converged: bool) -> RegistrationResult:
         if not np.all(np.isfinite(T)):
             return RegistrationResult.failed("diverged (non-finite transform)")

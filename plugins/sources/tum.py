@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import cv2
 import numpy as np
@@ -49,6 +49,9 @@ class TumSource(Source):
         max_dt: float = Field(0.02, gt=0, description="max colour/depth timestamp difference (s)")
         start: int = Field(0, ge=0, description="first associated frame to use")
         stride: int = Field(1, ge=1, description="use every n-th frame")
+        timestamp: Literal["depth", "rgb"] = Field(
+            "depth", description="stamp each frame with its depth or its colour image's time (they differ by up to max_dt)"
+        )
 
     @classmethod
     def probe(cls, path: Path) -> bool:
@@ -69,7 +72,8 @@ class TumSource(Source):
         if len(i) == 0:
             raise SourceError(f"{self.root}: no colour/depth pair within {cfg.max_dt} s")
         sel = slice(cfg.start, None, cfg.stride)
-        self._pairs = [(float(t_rgb[a]), rgb[a], depth[b]) for a, b in zip(i[sel], j[sel])]
+        stamps = t_depth[j] if cfg.timestamp == "depth" else t_rgb[i]
+        self._pairs = [(float(s), rgb[a], depth[b]) for s, a, b in zip(stamps[sel], i[sel], j[sel])]
 
     def __len__(self) -> int:
         return len(self._pairs)
