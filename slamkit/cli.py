@@ -99,6 +99,43 @@ def cmd_record(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_eval(args: argparse.Namespace) -> int:
+    from .evaluation import evaluate
+    from .trajectory import read_tum
+
+    t_est, T_est = read_tum(Path(args.estimate))
+    t_gt, T_gt = read_tum(Path(args.groundtruth))
+    result = evaluate(t_est, T_est, t_gt, T_gt, max_dt=args.max_dt, with_scale=args.sim3)
+    if args.json:
+        print(json.dumps(result, indent=1))
+        return 0
+    a = result["ate"]
+    print(f"ATE ({result['alignment']} aligned, {a['n_pairs']} of {a['n_estimated']} poses matched within "
+          f"{args.max_dt} s): RMSE {a['rmse_m'] * 100:.2f} cm, mean {a['mean_m'] * 100:.2f}, "
+          f"median {a['median_m'] * 100:.2f}, max {a['max_m'] * 100:.2f} cm")
+    for key, s in result["rpe"].items():
+        if "error" in s:
+            print(f"RPE {key}: {s['error']}")
+            continue
+        scale, unit = (100.0, "cm") if key.endswith("_m") else (1.0, "deg")
+        print(f"RPE {key.replace('_', ' ')}: RMSE {s['rmse'] * scale:.3f} {unit}, median {s['median'] * scale:.3f} {unit}")
+    return 0
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    from .compare import compare, load_study, parse_vary
+
+    variants = parse_vary(args.vary or [])
+    if args.study:
+        study = load_study(Path(args.study))
+        variants = study if not args.vary else [
+            type(v)(f"{s.name} {v.name}", s.overrides + v.overrides) for s in study for v in variants]
+    rows = compare(list(args.recordings) or [str(sample_recording())], variants, Path(args.output), args.config, args.repeat, args.jobs)
+    failed = sum(1 for r in rows if r["status"] != "ok")
+    print(f"{len(rows)} rows ({failed} failed): {args.output}/results.csv, results.json, report.html")
+    return 0
+
+
 def cmd_measure(args: argparse.Namespace) -> int:
     from .measure import measure
 
@@ -156,6 +193,24 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("--set", "-s", action="append", metavar="KEY=VALUE", help="override a source value")
     rec.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
     rec.set_defaults(func=cmd_record)
+
+    ev = sub.add_parser("eval", help="ATE and RPE of a TUM trajectory against ground truth (evo)")
+    ev.add_argument("estimate", help="estimated trajectory (TUM format)")
+    ev.add_argument("groundtruth", help="ground-truth trajectory (TUM format)")
+    ev.add_argument("--max-dt", type=float, default=0.02, help="timestamp association tolerance (s); TUM: 0.02")
+    ev.add_argument("--sim3", action="store_true", help="align with scale (monocular-style)")
+    ev.add_argument("--json", action="store_true", help="machine-readable output")
+    ev.set_defaults(func=cmd_eval)
+
+    co = sub.add_parser("compare", help="run variants side by side on recordings; tables, plots and a report")
+    co.add_argument("recordings", nargs="*", help="recordings (default: the built-in sample)")
+    co.add_argument("--config", "-c", help="base pipeline YAML")
+    co.add_argument("--vary", action="append", metavar="KEY=V1,V2", help="one axis of variants (product of all)")
+    co.add_argument("--study", help="YAML file of named variants (see configs/studies/)")
+    co.add_argument("--repeat", type=int, default=1, help="runs per variant and recording")
+    co.add_argument("--jobs", "-j", type=int, default=1, help="parallel processes")
+    co.add_argument("--output", "-o", required=True, help="output folder (rerun with the same one to resume)")
+    co.set_defaults(func=cmd_compare)
 
     me = sub.add_parser("measure", help="lengths and areas on a run's map (the thesis's map accuracy)")
     me.add_argument("run_dir", help="a run folder written by `slamkit run`")

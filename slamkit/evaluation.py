@@ -1,21 +1,24 @@
-"""Trajectory accuracy: timestamp association and the absolute trajectory error (TUM definition).
+"""Trajectory accuracy with evo, the field's standard tool: ATE and RPE between TUM-format trajectories.
 
-ATE: associate estimate and ground truth by nearest timestamp (at most ``max_dt`` apart, each stamp used
-once), align the estimate to the ground truth with a rigid Umeyama fit (no scale unless asked), and report
-statistics of the translation differences.
+ATE: associate estimate and ground truth by nearest timestamp (``max_dt``, TUM's 0.02 s by default; evo's
+own default is 0.01 s), align the estimate with a rigid Umeyama fit (Sim(3) if asked), statistics of the
+translation differences; equal to ``evo_ape tum GT EST --align --t_max_diff MAX_DT``.
+RPE: relative pose error over 1 frame and over 1 second (as the frames spanning it), translation (m) and
+rotation (deg).
 """
 
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from .errors import DataError
-from .geometry import umeyama
+from .geometry import quat_xyzw_from_rotation
 
-__all__ = ["AteResult", "absolute_trajectory_error", "associate"]
+__all__ = ["AteResult", "absolute_trajectory_error", "associate", "evaluate"]
 
 
 def associate(
@@ -39,7 +42,7 @@ def associate(
     used_a = np.zeros(len(t_a), bool)
     used_b = np.zeros(len(t_b), bool)
     out_i, out_j = [], []
-    for i, j in zip(cand_i[order], cand_j[order]):  # at most 2N candidates; cheap
+    for i, j in zip(cand_i[order], cand_j[order]):  # at most 2N candidates, once per evaluation
         if not used_a[i] and not used_b[j]:
             used_a[i] = used_b[j] = True
             out_i.append(i)
@@ -63,6 +66,32 @@ class AteResult:
         return asdict(self)
 
 
+def _evo_trajectory(t: NDArray[np.float64], T: NDArray[np.float64]) -> Any:
+    from evo.core.trajectory import PoseTrajectory3D
+
+    q = quat_xyzw_from_rotation(T[:, :3, :3])
+    return PoseTrajectory3D(positions_xyz=T[:, :3, 3], orientations_quat_wxyz=q[:, [3, 0, 1, 2]], timestamps=np.asarray(t))
+
+
+def _synced(t_est, T_est, t_gt, T_gt, max_dt: float, min_pairs: int) -> tuple[Any, Any]:  # type: ignore[no-untyped-def]
+    from evo.core import sync
+
+    order = np.argsort(t_gt)
+    ref = _evo_trajectory(np.asarray(t_gt)[order], np.asarray(T_gt)[order])
+    est = _evo_trajectory(np.asarray(t_est), np.asarray(T_est))
+    try:
+        ref, est = sync.associate_trajectories(ref, est, max_diff=max_dt)
+        n = est.num_poses
+    except sync.SyncException:
+        n = 0
+    if n < min_pairs:
+        raise DataError(
+            f"only {n} of {len(t_est)} estimated poses have a ground-truth pose within {max_dt} s "
+            f"(need {min_pairs}); check that both files use the same clock"
+        )
+    return ref, est
+
+
 def absolute_trajectory_error(
     t_est: NDArray[np.float64],
     T_est: NDArray[np.float64],
@@ -72,23 +101,45 @@ def absolute_trajectory_error(
     with_scale: bool = False,
     min_pairs: int = 3,
 ) -> AteResult:
-    """ATE of estimated camera-to-world poses (Nx4x4) against ground truth (Mx4x4)."""
-    order = np.argsort(t_gt)
-    i, j = associate(t_est, np.asarray(t_gt)[order], max_dt)
-    if len(i) < min_pairs:
-        raise DataError(
-            f"only {len(i)} of {len(t_est)} estimated poses have a ground-truth pose within {max_dt} s "
-            f"(need {min_pairs}); check that both files use the same clock"
-        )
-    p_est = T_est[i, :3, 3]
-    p_gt = np.asarray(T_gt)[order][j, :3, 3]
-    S = umeyama(p_est, p_gt, with_scale=with_scale)
-    err = np.linalg.norm(p_est @ S[:3, :3].T + S[:3, 3] - p_gt, axis=1)
-    return AteResult(
-        rmse_m=float(np.sqrt(np.mean(err**2))),
-        mean_m=float(np.mean(err)),
-        median_m=float(np.median(err)),
-        max_m=float(np.max(err)),
-        n_pairs=len(i),
-        n_estimated=len(t_est),
-    )
+    """ATE of estimated camera-to-world poses (Nx4x4) against ground truth (Mx4x4), via evo."""
+    from evo.core import metrics
+
+    ref, est = _synced(t_est, T_est, t_gt, T_gt, max_dt, min_pairs)
+    est.align(ref, correct_scale=with_scale)
+    ape = metrics.APE(metrics.PoseRelation.translation_part)
+    ape.process_data((ref, est))
+    s = ape.get_all_statistics()
+    return AteResult(float(s["rmse"]), float(s["mean"]), float(s["median"]), float(s["max"]), est.num_poses, len(t_est))
+
+
+def evaluate(
+    t_est: NDArray[np.float64],
+    T_est: NDArray[np.float64],
+    t_gt: NDArray[np.float64],
+    T_gt: NDArray[np.float64],
+    max_dt: float = 0.02,
+    with_scale: bool = False,
+) -> dict[str, Any]:
+    """ATE plus RPE per frame and per second (translation m, rotation deg), as one JSON-able dict."""
+    from evo.core import metrics
+    from evo.core.units import Unit
+
+    ate = absolute_trajectory_error(t_est, T_est, t_gt, T_gt, max_dt, with_scale)
+    ref, est = _synced(t_est, T_est, t_gt, T_gt, max_dt, 3)
+    out: dict[str, Any] = {"ate": ate.as_dict(), "alignment": "sim3" if with_scale else "se3", "max_dt_s": max_dt}
+    # evo's RPE counts its delta in frames, metres or degrees: one second is the number of frames that span
+    # it at the median frame interval of the associated poses
+    per_second = max(1, round(1.0 / float(np.median(np.diff(est.timestamps))))) if est.num_poses > 1 else 1
+    out["rpe_frames_per_second"] = per_second
+    for label, delta, unit in (("per_frame", 1, Unit.frames), ("per_second", per_second, Unit.frames)):
+        for part, rel in (("translation_m", metrics.PoseRelation.translation_part),
+                          ("rotation_deg", metrics.PoseRelation.rotation_angle_deg)):
+            rpe = metrics.RPE(rel, delta=delta, delta_unit=unit, all_pairs=False)
+            try:
+                rpe.process_data((ref, est))
+            except (metrics.MetricsException, Exception) as exc:  # too short for this delta
+                out.setdefault("rpe", {})[f"{label}_{part}"] = {"error": str(exc)}
+                continue
+            s = rpe.get_all_statistics()
+            out.setdefault("rpe", {})[f"{label}_{part}"] = {k: float(s[k]) for k in ("rmse", "mean", "median", "max")}
+    return out

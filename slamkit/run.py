@@ -19,7 +19,7 @@ import numpy as np
 from ._version import __version__
 from .config import ResolvedConfig
 from .errors import SlamkitError, SourceError
-from .evaluation import absolute_trajectory_error
+from .evaluation import absolute_trajectory_error, evaluate
 from .mapping import Mapper
 from .pipeline import Odometry
 from .registry import PluginCatalog
@@ -190,10 +190,9 @@ def run_pipeline(config: ResolvedConfig, output_dir: Path, progress: bool | None
             t_gt = np.array([p.timestamp for p in gt])
             T_gt = np.array([p.T_world_cam for p in gt])
             try:
-                ev: dict[str, Any] = {}
-                ev["ate_odometry"] = absolute_trajectory_error(np.array(tracked_t), np.array(tracked_T), t_gt, T_gt).as_dict()
                 final = optimized if optimized is not None else tracked_T
-                ev["ate"] = absolute_trajectory_error(np.array(tracked_t), np.array(final), t_gt, T_gt).as_dict()
+                ev = evaluate(np.array(tracked_t), np.array(final), t_gt, T_gt)
+                ev["ate_odometry"] = absolute_trajectory_error(np.array(tracked_t), np.array(tracked_T), t_gt, T_gt).as_dict()
                 summary.evaluation = ev
             except SlamkitError as exc:
                 summary.evaluation = {"error": str(exc)}

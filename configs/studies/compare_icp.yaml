@@ -1,0 +1,11 @@
+# The thesis's ICP study on any recording, plus the modern variants:
+#   slamkit compare ../shared/data/tum_fr1_xyz_head150 --study configs/studies/compare_icp.yaml -o runs/icp
+# Every variant gets the same SIFT / ratio-test / 3D-RANSAC initial alignment (the thesis's point).
+variants:
+  point_to_point_random: [registration.type=point_to_point_random]
+  point_to_point_matched: [registration.type=point_to_point_matched]
+  point_to_point_kdtree: [registration.type=point_to_point_kdtree]
+  irls: [registration.type=irls]
+  point_to_plane: [registration.type=point_to_plane]
+  gicp: [registration.type=gicp]
+  kiss_icp: [registration.type=kiss_icp]

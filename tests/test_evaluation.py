@@ -1,0 +1,132 @@
+from __future__ import annotations
+
+import json
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from slamkit.cli import main
+from slamkit.errors import DataError
+from slamkit.evaluation import evaluate
+from slamkit.geometry import se3
+from slamkit.trajectory import read_tum, write_tum
+from slamkit.types import StampedPose
+
+
+def _trajectories(tmp_path, n=200, noise=0.01, seed=0):
+    rng = np.random.default_rng(seed)
+    t = 100.0 + np.arange(n) / 30.0
+    gt = [se3(Rotation.from_rotvec([0, 0.3 * np.sin(0.2 * k), 0.01 * k]).as_matrix(),
+              [np.sin(0.05 * k), 0.5 * np.cos(0.03 * k), 0.002 * k]) for k in range(n)]
+    offset = se3(Rotation.from_rotvec([0.1, -0.2, 0.3]).as_matrix(), [1.0, 2.0, -0.5])  # unknown world frame
+    est = [offset @ T @ se3(Rotation.from_rotvec(rng.normal(0, 0.005, 3)).as_matrix(), rng.normal(0, noise, 3))
+           for T in gt]
+    write_tum(tmp_path / "gt.txt", [StampedPose(a, b) for a, b in zip(t, gt)])
+    write_tum(tmp_path / "est.txt", [StampedPose(a + 0.003, b) for a, b in zip(t, est)])  # 3 ms clock jitter
+    return tmp_path / "est.txt", tmp_path / "gt.txt"
+
+
+def _evo_ape_rmse(gt: Path, est: Path, max_dt: float) -> float:
+    exe = Path(sys.executable).parent / "evo_ape"
+    out = subprocess.run([str(exe), "tum", str(gt), str(est), "--align", "--t_max_diff", str(max_dt)],
+                         capture_output=True, text=True, check=True).stdout
+    return float(re.search(r"rmse\s+([0-9.eE+-]+)", out).group(1))
+
+
+def test_ate_equals_evo_ape_with_alignment(tmp_path):
+    est, gt = _trajectories(tmp_path)
+    t, T = read_tum(est)
+    tg, Tg = read_tum(gt)
+    ours = evaluate(t, T, tg, Tg, max_dt=0.02)
+    assert ours["ate"]["rmse_m"] == pytest.approx(_evo_ape_rmse(gt, est, 0.02), abs=1e-6)  # evo prints 6 decimals
+    assert 0.01 < ours["ate"]["rmse_m"] < 0.03  # the injected 1 cm per axis noise, after removing the offset
+    assert ours["ate"]["n_pairs"] == 200
+    assert {"per_frame_translation_m", "per_second_rotation_deg"} <= set(ours["rpe"])
+
+
+def test_eval_cli_json_and_text(tmp_path, capsys):
+    est, gt = _trajectories(tmp_path)
+    assert main(["eval", str(est), str(gt), "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["alignment"] == "se3" and data["max_dt_s"] == 0.02
+    assert main(["eval", str(est), str(gt)]) == 0
+    assert "ATE (se3 aligned, 200 of 200 poses matched within 0.02 s)" in capsys.readouterr().out
+
+
+def test_messy_trajectory_files_are_read(tmp_path):
+    est, _gt = _trajectories(tmp_path, n=50)
+    lines = est.read_text().splitlines()
+    body = [ln for ln in lines if not ln.startswith("#")]
+    messy = ["# a comment", "", *reversed(body), body[3], "   ", "# end"]  # unsorted, a duplicate, blanks
+    est.write_text("\n".join(messy) + "\n")
+    t, _T = read_tum(est)
+    assert len(t) == 50 and np.all(np.diff(t) > 0)
+
+
+def test_bad_trajectory_files(tmp_path, capsys):
+    _est, gt = _trajectories(tmp_path, n=20)
+    bad = tmp_path / "nan.txt"
+    bad.write_text("1.0 0 0 nan 0 0 0 1\n")
+    with pytest.raises(DataError, match=r"nan.txt:1: NaN"):
+        read_tum(bad)
+    far = tmp_path / "far.txt"
+    write_tum(far, [StampedPose(5000.0 + k, np.eye(4)) for k in range(10)])
+    assert main(["eval", str(far), str(gt)]) == 2
+    assert "only 0 of 10 estimated poses have a ground-truth pose within 0.02 s" in capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def two_recordings(tmp_path_factory):
+    from slamkit.testing import make_tum_folder
+
+    root = tmp_path_factory.mktemp("recs")
+    a = make_tum_folder(root / "room_a", ["source.n_frames=6"])
+    b = make_tum_folder(root / "room_b", ["source.n_frames=6", "source.seed=3"])
+    return [a, b]
+
+
+def test_compare_writes_every_output_and_resumes(two_recordings, tmp_path, capsys):
+    out = tmp_path / "cmp"
+    args = ["compare", *map(str, two_recordings), "--vary", "registration.type=gicp,point_to_plane", "-j", "2", "-o", str(out)]
+    assert main(args) == 0
+    rows = json.loads((out / "results.json").read_text())
+    assert len(rows) == 4 and all(r["status"] == "ok" for r in rows)
+    assert all(r["ate_cm"] < 2.0 and r["icp_median_ms"] > 0 and r["peak_rss_mb"] > 50 for r in rows)
+    assert (out / "results.csv").read_text().count("\n") == 5
+    page = (out / "report.html").read_text()
+    assert "<table>" in page and page.count("data:image/png;base64,") >= 4 and "http" not in page.split("<body>")[1][:2000]
+    assert len(list((out / "plots").glob("*.png"))) == 4
+    # interrupt-and-resume: drop one finished row; a rerun runs only that one
+    lines = (out / "results.jsonl").read_text().splitlines()
+    (out / "results.jsonl").write_text("\n".join(lines[:3]) + "\n")
+    capsys.readouterr()
+    assert main(args) == 0
+    text = capsys.readouterr().out
+    assert "resuming: 3 rows already" in text and text.count("[4]") == 1
+    assert len(json.loads((out / "results.json").read_text())) == 4
+
+
+def test_compare_rejects_unknown_variant_key_before_running(two_recordings, tmp_path, capsys):
+    out = tmp_path / "cmp"
+    assert main(["compare", str(two_recordings[0]), "--vary", "registration.kernal=huber", "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "variant 'registration.kernal=huber'" in err and "unknown key" in err and "max_iterations" in err
+    assert not (out / "results.jsonl").exists()
+
+
+def test_a_failing_recording_is_a_row_and_the_rest_goes_on(two_recordings, tmp_path):
+    broken = tmp_path / "broken"
+    shutil.copytree(two_recordings[0], broken)
+    for p in sorted((broken / "rgb").iterdir())[3:]:
+        p.write_bytes(b"garbage")
+    out = tmp_path / "cmp"
+    assert main(["compare", str(broken), str(two_recordings[1]), "-o", str(out)]) == 0
+    rows = {r["recording"]: r for r in json.loads((out / "results.json").read_text())}
+    assert rows["broken"]["status"] == "failed" and "frame 3" in rows["broken"]["error"]
+    assert rows["room_b"]["status"] == "ok"
