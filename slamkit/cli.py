@@ -63,7 +63,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         overrides.insert(1 if not explicit_source else 0, f"source.path={json.dumps(str(recording))}")
     config = load_config(Path(args.config) if args.config else None, overrides, catalog)
     out = Path(args.output) if args.output else default_output_dir()
-    print(f"slamkit {__version__}: {config.stage('source').info.name} source -> {out}", file=sys.stderr)  # type: ignore[union-attr]
+    print(f"slamkit {__version__}: {config.stage('source').info.name} source -> {out}")  # type: ignore[union-attr]
     summary = run_pipeline(config, out, progress=False if args.quiet else None)
     for line in summary.lines():
         print(line)
@@ -78,6 +78,8 @@ def cmd_record(args: argparse.Namespace) -> int:
 
     catalog = PluginCatalog()
     overrides = list(args.set or [])
+    if getattr(args, "synthetic", False):
+        overrides.insert(0, "source.type=synthetic")
     if args.recording:
         recording = Path(args.recording)
         if not any(o.startswith("source.type=") for o in overrides):
@@ -92,7 +94,15 @@ def cmd_record(args: argparse.Namespace) -> int:
 
         frames = tqdm(source.frames(), total=len(source) or None, unit="frame", file=sys.stderr, leave=False,
                       disable=args.quiet)
-        n = write_tum_folder(frames, Path(args.out), source.ground_truth())
+        out = Path(args.out)
+        if out.suffix.lower() == ".mcap":
+            from .mcap_format import write_mcap
+
+            rec = write_mcap(frames, out, source.ground_truth(), color_format=args.color_format,
+                             depth_format=args.depth_format, source_name=config.stage("source").info.name)  # type: ignore[union-attr]
+            n = rec.frames
+        else:
+            n = write_tum_folder(frames, out, source.ground_truth())
     finally:
         source.close()
     print(f"wrote {n} frames to {args.out}")
@@ -188,7 +198,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     rec = sub.add_parser("record", help="write a recording (or a rendered synthetic scene) as a TUM folder")
     rec.add_argument("recording", nargs="?", help="input recording (omit with --set source.type=synthetic)")
-    rec.add_argument("--out", required=True, help="output folder (TUM layout)")
+    rec.add_argument("--out", required=True, help="output: FILE.mcap, or a folder (TUM layout)")
+    rec.add_argument("--color-format", choices=["jpeg", "png"], default="jpeg", help="MCAP colour encoding")
+    rec.add_argument("--depth-format", choices=["png", "raw"], default="png", help="MCAP depth: 16-bit PNG or 16UC1")
     rec.add_argument("--config", "-c", help="pipeline YAML whose source section is used")
     rec.add_argument("--set", "-s", action="append", metavar="KEY=VALUE", help="override a source value")
     rec.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
@@ -219,6 +231,14 @@ def build_parser() -> argparse.ArgumentParser:
                     help="distance between two pixels of a frame (by index), lifted with its depth")
     me.add_argument("--area", nargs="+", metavar="COL,ROW", help="area of a polygon given in floorplan.png pixels")
     me.set_defaults(func=cmd_measure)
+
+    sy = sub.add_parser("synth", help="render the synthetic scene to a recording (FILE.mcap or a TUM folder)")
+    sy.add_argument("--out", required=True, help="output: FILE.mcap, or a folder (TUM layout)")
+    sy.add_argument("--set", "-s", action="append", metavar="KEY=VALUE", help="synthetic source options (n_frames, path...)")
+    sy.add_argument("--color-format", choices=["jpeg", "png"], default="jpeg")
+    sy.add_argument("--depth-format", choices=["png", "raw"], default="png")
+    sy.add_argument("--quiet", "-q", action="store_true")
+    sy.set_defaults(func=cmd_record, recording=None, config=None, synthetic=True)
 
     pl = sub.add_parser("plugins", help="list the installed plugins and their config fields")
     pl.add_argument("--kind", help="only this kind (source, features, registration, ...)")

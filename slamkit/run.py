@@ -63,6 +63,7 @@ class RunSummary:
     lost: int = 0
     wall_s: float = 0.0
     interrupted: bool = False
+    dropped: int = 0
     error: str | None = None
     stage_ms: dict[str, dict[str, float]] = field(default_factory=dict)
     evaluation: dict[str, Any] | None = None
@@ -75,7 +76,8 @@ class RunSummary:
     def lines(self) -> list[str]:
         out = [
             f"{self.frames} frames: {self.tracked} tracked, {self.lost} lost, {self.fps:.1f} frames/s "
-            f"({self.wall_s:.1f} s)" + (" [interrupted]" if self.interrupted else ""),
+            f"({self.wall_s:.1f} s)" + (f", {self.dropped} dropped to keep up" if self.dropped else "")
+            + (" [interrupted]" if self.interrupted else ""),
         ]
         if self.stage_ms:
             parts = [f"{k} {v['median']:.1f}" for k, v in self.stage_ms.items() if k != "total"]
@@ -153,6 +155,8 @@ def run_pipeline(config: ResolvedConfig, output_dir: Path, progress: bool | None
                 summary.tracked += 1
             else:
                 summary.lost += 1
+            if "dropped_before" in frame.meta:  # a live source that skipped frames to keep up
+                summary.dropped = int(frame.meta["dropped_before"])
             for sink in sinks:
                 sink.write(frame, result.T_world_cam, rec)
             records.append(rec)
@@ -213,6 +217,7 @@ def _write_stats(path: Path, summary: RunSummary, records: list[dict[str, Any]])
         "lost": summary.lost,
         "lost_frames": [r["index"] for r in records if r.get("status") != "ok"],
         "fallbacks": sum(1 for r in records if r.get("fallback")),
+        "dropped_frames": summary.dropped,
         "wall_s": round(summary.wall_s, 3),
         "fps": round(summary.fps, 2),
         "interrupted": summary.interrupted,

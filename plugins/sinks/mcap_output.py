@@ -1,0 +1,70 @@
+"""Run outputs as MCAP: estimated poses as FrameTransform, keyframe clouds as PointCloud (foxglove schemas),
+so a run can be watched in Foxglove next to its input recording."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from pydantic import Field
+
+from slamkit import PluginConfig, RGBDFrame, Sink, hookimpl
+from slamkit.geometry import backproject_depth, quat_xyzw_from_rotation, transform_points, voxel_downsample
+
+
+class McapOutput(Sink):
+    """Writes run.mcap in the run folder: /slamkit/pose (FrameTransform world->camera), /slamkit/keyframe_cloud."""
+
+    name = "mcap_output"
+
+    class Config(PluginConfig):
+        file: str = Field("run.mcap", description="file name inside the run folder")
+        cloud_voxel_m: float = Field(0.03, gt=0, description="voxel size of the keyframe clouds")
+        clouds: bool = Field(True, description="write a PointCloud per keyframe")
+
+    def open(self, run_dir: Path) -> None:
+        from mcap_protobuf.writer import Writer
+
+        self._fh = open(Path(run_dir) / self.config.file, "wb")  # type: ignore[attr-defined]
+        self._writer = Writer(self._fh)
+
+    def write(self, frame: RGBDFrame, T_world_cam: NDArray[np.float64] | None, record: dict[str, Any]) -> None:
+        from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+
+        if T_world_cam is None:
+            return
+        ns = round(frame.timestamp * 1e9)
+        msg = FrameTransform(parent_frame_id="world", child_frame_id="camera")
+        msg.timestamp.seconds, msg.timestamp.nanos = ns // 10**9, ns % 10**9
+        t, q = T_world_cam[:3, 3], quat_xyzw_from_rotation(T_world_cam[:3, :3])
+        msg.translation.x, msg.translation.y, msg.translation.z = (float(v) for v in t)
+        msg.rotation.x, msg.rotation.y, msg.rotation.z, msg.rotation.w = (float(v) for v in q)
+        self._writer.write_message("/slamkit/pose", msg, log_time=ns, publish_time=ns)
+        if record.get("new_keyframe") and self.config.clouds:  # type: ignore[attr-defined]
+            self._write_cloud(frame, T_world_cam, ns)
+
+    def _write_cloud(self, frame: RGBDFrame, T_world_cam: NDArray[np.float64], ns: int) -> None:
+        from foxglove_schemas_protobuf.PackedElementField_pb2 import PackedElementField
+        from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud
+
+        pts, _ = backproject_depth(frame.depth_m, frame.camera, 2, 0.0, 4.5)
+        pts, _ = voxel_downsample(pts, self.config.cloud_voxel_m)  # type: ignore[attr-defined]
+        world = transform_points(T_world_cam, pts).astype(np.float32)
+        fields = [PackedElementField(name=n, offset=4 * i, type=PackedElementField.FLOAT32) for i, n in enumerate("xyz")]
+        cloud = PointCloud(frame_id="world", point_stride=12, fields=fields, data=world.tobytes())
+        cloud.timestamp.seconds, cloud.timestamp.nanos = ns // 10**9, ns % 10**9
+        cloud.pose.orientation.w = 1.0
+        self._writer.write_message("/slamkit/keyframe_cloud", cloud, log_time=ns, publish_time=ns)
+
+    def close(self) -> None:
+        fh = getattr(self, "_fh", None)
+        if fh is not None and not fh.closed:
+            self._writer.finish()
+            fh.close()
+
+
+@hookimpl
+def slamkit_register_sinks(registry: Any) -> None:
+    registry.add(McapOutput)

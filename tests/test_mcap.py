@@ -1,0 +1,221 @@
+"""MCAP record and replay: slamkit's format, ROS 2 bags, damaged files."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from slamkit.cli import main
+from slamkit.errors import SlamkitError, SourceError
+from slamkit.mcap_format import write_mcap
+from slamkit.testing import resolve
+from slamkit.trajectory import read_tum
+
+
+def _source(path, *overrides):
+    return resolve(["source.type=mcap", f"source.path={path}", *overrides]).build_source()
+
+
+@pytest.fixture(scope="module")
+def recorded(small_tum, tmp_path_factory):
+    """The 12-frame synthetic TUM folder recorded to MCAP, lossless (PNG colour, PNG depth)."""
+    out = tmp_path_factory.mktemp("mcap") / "room.mcap"
+    assert main(["record", str(small_tum), "--out", str(out), "--color-format", "png", "-q"]) == 0
+    return out
+
+
+def test_tum_folder_and_its_recording_give_the_same_trajectory(small_tum, recorded, tmp_path):
+    assert main(["run", str(small_tum), "-o", str(tmp_path / "a"), "-q"]) == 0
+    assert main(["run", str(recorded), "-o", str(tmp_path / "b"), "-q"]) == 0
+    ta, Ta = read_tum(tmp_path / "a" / "trajectory.txt")
+    tb, Tb = read_tum(tmp_path / "b" / "trajectory.txt")
+    np.testing.assert_allclose(ta, tb, atol=1e-6)
+    np.testing.assert_allclose(Ta, Tb, atol=1e-9)
+    stats = json.loads((tmp_path / "b" / "stats.json").read_text())
+    assert stats["evaluation"]["ate"]["n_pairs"] == 12  # ground truth travelled in the recording
+
+
+def test_frames_round_trip(small_tum, recorded):
+    tum = list(resolve(["source.type=tum", f"source.path={small_tum}"]).build_source().frames())
+    src = _source(recorded)
+    mc = list(src.frames())
+    assert len(mc) == len(tum) == 12
+    for a, b in zip(tum, mc):
+        assert np.array_equal(a.color, b.color)
+        np.testing.assert_allclose(a.depth_m, b.depth_m, atol=0.0006)  # millimetres in MCAP
+        assert abs(a.timestamp - b.timestamp) < 1e-6
+    assert mc[0].camera.fx == tum[0].camera.fx and mc[0].camera.width == 320
+    assert len(src.ground_truth()) == 12
+
+
+def test_raw_16uc1_depth_and_jpeg_colour(small_tum, tmp_path):
+    out = tmp_path / "raw.mcap"
+    src = resolve(["source.type=tum", f"source.path={small_tum}"]).build_source()
+    rec = write_mcap(src.frames(), out, src.ground_truth(), color_format="jpeg", depth_format="raw")
+    assert rec.frames == 12 and rec.bytes_depth == 12 * 320 * 240 * 2
+    frames = list(_source(out).frames())
+    first = next(iter(src.frames()))
+    np.testing.assert_allclose(frames[0].depth_m, first.depth_m, atol=0.0006)
+    assert np.abs(frames[0].color.astype(int) - first.color).mean() < 6  # lossy but close
+
+
+def test_truncated_file_keeps_the_frames_before_the_damage(recorded, tmp_path, capsys):
+    data = recorded.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: int(len(data) * 0.6)])
+    out = tmp_path / "run"
+    assert main(["run", str(cut), "-o", str(out), "-q"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "cut.mcap: damaged or unreadable after frame" in err and len(err.splitlines()) == 1
+    stats = json.loads((out / "stats.json").read_text())
+    assert 2 <= stats["frames"] < 12
+    t, _ = read_tum(out / "trajectory.txt")
+    assert len(t) == stats["tracked"]
+
+
+def test_bad_crc_is_reported(recorded, tmp_path):
+    data = bytearray(recorded.read_bytes())
+    mid = len(data) // 2
+    data[mid : mid + 64] = bytes(64)  # zero a stretch inside a compressed chunk
+    bad = tmp_path / "crc.mcap"
+    bad.write_bytes(bytes(data))
+    with pytest.raises(SourceError, match="crc.mcap: damaged or unreadable"):
+        list(_source(bad).frames())
+
+
+def test_not_an_mcap_file(tmp_path):
+    p = tmp_path / "x.mcap"
+    p.write_bytes(b"hello world, not mcap")
+    with pytest.raises(SourceError, match="not an MCAP file"):
+        _source(p)
+
+
+def test_missing_calibration_and_wrong_topic(small_tum, tmp_path):
+    from slamkit.mcap_format import CALIBRATION_TOPIC, McapRecorder
+
+    out = tmp_path / "nocal.mcap"
+    frames = list(resolve(["source.type=tum", f"source.path={small_tum}"]).build_source().frames())[:3]
+    rec = McapRecorder(out)
+    write = rec._writer.write_message
+    rec._writer.write_message = lambda topic, *a, **k: None if topic == CALIBRATION_TOPIC else write(topic, *a, **k)
+    for f in frames:
+        rec.write_frame(f)
+    rec.close()
+    with pytest.raises(SourceError, match="no calibration before frame 0"):
+        list(_source(out).frames())
+    frames_ok = list(_source(out, "source.camera=ros_default").frames())
+    assert len(frames_ok) == 3 and frames_ok[0].camera.fx == 525.0
+    with pytest.raises(SourceError, match="no topic '/nope'"):
+        _source(out, "source.color_topic=/nope")
+
+
+IMAGE_MSG = """std_msgs/Header header
+uint32 height
+uint32 width
+string encoding
+uint8 is_bigendian
+uint32 step
+uint8[] data
+================================================================================
+MSG: std_msgs/Header
+builtin_interfaces/Time stamp
+string frame_id
+================================================================================
+MSG: builtin_interfaces/Time
+int32 sec
+uint32 nanosec
+"""
+
+CAMERA_INFO_MSG = """std_msgs/Header header
+uint32 height
+uint32 width
+string distortion_model
+float64[] d
+float64[9] k
+float64[9] r
+float64[12] p
+uint32 binning_x
+uint32 binning_y
+sensor_msgs/RegionOfInterest roi
+================================================================================
+MSG: std_msgs/Header
+builtin_interfaces/Time stamp
+string frame_id
+================================================================================
+MSG: builtin_interfaces/Time
+int32 sec
+uint32 nanosec
+================================================================================
+MSG: sensor_msgs/RegionOfInterest
+uint32 x_offset
+uint32 y_offset
+uint32 height
+uint32 width
+bool do_rectify
+"""
+
+
+@pytest.mark.parametrize("depth_encoding", ["16UC1", "32FC1"])
+def test_ros2_bag_with_sensor_msgs(small_tum, tmp_path, depth_encoding):
+    from mcap_ros2.writer import Writer
+
+    frames = list(resolve(["source.type=tum", f"source.path={small_tum}"]).build_source().frames())[:4]
+    out = tmp_path / "ros2.mcap"
+    with open(out, "wb") as fh:
+        w = Writer(fh)
+        img = w.register_msgdef("sensor_msgs/msg/Image", IMAGE_MSG)
+        info = w.register_msgdef("sensor_msgs/msg/CameraInfo", CAMERA_INFO_MSG)
+        for f in frames:
+            sec, ns = int(f.timestamp), round((f.timestamp % 1) * 1e9)
+            header = {"stamp": {"sec": sec, "nanosec": ns}, "frame_id": "cam"}
+            t_ns = sec * 10**9 + ns
+            cam = f.camera
+            w.write_message("/camera/camera_info", info, {
+                "header": header, "height": cam.height, "width": cam.width, "distortion_model": "plumb_bob",
+                "d": [0.0] * 5, "k": cam.K.ravel().tolist(), "r": np.eye(3).ravel().tolist(),
+                "p": [cam.fx, 0, cam.cx, 0, 0, cam.fy, cam.cy, 0, 0, 0, 1, 0], "binning_x": 0, "binning_y": 0,
+                "roi": {"x_offset": 0, "y_offset": 0, "height": 0, "width": 0, "do_rectify": False}}, log_time=t_ns)
+            rgb = f.color[..., ::-1]
+            w.write_message("/camera/color/image_raw", img, {
+                "header": header, "height": cam.height, "width": cam.width, "encoding": "rgb8", "is_bigendian": 0,
+                "step": cam.width * 3, "data": rgb.tobytes()}, log_time=t_ns)
+            if depth_encoding == "16UC1":
+                d = np.round(f.depth_m * 1000).astype("<u2")
+                step = cam.width * 2
+            else:
+                d = f.depth_m.astype("<f4")
+                step = cam.width * 4
+            w.write_message("/camera/depth/image_rect_raw", img, {
+                "header": header, "height": cam.height, "width": cam.width, "encoding": depth_encoding,
+                "is_bigendian": 0, "step": step, "data": d.tobytes()}, log_time=t_ns + 3_000_000)
+        w.finish()
+    src = _source(out)
+    assert src.topics["color"] == "/camera/color/image_raw" and src.topics["depth"] == "/camera/depth/image_rect_raw"
+    got = list(src.frames())
+    assert len(got) == 4
+    assert np.array_equal(got[0].color, frames[0].color)
+    np.testing.assert_allclose(got[0].depth_m, frames[0].depth_m, atol=0.0006)
+    assert got[0].camera.fx == pytest.approx(frames[0].camera.fx)
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.data())
+def test_fuzzed_recordings_fail_only_with_slamkit_errors(recorded, tmp_path, data):
+    blob = bytearray(recorded.read_bytes()[:200_000])
+    for _ in range(data.draw(st.integers(1, 8))):
+        pos = data.draw(st.integers(0, len(blob) - 1))
+        blob[pos] = data.draw(st.integers(0, 255))
+    cut = data.draw(st.integers(8, len(blob)))
+    path = tmp_path / "fuzz.mcap"
+    path.write_bytes(bytes(blob[:cut]))
+    try:
+        src = _source(path)
+        for _ in src.frames():
+            pass
+        src.ground_truth()
+    except SlamkitError:
+        pass
