@@ -146,6 +146,19 @@ def cmd_compare(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench(args: argparse.Namespace) -> int:
+    from .bench import bench
+
+    recordings = [Path(r) for r in args.recordings] or [sample_recording()]
+    for r in recordings:
+        if not r.exists():
+            raise SourceError(f"recording {r} does not exist")
+    configs = list(args.config or []) or [None]
+    variants = [(Path(c).stem if c else "default", c, list(args.set or [])) for c in configs]
+    rows = bench(recordings, variants, echo=lambda s: print(s, flush=True))
+    return 0 if rows else EXIT_USER
+
+
 def cmd_measure(args: argparse.Namespace) -> int:
     from .measure import measure
 
@@ -223,6 +236,12 @@ def build_parser() -> argparse.ArgumentParser:
     co.add_argument("--jobs", "-j", type=int, default=1, help="parallel processes")
     co.add_argument("--output", "-o", required=True, help="output folder (rerun with the same one to resume)")
     co.set_defaults(func=cmd_compare)
+
+    be = sub.add_parser("bench", help="frames per second, ms per stage, ATE and memory of configs on recordings")
+    be.add_argument("recordings", nargs="*", help="recordings (default: the built-in sample)")
+    be.add_argument("--config", "-c", action="append", help="pipeline YAML (repeat for several rows)")
+    be.add_argument("--set", "-s", action="append", metavar="KEY=VALUE", help="override for every row")
+    be.set_defaults(func=cmd_bench)
 
     me = sub.add_parser("measure", help="lengths and areas on a run's map (the thesis's map accuracy)")
     me.add_argument("run_dir", help="a run folder written by `slamkit run`")

@@ -73,6 +73,7 @@ class MappingSettings(BaseModel):
     map_voxel_m: float = Field(0.02, gt=0, description="voxel size of the fused map.ply")
     map_max_depth_m: float = Field(3.5, gt=0, description="depth beyond which points are left out of the map")
     floorplan_cell_m: float = Field(0.02, gt=0, description="cell size of floorplan.png")
+    background: bool = Field(True, description="process keyframes (graph, loop closure) in a worker thread")
 
 
 #: the core's own settings sections

@@ -8,6 +8,8 @@ frame's pose follows its keyframe: T_world_frame = T_world_kf (optimized) @ T_kf
 
 from __future__ import annotations
 
+import time
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -94,14 +96,22 @@ class _KeyframeRecord:
 
 @dataclass
 class Mapper:
-    odometry: Odometry
+    """Keyframe graph, loop closure and map. ``verifier`` is an :class:`Odometry` of its own (its own plugin
+    instances), so that with ``background=True`` keyframes are processed in a worker thread, off the
+    per-frame path, while the tracker goes on."""
+
+    verifier: Odometry
     backend: Backend
     place: PlaceRecognizer | None
     settings: MappingSettings
+    background: bool = False
     keyframes: list[_KeyframeRecord] = field(default_factory=list)
     anchors: list[tuple[float, int, F64]] = field(default_factory=list)
     loops: list[dict[str, Any]] = field(default_factory=list)
     odometry_writer: TrajectoryWriter | None = None
+    keyframe_ms: list[float] = field(default_factory=list)
+    _worker: ThreadPoolExecutor | None = None
+    _pending: list[Future[None]] = field(default_factory=list)
 
     def on_frame(self, result: FrameResult, timings: dict[str, float]) -> None:
         if result.T_world_cam is None:
@@ -112,11 +122,33 @@ class Mapper:
         if kf is not None:
             timed = _Timer(timings)
             with timed("backend"):
-                self._add_keyframe(kf, result.record)
+                if self.background:
+                    if self._worker is None:
+                        self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="slamkit-mapper")
+                    self._pending = [f for f in self._pending if not f.done() or f.exception()]
+                    self._pending.append(self._worker.submit(self._add_keyframe, kf))
+                else:
+                    self._add_keyframe(kf)
         assert result.kf_id is not None and result.T_kf_cur is not None
         self.anchors.append((result.frame.timestamp, result.kf_id, result.T_kf_cur))
 
-    def _add_keyframe(self, kf: Keyframe, rec: dict[str, Any]) -> None:
+    def wait(self) -> None:
+        """Finish the queued keyframes (re-raising a worker's error) and stop the worker."""
+        if self._worker is not None:
+            try:
+                for fut in self._pending:
+                    fut.result()
+            finally:
+                self._worker.shutdown(wait=True)
+                self._worker = None
+                self._pending = []
+
+    def _add_keyframe(self, kf: Keyframe) -> None:
+        t0 = time.perf_counter()
+        self._insert_keyframe(kf)
+        self.keyframe_ms.append((time.perf_counter() - t0) * 1e3)
+
+    def _insert_keyframe(self, kf: Keyframe) -> None:
         s = self.settings
         self.backend.add_keyframe(kf.kf_id, kf.T_world_kf)
         if kf.kf_id > 0:
@@ -159,7 +191,7 @@ class Mapper:
     ) -> tuple[F64, F64] | None:
         """Register keyframe ``kf`` to ``other``: (T_other_kf, information) or None."""
         rec: dict[str, Any] = {}
-        out = self.odometry.register(kf.frame, kf.features, kf.prepared, other, guess, _Timer({}), rec)
+        out = self.verifier.register(kf.frame, kf.features, kf.prepared, other, guess, _Timer({}), rec)
         if info is not None:
             info.update({k: rec[k] for k in ("n_matches", "n_inliers", "method") if k in rec})
             if "icp" in rec:
@@ -172,13 +204,14 @@ class Mapper:
             if info is not None:
                 info["reason"] = f"{rec.get('n_inliers', 0)} inliers < mapping.loop_min_inliers={min_inliers}"
             return None
-        if min_inliers and self.odometry.registration is not None and rec.get("method") != "icp":
+        if min_inliers and self.verifier.registration is not None and rec.get("method") != "icp":
             if info is not None:
                 info["reason"] = "ICP did not confirm the feature estimate"
             return None
         return out[0], out[1]
 
     def finalize(self, out: Path) -> dict[str, Any]:
+        self.wait()
         poses = self.backend.finalize()
         with TrajectoryWriter(out / "trajectory.txt") as traj:
             for stamp, kf_id, T_kf_cur in self.anchors:
@@ -205,4 +238,6 @@ class Mapper:
             "map_bytes": vmap.nbytes,
             "floor": floor,
             "edges": self.backend.edge_residuals(),
+            "keyframe_ms": {"median": float(np.median(self.keyframe_ms)), "max": float(np.max(self.keyframe_ms)),
+                            "background": self.background} if self.keyframe_ms else None,
         }

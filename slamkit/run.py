@@ -7,8 +7,11 @@ however the run ends (finished, Ctrl-C, or an error), so nothing already compute
 from __future__ import annotations
 
 import json
+import queue
 import sys
+import threading
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
@@ -28,7 +31,56 @@ from .trajectory import TrajectoryWriter
 
 __all__ = ["RunSummary", "default_output_dir", "detect_source", "run_pipeline"]
 
-STAGES = ("decode", "preprocess", "features", "matching", "estimation", "icp_prepare", "icp", "backend")
+STAGES = ("decode", "decode_wait", "preprocess", "features", "matching", "estimation", "icp_prepare", "icp", "backend")
+
+
+class _Prefetcher:
+    """Decodes frames in a reader thread, a few ahead, so decoding overlaps processing (OpenCV's decoders
+    release the GIL). Errors are re-raised in the consumer, after the frames read before them."""
+
+    _END = object()
+
+    def __init__(self, frames: Iterator[Any], depth: int = 4) -> None:
+        self._q: queue.Queue[Any] = queue.Queue(maxsize=depth)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, args=(frames,), name="slamkit-reader", daemon=True)
+        self._thread.start()
+
+    def _run(self, frames: Iterator[Any]) -> None:
+        try:
+            while not self._stop.is_set():
+                t0 = time.perf_counter()
+                frame = next(frames, self._END)
+                if frame is not self._END:
+                    frame.meta["decode_ms"] = (time.perf_counter() - t0) * 1e3
+                self._put(frame)
+                if frame is self._END:
+                    return
+        except BaseException as exc:  # handed to the consumer
+            self._put(exc)
+
+    def _put(self, item: Any) -> None:
+        while not self._stop.is_set():
+            try:
+                self._q.put(item, timeout=0.1)
+                return
+            except queue.Full:
+                continue
+
+    def __iter__(self) -> _Prefetcher:
+        return self
+
+    def __next__(self) -> Any:
+        item = self._q.get()
+        if item is self._END:
+            raise StopIteration
+        if isinstance(item, BaseException):
+            raise item
+        return item
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5)
 
 
 def detect_source(catalog: PluginCatalog, path: Path) -> str:
@@ -122,10 +174,11 @@ def run_pipeline(config: ResolvedConfig, output_dir: Path, progress: bool | None
     tracked_T: list[np.ndarray] = []
     bar = None
     mapper: Mapper | None = None
+    prefetcher: _Prefetcher | None = None
     try:
         odometry = Odometry(config)
-        mapper = Mapper(odometry, config.stage("backend").build(), _optional(config, "loop_closure"),  # type: ignore[union-attr, arg-type]
-                        config.mapping, odometry_writer=odo_writer)
+        mapper = Mapper(Odometry(config), config.stage("backend").build(), _optional(config, "loop_closure"),  # type: ignore[union-attr, arg-type]
+                        config.mapping, background=config.mapping.background, odometry_writer=odo_writer)
         for sink in sinks:
             sink.open(output_dir)
         show = config.pipeline.progress if progress is None else progress
@@ -135,17 +188,20 @@ def run_pipeline(config: ResolvedConfig, output_dir: Path, progress: bool | None
             from tqdm import tqdm
 
             bar = tqdm(total=total, unit="frame", file=sys.stderr, dynamic_ncols=True, leave=False)
-        frames = iter(source.frames())
+        live = bool(getattr(source, "live", False))  # a live sensor is read on demand: it drops frames itself
+        frames: Any = iter(source.frames()) if live else _Prefetcher(iter(source.frames()))
+        prefetcher = frames if isinstance(frames, _Prefetcher) else None
         while limit is None or summary.frames < limit:
             t0 = time.perf_counter()
             frame = next(frames, None)
-            decode_ms = (time.perf_counter() - t0) * 1e3
+            wait_ms = (time.perf_counter() - t0) * 1e3
             if frame is None:
                 break
             t1 = time.perf_counter()
             result = odometry.process(frame)
             rec = result.record
-            rec["timings_ms"]["decode"] = decode_ms
+            rec["timings_ms"]["decode"] = frame.meta.get("decode_ms", wait_ms)
+            rec["timings_ms"]["decode_wait"] = wait_ms
             mapper.on_frame(result, rec["timings_ms"])
             rec["timings_ms"]["total"] = (time.perf_counter() - t1) * 1e3
             if result.T_world_cam is not None:
@@ -170,6 +226,8 @@ def run_pipeline(config: ResolvedConfig, output_dir: Path, progress: bool | None
         summary.error = str(exc)
         raise
     finally:
+        if prefetcher is not None:
+            prefetcher.close()
         if bar is not None:
             bar.close()
         traj.close()

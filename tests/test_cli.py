@@ -148,3 +148,12 @@ def test_sample_recording_is_the_default(tmp_path, capsys):
     assert main(["run", "-o", str(tmp_path / "r"), "-q"]) == 0
     stats = json.loads((tmp_path / "r" / "stats.json").read_text())
     assert stats["lost"] == 0 and stats["evaluation"]["ate"]["rmse_m"] < 0.02
+
+
+def test_bench_smoke_on_a_few_synthetic_frames(small_tum, capsys):
+    """The benchmark runs (no timing asserted: numbers come from benchmark runs, not tests)."""
+    fast = str(Path(__file__).parents[1] / "configs" / "fast.yaml")
+    assert main(["bench", str(small_tum), "--set", "pipeline.max_frames=4", "-c", fast]) == 0
+    out = capsys.readouterr().out
+    lines = [ln for ln in out.splitlines() if ln.startswith("| synthetic_room")]
+    assert len(lines) == 1 and "| fast |" in lines[0] and "failed" not in lines[0]
