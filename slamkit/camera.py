@@ -32,7 +32,7 @@ def camera_from_dict(data: dict[str, Any], where: str) -> CameraModel:
     missing = [k for k in _FIELDS if k not in data]
     if missing:
         raise ConfigError(f"{where}: camera is missing {', '.join(missing)}")
-    unknown = set(data) - {*_FIELDS, "distortion", "depth_scale"}
+    unknown = set(data) - {*_FIELDS, "distortion", "depth_scale", "depth_correction"}
     if unknown:
         raise ConfigError(f"{where}: unknown camera key(s) {', '.join(sorted(unknown))}")
     try:

@@ -8,6 +8,7 @@ import sys
 import traceback
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from ._version import __version__
 from .errors import SlamkitError, SourceError
@@ -159,6 +160,165 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0 if rows else EXIT_USER
 
 
+def _frames_by_index(recording: Path, indices: list[int], overrides: list[str]) -> list[Any]:
+    from .config import load_config
+    from .registry import PluginCatalog
+    from .run import detect_source
+
+    catalog = PluginCatalog()
+    cfg = load_config(None, [f"source.type={detect_source(catalog, recording)}",
+                             f"source.path={json.dumps(str(recording))}", *overrides], catalog)
+    source = cfg.build_source()
+    found: dict[int, Any] = {}
+    try:
+        for f in source.frames():
+            if f.index in indices:
+                found[f.index] = f
+            if len(found) == len(set(indices)) or f.index > max(indices):
+                break
+    finally:
+        source.close()
+    missing = [i for i in indices if i not in found]
+    if missing:
+        raise SourceError(f"{recording} has no frame {missing[0]} (it has {len(source) or 'fewer'} frames)")
+    return [found[i] for i in indices]
+
+
+def cmd_relpose(args: argparse.Namespace) -> int:
+    """The thesis's angle between two images, from the registration pipeline."""
+    import numpy as np
+    from scipy.spatial.transform import Rotation
+
+    from .config import load_config
+    from .pipeline import Odometry, _Timer
+    from .registry import PluginCatalog
+
+    a, b = _frames_by_index(Path(args.recording), [args.frame_a, args.frame_b], list(args.set or []))
+    cfg = load_config(Path(args.config) if args.config else None, ["source.type=synthetic", *(args.set or [])], PluginCatalog())
+    odo = Odometry(cfg)
+    rec: dict[str, Any] = {}
+    first = odo.process(a)
+    assert first.new_keyframe is not None
+    frame, feats, prepared = odo.observe(b, _Timer({}), rec)
+    out = odo.register(frame, feats, prepared, first.new_keyframe, np.eye(4), _Timer({}), rec)
+    if out is None:
+        reason = rec.get("feature_failure") or rec.get("icp", {}).get("rejected") or "no estimate"
+        raise SlamkitError(f"frames {args.frame_a} and {args.frame_b} could not be registered: {reason}")
+    T = out[0]
+    rv = Rotation.from_matrix(T[:3, :3]).as_rotvec()
+    angle = float(np.degrees(np.linalg.norm(rv)))
+    axis = rv / np.linalg.norm(rv) if angle > 1e-9 else np.array([0.0, 0.0, 1.0])
+    print(f"rotation: {angle:.3f} deg about axis ({axis[0]:+.3f}, {axis[1]:+.3f}, {axis[2]:+.3f}) (camera frame of {args.frame_a})")
+    print(f"translation: ({T[0, 3]:+.4f}, {T[1, 3]:+.4f}, {T[2, 3]:+.4f}) m, {np.linalg.norm(T[:3, 3]):.4f} m")
+    print(f"method: {rec.get('method')}, {rec.get('n_inliers', 0)} feature inliers")
+    return 0
+
+
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    import cv2
+    import numpy as np
+    import yaml
+
+    from . import calibration as cal
+    from .camera import camera_to_dict
+
+    if args.what == "intrinsics":
+        try:
+            cols, rows = (int(v) for v in args.board.lower().split("x"))
+        except ValueError:
+            raise SlamkitError(f"--board {args.board!r}: expected COLSxROWS inner corners, for example 9x6") from None
+        images = {}
+        for p in args.images:
+            img = cv2.imread(p, cv2.IMREAD_GRAYSCALE)
+            if img is None:
+                raise SourceError(f"{p}: missing or not a readable image")
+            images[p] = img
+        res = cal.calibrate_intrinsics(images, cols, rows, args.square, distortion=not args.no_distortion)
+        for name, err in res.per_image_px.items():
+            print(f"{name}: reprojection RMS {err:.3f} px")
+        for name in res.rejected:
+            print(f"{name}: board not found, not used")
+        c = res.camera
+        print(f"overall RMS {res.rms_px:.3f} px from {len(res.per_image_px)} images: fx {c.fx:.2f} fy {c.fy:.2f} "
+              f"cx {c.cx:.2f} cy {c.cy:.2f} distortion {[round(d, 5) for d in c.distortion]}")
+        data = camera_to_dict(c)
+        data["depth_scale"] = args.depth_scale
+        Path(args.out).write_text(yaml.safe_dump(data, sort_keys=False))
+        print(f"wrote {args.out} (use it with --set source.camera={args.out})")
+        return 0
+    if args.what == "depth":
+        if args.table:
+            measured, true = cal.load_table(Path(args.table))
+        elif args.recording:
+            measured, true = _board_depth_pairs(Path(args.recording), args, cal)
+        else:
+            raise SlamkitError("calibrate depth needs --table FILE or a RECORDING of a checkerboard")
+        fit = cal.fit_depth_correction(measured, true, args.max_degree, degree=args.degree)
+        print(f"{len(measured)} measurements, {len(np.unique(np.round(measured, 3)))} distances, "
+              f"{measured.min():.3f}-{measured.max():.3f} m")
+        print(f"thesis linear model z = S (d + MinD): S {fit.thesis_S:.5f}, MinD {fit.thesis_MinD:+.4f} m")
+        for deg, err in fit.candidates.items():
+            print(f"degree {deg}: cross-validated RMSE {err * 1000:.2f} mm")
+        print(f"chosen: degree {fit.degree}, coefficients {[round(x, 7) for x in fit.coefficients]}, "
+              f"fit RMSE {fit.rmse_m * 1000:.2f} mm")
+        if args.camera_file:
+            path = Path(args.camera_file)
+            data = yaml.safe_load(path.read_text()) if path.exists() else {}
+            data["depth_correction"] = fit.as_dict()
+            path.write_text(yaml.safe_dump(data, sort_keys=False))
+            print(f"wrote depth_correction into {path}; apply it with "
+                  f"preprocess: [{{type: depth_correction, camera_file: {path}}}]")
+        return 0
+    # registration check
+    frames = _frames_by_index(Path(args.recording), list(range(args.frames)), list(args.set or []))
+    vals = [cal.edge_alignment_px(f.gray, f.depth_m) for f in frames]
+    px = float(np.median([v[0] for v in vals]))
+    dx, dy = (int(np.median([v[2][k] for v in vals])) for k in (0, 1))
+    verdict = "good" if px <= 1.5 else "check the extrinsics or the depth registration" if px > 3 else "fair"
+    print(f"depth edges sit {px:.1f} px from the colour edges (median over {len(frames)} frames; best shift "
+          f"dx {dx:+d}, dy {dy:+d} px): {verdict}")
+    return 0
+
+
+def _board_depth_pairs(recording: Path, args: argparse.Namespace, cal: Any) -> tuple[Any, Any]:
+    """(measured, true) depth at the board's inner corners, true from the board pose (solvePnP)."""
+    import cv2
+    import numpy as np
+
+    from .config import load_config
+    from .registry import PluginCatalog
+    from .run import detect_source
+
+    cols, rows = (int(v) for v in args.board.lower().split("x"))
+    obj = cal.board_points(cols, rows, args.square)
+    catalog = PluginCatalog()
+    cfg = load_config(None, [f"source.type={detect_source(catalog, recording)}", f"source.path={json.dumps(str(recording))}",
+                             *(args.set or [])], catalog)
+    measured, true = [], []
+    source = cfg.build_source()
+    try:
+        for f in source.frames():
+            corners = cal.detect_board(f.gray, cols, rows)
+            if corners is None:
+                continue
+            cam = f.camera
+            dist = np.asarray(cam.distortion) if cam.has_distortion else None
+            ok, rvec, tvec = cv2.solvePnP(obj, corners, cam.K, dist)
+            if not ok:
+                continue
+            p = (cv2.Rodrigues(rvec)[0] @ obj.T.astype(np.float64) + tvec).T
+            uv = np.rint(corners.reshape(-1, 2)).astype(int)
+            z = f.depth_m[uv[:, 1], uv[:, 0]]
+            good = z > 0
+            measured += list(z[good])
+            true += list(p[good, 2])
+    finally:
+        source.close()
+    if not measured:
+        raise SlamkitError(f"no {cols}x{rows} board found in {recording} with depth at its corners")
+    return np.asarray(measured, np.float64), np.asarray(true, np.float64)
+
+
 def cmd_measure(args: argparse.Namespace) -> int:
     from .measure import measure
 
@@ -242,6 +402,40 @@ def build_parser() -> argparse.ArgumentParser:
     be.add_argument("--config", "-c", action="append", help="pipeline YAML (repeat for several rows)")
     be.add_argument("--set", "-s", action="append", metavar="KEY=VALUE", help="override for every row")
     be.set_defaults(func=cmd_bench)
+
+    ca = sub.add_parser("calibrate", help="camera intrinsics, depth correction, colour-depth registration check")
+    casub = ca.add_subparsers(dest="what", required=True)
+    ci = casub.add_parser("intrinsics", help="intrinsics and distortion from checkerboard images")
+    ci.add_argument("images", nargs="+")
+    ci.add_argument("--board", required=True, help="inner corners COLSxROWS, e.g. 9x6")
+    ci.add_argument("--square", type=float, required=True, help="square size in metres")
+    ci.add_argument("--out", default="camera.yaml", help="camera file to write")
+    ci.add_argument("--depth-scale", type=float, default=1000.0, help="raw depth units per metre of the sensor")
+    ci.add_argument("--no-distortion", action="store_true", help="fit a pure pinhole")
+    ci.set_defaults(func=cmd_calibrate)
+    cd = casub.add_parser("depth", help="fit a depth correction (the thesis's S/MinD and polynomials)")
+    cd.add_argument("recording", nargs="?", help="RGB-D frames of a checkerboard at several distances")
+    cd.add_argument("--table", help="two columns: measured true (metres)")
+    cd.add_argument("--board", default="9x6")
+    cd.add_argument("--square", type=float, default=0.025)
+    cd.add_argument("--max-degree", type=int, default=3)
+    cd.add_argument("--degree", type=int, help="force this polynomial degree")
+    cd.add_argument("--camera-file", help="write the fit into this camera file")
+    cd.add_argument("--set", "-s", action="append", metavar="KEY=VALUE", help="source options")
+    cd.set_defaults(func=cmd_calibrate)
+    cr = casub.add_parser("registration", help="how well depth edges align with colour edges (pixels)")
+    cr.add_argument("recording")
+    cr.add_argument("--frames", type=int, default=5, help="frames to measure")
+    cr.add_argument("--set", "-s", action="append", metavar="KEY=VALUE", help="source options (e.g. source.camera=FILE)")
+    cr.set_defaults(func=cmd_calibrate)
+
+    rp = sub.add_parser("relpose", help="rotation angle, axis and translation between two frames of a recording")
+    rp.add_argument("recording")
+    rp.add_argument("frame_a", type=int)
+    rp.add_argument("frame_b", type=int)
+    rp.add_argument("--config", "-c", help="pipeline YAML for the registration stages")
+    rp.add_argument("--set", "-s", action="append", metavar="KEY=VALUE")
+    rp.set_defaults(func=cmd_relpose)
 
     me = sub.add_parser("measure", help="lengths and areas on a run's map (the thesis's map accuracy)")
     me.add_argument("run_dir", help="a run folder written by `slamkit run`")

@@ -1,0 +1,135 @@
+"""Calibration with synthetic data whose answers are known."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from slamkit.calibration import (
+    calibrate_intrinsics,
+    edge_alignment_px,
+    fit_depth_correction,
+    kinect_disparity_to_m,
+    render_checkerboard,
+)
+from slamkit.cli import main
+from slamkit.errors import DataError
+from slamkit.geometry import se3
+from slamkit.types import CameraModel
+
+TRUE = CameraModel(640, 480, 531.0, 528.5, 322.4, 243.1, (0.12, -0.25, 0.001, -0.0008, 0.08))
+
+
+def _views(n=8, seed=0):
+    rng = np.random.default_rng(seed)
+    views = {}
+    for k in range(n):
+        R = Rotation.from_euler("xyz", rng.uniform(-0.45, 0.45, 3)).as_matrix()
+        center = np.array([0.1, 0.075, 0.0])  # board centre (9x6 inner corners of 2.5 cm)
+        t = np.array([rng.uniform(-0.12, 0.12), rng.uniform(-0.08, 0.08), rng.uniform(0.45, 0.8)]) - R @ center
+        views[f"view{k}.png"] = render_checkerboard(TRUE, se3(R, t), 9, 6, 0.025)
+    return views
+
+
+def test_intrinsics_recovered_from_rendered_checkerboards():
+    res = calibrate_intrinsics(_views(), 9, 6, 0.025)
+    c = res.camera
+    assert res.rms_px < 0.3 and not res.rejected
+    assert all(err < 0.5 for err in res.per_image_px.values()), res.per_image_px
+    assert c.fx == pytest.approx(TRUE.fx, rel=0.01) and c.fy == pytest.approx(TRUE.fy, rel=0.01)
+    assert c.cx == pytest.approx(TRUE.cx, abs=3) and c.cy == pytest.approx(TRUE.cy, abs=3)
+    assert c.distortion[0] == pytest.approx(TRUE.distortion[0], abs=0.05)
+
+
+def test_images_without_the_board_are_named_and_too_few_views_is_an_error():
+    views = _views(4)
+    views["blank.png"] = np.full((480, 640), 128, np.uint8)
+    res = calibrate_intrinsics(views, 9, 6, 0.025)
+    assert res.rejected == ["blank.png"]
+    with pytest.raises(DataError, match=r"found in 2 of 3 images \(not found in: blank.png\); need at least 3, so 1 more"):
+        calibrate_intrinsics({k: views[k] for k in ["view0.png", "view1.png", "blank.png"]}, 9, 6, 0.025)
+    with pytest.raises(DataError, match="different sizes"):
+        calibrate_intrinsics({"a": views["view0.png"], "b": views["view1.png"][:200]}, 9, 6, 0.025)
+
+
+def test_calibrate_intrinsics_cli_writes_a_camera_file_every_source_accepts(tmp_path, capsys):
+    import cv2
+
+    paths = []
+    for name, img in _views(6).items():
+        cv2.imwrite(str(tmp_path / name), img)
+        paths.append(str(tmp_path / name))
+    out = tmp_path / "cam.yaml"
+    assert main(["calibrate", "intrinsics", *paths, "--board", "9x6", "--square", "0.025", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "overall RMS" in text and text.count("reprojection RMS") == 6
+    from slamkit.camera import load_camera_file
+
+    cam = load_camera_file(out)
+    assert cam.fx == pytest.approx(TRUE.fx, rel=0.01)
+
+
+def test_depth_correction_recovered_from_a_distorted_sensor():
+    """A sensor that reads z_m = 0.98 z + 0.02 - 0.01 z^2 (scale, offset, quadratic): recover the inverse map."""
+    rng = np.random.default_rng(0)
+    z_true = np.repeat(np.linspace(0.6, 4.0, 12), 20)
+    z_meas = 0.98 * z_true + 0.02 - 0.01 * z_true**2 + rng.normal(0, 0.001, z_true.shape)
+    fit = fit_depth_correction(z_meas, z_true, max_degree=3)
+    assert fit.degree >= 2  # the quadratic term is needed and cross-validation sees it
+    assert fit.cv_rmse_m < 0.003 and fit.candidates[1] > 2 * fit.candidates[fit.degree]
+    err = fit.apply(z_meas) - z_true
+    assert np.sqrt(np.mean(err**2)) < 0.002
+    lin = fit_depth_correction(0.97 * (z_true - 0.05) + rng.normal(0, 0.001, z_true.shape), z_true, degree=1)
+    assert lin.thesis_S == pytest.approx(1 / 0.97, rel=0.01) and lin.thesis_MinD == pytest.approx(0.05 * 0.97, abs=0.003)
+
+
+def test_depth_fit_bad_input():
+    with pytest.raises(DataError, match="at 1 distinct distance"):
+        fit_depth_correction(np.full(10, 2.0), np.full(10, 2.1))
+    with pytest.raises(DataError, match="positive"):
+        fit_depth_correction(np.array([1.0, -2.0, 3.0, 4.0]), np.array([1.0, 2.0, 3.0, 4.0]))
+
+
+def test_depth_table_cli_and_the_correction_plugin(tmp_path, capsys):
+    z = np.linspace(0.5, 4.0, 15)
+    table = tmp_path / "table.csv"
+    table.write_text("measured,true\n" + "".join(f"{1.03 * v - 0.01:.5f},{v:.5f}\n" for v in z))
+    cam = tmp_path / "cam.yaml"
+    assert main(["calibrate", "depth", "--table", str(table), "--camera-file", str(cam)]) == 0
+    assert "thesis linear model" in capsys.readouterr().out
+    from slamkit.testing import resolve
+
+    pre = resolve(["source.type=synthetic", f"preprocess=[{{type: depth_correction, camera_file: {cam}}}]"]).stage_list("preprocess")[0].build()
+    from slamkit.types import RGBDFrame
+
+    frame = RGBDFrame(0, 0.0, np.zeros((2, 2, 3), np.uint8), np.array([[1.03 * 2.0 - 0.01, 0]], np.float32).repeat(2, 0),
+                      CameraModel(2, 2, 1, 1, 1, 1))
+    out = pre.apply(frame).depth_m
+    assert out[0, 0] == pytest.approx(2.0, abs=1e-4) and out[0, 1] == 0
+    bad = tmp_path / "bad.csv"
+    bad.write_text("1.0 2.0\nabc 3\n")
+    assert main(["calibrate", "depth", "--table", str(bad)]) == 2
+    assert "bad.csv:2: not a number" in capsys.readouterr().err
+
+
+def test_kinect_raw_disparity():
+    z = kinect_disparity_to_m(np.array([600, 800, 1000, 2047]))
+    assert z[0] == pytest.approx(0.672, abs=0.002) and z[1] == pytest.approx(1.144, abs=0.002) and z[3] == 0
+    assert np.all(np.diff(z[:3]) > 0)
+
+
+def test_registration_check_sees_a_shifted_depth_image():
+    from slamkit_plugins.sources.synthetic import Renderer
+
+    from slamkit.testing import resolve
+
+    src = resolve(["source.type=synthetic", "source.width=320", "source.height=240"]).build_source()
+    color, depth, _ = Renderer(src.scene, src.camera).render(src.poses[0])
+    import cv2
+
+    gray = cv2.cvtColor(color, cv2.COLOR_BGR2GRAY)
+    good, n, _ = edge_alignment_px(gray, depth)
+    shifted, _, (dx, dy) = edge_alignment_px(gray, np.roll(depth, 4, axis=1))
+    assert n > 100 and good <= 1.0, good
+    assert shifted == pytest.approx(4.0, abs=1.0) and dx == pytest.approx(-4, abs=1), (shifted, dx, dy)
