@@ -1,5 +1,5 @@
-# Real time on two CPU cores: ORB features, 3D RANSAC, GICP on coarser clouds; the pose graph and loop
-# closure run in the background worker (mapping.background, on by default).
+# Speed first on two CPU cores: ORB features, GICP on 3 cm voxels of every second pixel, fewer extra graph
+# edges per keyframe; the pose graph and loop closure run in the background worker (mapping.background).
 features:
   type: orb
   max_features: 1000
@@ -12,7 +12,10 @@ estimator:
 registration:
   type: gicp
   method: GICP
-  voxel_m: 0.04
-  pixel_stride: 4
-  max_correspondence_m: 0.08
+  voxel_m: 0.03
+  pixel_stride: 2
+  max_correspondence_m: 0.05
   max_iterations: 20
+mapping:
+  local_edges: 1
+  loop_candidates: 1

@@ -100,7 +100,8 @@ def test_depth_table_cli_and_the_correction_plugin(tmp_path, capsys):
     assert "thesis linear model" in capsys.readouterr().out
     from slamkit.testing import resolve
 
-    pre = resolve(["source.type=synthetic", f"preprocess=[{{type: depth_correction, camera_file: {cam}}}]"]).stage_list("preprocess")[0].build()
+    cfg = resolve(["source.type=synthetic", f"preprocess=[{{type: depth_correction, camera_file: {cam}}}]"])
+    pre = cfg.stage_list("preprocess")[0].build()
     from slamkit.types import RGBDFrame
 
     frame = RGBDFrame(0, 0.0, np.zeros((2, 2, 3), np.uint8), np.array([[1.03 * 2.0 - 0.01, 0]], np.float32).repeat(2, 0),

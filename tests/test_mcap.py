@@ -34,7 +34,9 @@ def test_tum_folder_and_its_recording_give_the_same_trajectory(small_tum, record
     ta, Ta = read_tum(tmp_path / "a" / "trajectory.txt")
     tb, Tb = read_tum(tmp_path / "b" / "trajectory.txt")
     np.testing.assert_allclose(ta, tb, atol=1e-6)
-    np.testing.assert_allclose(Ta, Tb, atol=1e-9)
+    # the frames are bit-identical (test_frames_round_trip); small-gicp's two threads reduce in a varying
+    # order, so two runs of the same input agree to float noise, not to the last bit
+    np.testing.assert_allclose(Ta, Tb, atol=1e-5)
     stats = json.loads((tmp_path / "b" / "stats.json").read_text())
     assert stats["evaluation"]["ate"]["n_pairs"] == 12  # ground truth travelled in the recording
 
@@ -46,7 +48,7 @@ def test_frames_round_trip(small_tum, recorded):
     assert len(mc) == len(tum) == 12
     for a, b in zip(tum, mc):
         assert np.array_equal(a.color, b.color)
-        np.testing.assert_allclose(a.depth_m, b.depth_m, atol=0.0006)  # millimetres in MCAP
+        assert np.array_equal(a.depth_m, b.depth_m)  # depth kept in the sensor's unit (TUM: 1/5000 m)
         assert abs(a.timestamp - b.timestamp) < 1e-6
     assert mc[0].camera.fx == tum[0].camera.fx and mc[0].camera.width == 320
     assert len(src.ground_truth()) == 12

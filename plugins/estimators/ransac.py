@@ -45,7 +45,7 @@ class Ransac3dConfig(PluginConfig):
     sigma_factor: float = Field(3.0, ge=0, description="add this many Kinect depth sigmas at each point's depth")
     max_iterations: int = Field(1000, ge=1)
     confidence: float = Field(0.999, gt=0, lt=1)
-    batch: int = Field(128, ge=1, description="hypotheses scored at once (vectorized)")
+    batch: int = Field(32, ge=1, description="hypotheses scored at once (vectorized; adaptive stopping between batches)")
     min_inliers: int = Field(10, ge=3)
     seed: int = 0
 

@@ -18,6 +18,7 @@ from scipy.spatial import cKDTree
 
 from slamkit import PluginConfig, Registration, RegistrationResult, RGBDFrame, hookimpl
 from slamkit.geometry import (
+    backproject_depth,
     organized_normals,
     pixel_rays,
     se3_exp,
@@ -375,14 +376,20 @@ class SmallGicp(DenseIcp):
     Config = GicpConfig
 
     def prepare(self, frame: RGBDFrame) -> PreparedFrame:
+        """Everything in small-gicp's C++: voxel downsampling, k-d tree, normals and covariances (the normals
+        also serve the degeneracy check)."""
         import small_gicp
 
         c: GicpConfig = self.config  # type: ignore[assignment]
-        prepared = super().prepare(frame)
-        for k, level in enumerate(prepared.levels):
-            cloud = small_gicp.PointCloud(level.points)
+        pts, _ = backproject_depth(frame.depth_m, frame.camera, c.pixel_stride, c.min_depth_m, c.max_depth_m)
+        prepared = PreparedFrame([])
+        for k, voxel in enumerate(self._voxels()):
+            # the voxel grid on one thread: in parallel it orders its points differently run to run, and runs of
+            # the same input then differ by tens of micrometres; the per-point covariances are parallel-safe
+            cloud = small_gicp.voxelgrid_sampling(pts.astype(np.float64), voxel, 1)
             tree = small_gicp.KdTree(cloud, c.threads)
             small_gicp.estimate_normals_covariances(cloud, tree, c.num_neighbors, c.threads)
+            prepared.levels.append(Level(voxel, np.asarray(cloud.points())[:, :3], np.asarray(cloud.normals())[:, :3]))
             level_extra = {"cloud": cloud, "tree": tree}
             if c.method == "VGICP":
                 vmap = small_gicp.GaussianVoxelMap(max(c.vgicp_voxel_m, level.voxel))
