@@ -291,3 +291,13 @@ def test_matchers_find_geometrically_consistent_matches(matcher, feature, frame_
     mutual = _build("matcher", matcher, mutual="true").match(a, b)
     strict = _build("matcher", matcher, ratio=0.6).match(a, b)
     assert len(mutual) <= len(m) and len(strict) < len(m)
+
+
+@pytest.mark.parametrize("method", ["VGICP", "ICP", "PLANE_ICP"])
+def test_every_small_gicp_method_recovers_the_motion(method, frame_pair, feature_guess):
+    f0, f1, T_true = frame_pair
+    estimate, corr = feature_guess
+    icp = _build("registration", "gicp", method=method)
+    res = icp.register(icp.prepare(f1), icp.prepare(f0), estimate.T_target_source, corr)
+    t_err, r_err = _errors(res.T_target_source, T_true)
+    assert res.success and t_err < 0.012 and r_err < 0.6, (method, res.reason, t_err, r_err)

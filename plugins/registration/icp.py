@@ -392,7 +392,7 @@ class SmallGicp(DenseIcp):
             prepared.levels.append(Level(voxel, np.asarray(cloud.points())[:, :3], np.asarray(cloud.normals())[:, :3]))
             level_extra = {"cloud": cloud, "tree": tree}
             if c.method == "VGICP":
-                vmap = small_gicp.GaussianVoxelMap(max(c.vgicp_voxel_m, level.voxel))
+                vmap = small_gicp.GaussianVoxelMap(max(c.vgicp_voxel_m, voxel))
                 vmap.insert(cloud)
                 level_extra["voxelmap"] = vmap
             prepared.extra[f"level{k}"] = level_extra
