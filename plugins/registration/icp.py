@@ -417,7 +417,8 @@ class SmallGicp(DenseIcp):
                 rotation_epsilon=c.rotation_eps_rad,
                 translation_epsilon=c.translation_eps_m,
             )
-            if c.method == "VGICP":
+            if c.method == "VGICP":  # the voxel-map overload takes no registration_type
+                kwargs.pop("registration_type")
                 res = small_gicp.align(t["voxelmap"], s["cloud"], **kwargs)
             else:
                 res = small_gicp.align(t["cloud"], s["cloud"], t["tree"], **kwargs)
