@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import time
 from concurrent.futures import Future, ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -185,6 +185,11 @@ class Mapper:
         keep = np.unique(np.floor(pts / s.map_voxel_m).astype(np.int64), axis=0, return_index=True)[1]
         colors = kf.frame.color.reshape(-1, 3)[idx[keep]]
         self.keyframes.append(_KeyframeRecord(kf, pts[keep], colors))
+        if len(self.keyframes) >= 2:
+            # the previous keyframe is no longer anybody's reference: later verifications use only its features
+            # and prepared cloud, so its images go (about 2 MB a keyframe at 640x480)
+            prev = self.keyframes[-2].kf
+            prev.frame = replace(prev.frame, color=np.zeros((1, 1, 3), np.uint8), depth_m=np.zeros((1, 1), np.float32))
 
     def _verify(
         self, kf: Keyframe, other: Keyframe, guess: F64, min_inliers: int, info: dict[str, Any] | None = None

@@ -72,7 +72,7 @@ def test_icp_variant_recovers_known_motion_from_feature_guess(name, frame_pair, 
     assert np.all(np.linalg.eigvalsh(res.information) > 0)
 
 
-@pytest.mark.parametrize("name", ["point_to_plane", "irls", "gicp"])
+@pytest.mark.parametrize("name", ["point_to_plane", "irls", "gicp", "rgbd_odometry"])
 def test_icp_variant_without_a_guess_from_small_offset(name, frame_pair):
     """Every variant can run without a feature guess (identity start) over a small motion."""
     src = resolve(["source.type=synthetic", "source.width=320", "source.height=240"]).stage("source").build()

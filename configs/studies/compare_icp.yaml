@@ -9,3 +9,4 @@ variants:
   point_to_plane: [registration.type=point_to_plane]
   gicp: [registration.type=gicp]
   kiss_icp: [registration.type=kiss_icp]
+  rgbd_odometry: [registration.type=rgbd_odometry]   # photometric + geometric (OpenCV), no feature seed

@@ -1,0 +1,62 @@
+#!/usr/bin/env python3
+"""Scaling: time per frame and memory over long synthetic runs (the camera circles the room again and again).
+
+For each length it prints frames, keyframes, median ms per frame over the first and the last 10% of frames,
+peak RSS, and the fused map's size; flat map bytes with growing frame counts show memory bounded by the
+scene, and the keyframe count shows what still grows.
+
+    python benchmarks/scaling.py --frames 300 1000 [--config configs/fast.yaml]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--frames", type=int, nargs="+", default=[300, 1000])
+    ap.add_argument("--config", default=str(ROOT / "configs" / "fast.yaml"))
+    ap.add_argument("--frames-per-turn", type=int, default=150)
+    args = ap.parse_args()
+    print("| frames | keyframes | ms/frame first 10% | ms/frame last 10% | peak RSS MB | map points | map MB | ATE cm |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+    with tempfile.TemporaryDirectory() as tmp:
+        for n in args.frames:
+            out = Path(tmp) / f"run{n}"
+            overrides = ["source.type=synthetic", "source.path=loop", f"source.n_frames={n}",
+                         f"source.turns={n / args.frames_per_turn}", "source.width=320", "source.height=240"]
+            stats, rss = _run(out, args.config, overrides)  # the synthetic source renders on the fly
+            totals = np.array([r["timings_ms"]["total"] for r in stats["per_frame"]])
+            k = max(1, n // 10)
+            m = stats.get("mapping") or {}
+            ate = (stats.get("evaluation") or {}).get("ate", {}).get("rmse_m")
+            print(f"| {n} | {m.get('keyframes')} | {np.median(totals[:k]):.1f} | {np.median(totals[-k:]):.1f} | {rss:.0f} | "
+                  f"{m.get('map_points')} | {m.get('map_bytes', 0) / 1e6:.1f} | {ate * 100 if ate else float('nan'):.2f} |", flush=True)
+    return 0
+
+
+def _run(out: Path, config: str, overrides: list[str]) -> tuple[dict, float]:
+    import os
+    import subprocess
+
+    cmd = [sys.executable, "-m", "slamkit.cli", "run", "-o", str(out), "-q", "--config", config]
+    for o in overrides:
+        cmd += ["--set", o]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    _, status, usage = os.wait4(proc.pid, 0)
+    if os.waitstatus_to_exitcode(status) != 0:
+        raise SystemExit(f"run failed: {proc.stderr.read() if proc.stderr else status}")
+    return json.loads((out / "stats.json").read_text()), usage.ru_maxrss / 1024.0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
