@@ -322,7 +322,7 @@ def _board_depth_pairs(recording: Path, args: argparse.Namespace, cal: Any) -> t
 def cmd_measure(args: argparse.Namespace) -> int:
     from .measure import measure
 
-    for line in measure(Path(args.run_dir), args.length, args.pixels, args.area):
+    for line in measure(Path(args.run_dir), args.length, args.pixels, args.area, args.study):
         print(line)
     return 0
 
@@ -443,6 +443,7 @@ def build_parser() -> argparse.ArgumentParser:
     me.add_argument("--pixels", nargs=3, metavar=("FRAME", "U1,V1", "U2,V2"),
                     help="distance between two pixels of a frame (by index), lifted with its depth")
     me.add_argument("--area", nargs="+", metavar="COL,ROW", help="area of a polygon given in floorplan.png pixels")
+    me.add_argument("--study", help="YAML file of real lengths/areas: per-object and overall accuracy (the thesis's)")
     me.set_defaults(func=cmd_measure)
 
     sy = sub.add_parser("synth", help="render the synthetic scene to a recording (FILE.mcap or a TUM folder)")

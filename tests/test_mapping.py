@@ -175,3 +175,48 @@ def test_measure_command_prints_lengths_and_areas(loop_run, capsys):
     assert "length:" in capsys.readouterr().out
     assert main(["measure", str(out), "--area", "1,1", "2,2"]) == 2
     assert "at least 3 polygon corners" in capsys.readouterr().err
+
+
+def test_accuracy_study_against_exact_synthetic_lengths(tmp_path, capsys):
+    """Points picked by pixel in two different frames of the sample; the real distance between the surface
+    points comes from the renderer's exact geometry and ground truth, the measured one from the run's noisy
+    depth and estimated poses."""
+    from pathlib import Path
+
+    import yaml
+    from slamkit_plugins.sources.synthetic import Renderer
+
+    from slamkit.cli import main
+    from slamkit.geometry import lift_pixels, transform_points
+
+    sample = Path(__file__).parents[1] / "recordings" / "sample_room"
+    run = tmp_path / "run"
+    assert main(["run", str(sample), "-o", str(run), "-q"]) == 0
+    src = resolve(["source.type=synthetic", "source.width=320", "source.height=240", "source.n_frames=20"]).build_source()
+    renderer = Renderer(src.scene, src.camera)
+    picks = [((0, (60.0, 80.0)), (12, (250.0, 150.0))), ((3, (160.0, 40.0)), (19, (100.0, 200.0))),
+             ((5, (300.0, 120.0)), (5, (20.0, 120.0)))]
+    recorded = {f.index: f for f in resolve(["source.type=tum", f"source.path={sample}"]).build_source().frames()}
+
+    def valid_pixel(f, p):  # the nearest pixel with a depth reading (edges and dropouts have none)
+        ok = np.argwhere(recorded[f].depth_m > 0)
+        r, c = ok[np.argmin(np.sum((ok - [p[1], p[0]]) ** 2, axis=1))]
+        return float(c), float(r)
+
+    objects = []
+    for k, ((fa, pa), (fb, pb)) in enumerate(picks):
+        ends = []
+        pa, pb = valid_pixel(fa, pa), valid_pixel(fb, pb)
+        for f, p in ((fa, pa), (fb, pb)):
+            depth = renderer.render(src.poses[f])[1]
+            ends.append(transform_points(src.poses[f], lift_pixels(np.array([p], np.float32), depth, src.camera))[0])
+        real = float(np.linalg.norm(ends[0] - ends[1]))
+        objects.append({"name": f"pair {k}", "length_m": real, "a": {"frame": fa, "pixel": list(pa)},
+                        "b": {"frame": fb, "pixel": list(pb)}})
+    study = tmp_path / "study.yaml"
+    study.write_text(yaml.safe_dump({"objects": objects}))
+    assert main(["measure", str(run), "--study", str(study)]) == 0
+    out = capsys.readouterr().out
+    accuracies = [float(line.rsplit("accuracy ", 1)[1].split()[0]) for line in out.splitlines() if line.startswith("pair")]
+    assert len(accuracies) == 3 and min(accuracies) > 97.0, out
+    assert "overall: 3 objects, mean accuracy" in out
