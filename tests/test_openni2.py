@@ -144,3 +144,20 @@ def test_oni_files_are_detected(tmp_path, catalog):
     p = tmp_path / "capture.oni"
     p.write_bytes(b"\0" * 16)
     assert detect_source(catalog, p) == "openni2"
+
+
+def test_live_source_drops_stale_frames_and_the_run_reports_them(monkeypatch, tmp_path):
+    """While a frame is processed the sensor keeps producing; the source skips what queued up."""
+    device = FakeDevice(n=6)
+    lib = tmp_path / "lib"
+    lib.mkdir()
+    (lib / "libOpenNI2.so").write_bytes(b"")
+    waiting = iter([None, "ready", "ready", None, None, None, None, None])  # two frames queued before frame 1
+    monkeypatch.setattr(openni2, "initialize", lambda path: None)
+    monkeypatch.setattr(openni2.Device, "open_any", staticmethod(lambda: device))
+    monkeypatch.setattr(openni2, "wait_for_any_stream", lambda streams, timeout=None: next(waiting, None))
+    src = _build(f"source.library_dir={lib}")
+    it = src.frames()
+    f0, f1 = next(it), next(it)
+    assert f0.meta["dropped_before"] == 0 and f1.meta["dropped_before"] == 2
+    assert f1.timestamp - f0.timestamp == pytest.approx(3 * 0.033333, abs=1e-5)  # frames 1 and 2 were skipped
