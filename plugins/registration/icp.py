@@ -102,6 +102,12 @@ class DenseIcp(Registration):
     def cfg(self) -> IcpConfig:
         return self.config  # type: ignore[return-value]
 
+    def _too_few_points(self, source: PreparedFrame, target: PreparedFrame, T: F64) -> RegistrationResult | None:
+        n_s, n_t = len(source.finest.points), len(target.finest.points)
+        if n_s < MIN_POINTS or n_t < MIN_POINTS:
+            return RegistrationResult.failed(f"too few points for {self.name} ({n_s} source, {n_t} target)", T)
+        return None
+
     def _initial(self, T_init: F64) -> F64:
         T = np.asarray(T_init, dtype=np.float64)
         if not self.cfg.use_initial_guess or T.shape != (4, 4) or not np.all(np.isfinite(T)):
@@ -140,10 +146,8 @@ class DenseIcp(Registration):
         correspondences: tuple[F64, F64] | None = None,
     ) -> RegistrationResult:
         T = self._initial(T_init)
-        if len(source.finest.points) < MIN_POINTS or len(target.finest.points) < MIN_POINTS:
-            return RegistrationResult.failed(
-                f"too few points ({len(source.finest.points)} source, {len(target.finest.points)} target)", T
-            )
+        if (too_few := self._too_few_points(source, target, T)) is not None:
+            return too_few
         total_it = 0
         converged = False
         for k, (src, tgt) in enumerate(zip(source.levels, target.levels)):
@@ -403,8 +407,8 @@ class SmallGicp(DenseIcp):
 
         c: GicpConfig = self.config  # type: ignore[assignment]
         T = self._initial(T_init)
-        if len(source.finest.points) < MIN_POINTS or len(target.finest.points) < MIN_POINTS:
-            return RegistrationResult.failed("too few points for GICP", T)
+        if (too_few := self._too_few_points(source, target, T)) is not None:
+            return too_few
         iterations, converged = 0, False
         for k, level in enumerate(source.levels):
             s, t = source.extra[f"level{k}"], target.extra[f"level{k}"]
@@ -461,8 +465,8 @@ class KissIcp(DenseIcp):
     def register(self, source, target, T_init, correspondences=None):  # type: ignore[no-untyped-def, override]
         c: KissConfig = self.config  # type: ignore[assignment]
         T = self._initial(T_init)
-        if len(source.finest.points) < MIN_POINTS or len(target.finest.points) < MIN_POINTS:
-            return RegistrationResult.failed("too few points for KISS-ICP", T)
+        if (too_few := self._too_few_points(source, target, T)) is not None:
+            return too_few
         T = np.asarray(
             self._reg.align_points_to_map(source.finest.points, target.extra["map"], T, c.max_correspondence_m, c.kernel_m)
         )
@@ -515,8 +519,8 @@ class RgbdOdometry(DenseIcp):
         return prepared
 
     def register(self, source, target, T_init, correspondences=None):  # type: ignore[no-untyped-def, override]
-        if len(source.finest.points) < MIN_POINTS or len(target.finest.points) < MIN_POINTS:
-            return RegistrationResult.failed("too few points for RGB-D odometry", T_init)
+        if (too_few := self._too_few_points(source, target, T_init)) is not None:
+            return too_few
         ok, Rt = self._solver(target.extra["camera"]).compute(target.extra["odometry_frame"], source.extra["odometry_frame"])
         if not ok:
             return RegistrationResult.failed("OpenCV RGB-D odometry did not converge", T_init)
