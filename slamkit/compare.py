@@ -14,6 +14,7 @@ import io
 import itertools
 import json
 import resource
+import sys
 import time
 from collections.abc import Iterable
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -153,7 +154,9 @@ def compare(
     if len(tasks) < len(recordings) * len(variants) * repeat:
         echo(f"resuming: {len(done)} rows already in {log}, {len(tasks)} to run")
     try:
-        with open(log, "a") as fh, ProcessPoolExecutor(max_workers=jobs, max_tasks_per_child=1) as pool:
+        # a fresh process per run keeps each row's peak RSS its own (Python >= 3.11; 3.10 reuses workers)
+        fresh: dict[str, Any] = {"max_tasks_per_child": 1} if sys.version_info >= (3, 11) else {}
+        with open(log, "a") as fh, ProcessPoolExecutor(max_workers=jobs, **fresh) as pool:
             futures = [pool.submit(_run_one, *t) for t in tasks]
             for fut in as_completed(futures):
                 row = fut.result()
