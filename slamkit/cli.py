@@ -193,8 +193,14 @@ def cmd_relpose(args: argparse.Namespace) -> int:
     from .pipeline import Odometry, _Timer
     from .registry import PluginCatalog
 
-    a, b = _frames_by_index(Path(args.recording), [args.frame_a, args.frame_b], list(args.set or []))
-    cfg = load_config(Path(args.config) if args.config else None, ["source.type=synthetic", *(args.set or [])], PluginCatalog())
+    from .run import detect_source
+
+    recording = Path(args.recording)
+    a, b = _frames_by_index(recording, [args.frame_a, args.frame_b], list(args.set or []))
+    catalog = PluginCatalog()
+    cfg = load_config(Path(args.config) if args.config else None,
+                      [f"source.type={detect_source(catalog, recording)}", f"source.path={json.dumps(str(recording))}",
+                       *(args.set or [])], catalog)
     odo = Odometry(cfg)
     rec: dict[str, Any] = {}
     first = odo.process(a)

@@ -134,3 +134,20 @@ def test_registration_check_sees_a_shifted_depth_image():
     shifted, _, (dx, dy) = edge_alignment_px(gray, np.roll(depth, 4, axis=1))
     assert n > 100 and good <= 1.0, good
     assert shifted == pytest.approx(4.0, abs=1.0) and dx == pytest.approx(-4, abs=1), (shifted, dx, dy)
+
+
+def test_relpose_prints_the_angle_between_two_frames(capsys):
+    from pathlib import Path
+
+    from slamkit.geometry import rotation_angle_deg, se3_inverse
+    from slamkit.trajectory import read_tum
+
+    sample = Path(__file__).parents[1] / "recordings" / "sample_room"
+    assert main(["relpose", str(sample), "0", "10"]) == 0
+    out = capsys.readouterr().out
+    angle = float(out.split("rotation: ")[1].split(" deg")[0])
+    _, T = read_tum(sample / "groundtruth.txt")
+    truth = rotation_angle_deg((se3_inverse(T[0]) @ T[10])[:3, :3])
+    assert angle == pytest.approx(truth, abs=0.1) and "translation:" in out
+    assert main(["relpose", str(sample), "0", "99"]) == 2
+    assert "has no frame 99" in capsys.readouterr().err
