@@ -192,7 +192,6 @@ def cmd_relpose(args: argparse.Namespace) -> int:
     from .config import load_config
     from .pipeline import Odometry, _Timer
     from .registry import PluginCatalog
-
     from .run import detect_source
 
     recording = Path(args.recording)
