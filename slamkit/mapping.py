@@ -8,6 +8,7 @@ frame's pose follows its keyframe: T_world_frame = T_world_kf (optimized) @ T_kf
 
 from __future__ import annotations
 
+import threading
 import time
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
@@ -112,6 +113,7 @@ class Mapper:
     keyframe_ms: list[float] = field(default_factory=list)
     _worker: ThreadPoolExecutor | None = None
     _pending: list[Future[None]] = field(default_factory=list)
+    _lock: threading.Lock = field(default_factory=threading.Lock)
 
     def on_frame(self, result: FrameResult, timings: dict[str, float]) -> None:
         if result.T_world_cam is None:
@@ -145,15 +147,40 @@ class Mapper:
 
     def _add_keyframe(self, kf: Keyframe) -> None:
         t0 = time.perf_counter()
-        self._insert_keyframe(kf)
+        with self._lock:  # relocalization (main thread) reads the keyframes and the place index
+            self._insert_keyframe(kf)
         self.keyframe_ms.append((time.perf_counter() - t0) * 1e3)
+
+    def relocalize(
+        self, registrar: Odometry, frame: Any, features: Any, prepared: Any, rec: dict[str, Any]
+    ) -> tuple[Keyframe, F64, F64] | None:
+        """Register a frame the tracker lost to the earlier keyframes that look most alike (verified like a
+        loop closure); ``registrar`` is the caller's odometry (its plugin instances, its thread)."""
+        if self.place is None:
+            return None
+        with self._lock:
+            records = list(self.keyframes)
+            cands = self.place.query(frame, features, len(records) - 1, self.settings.loop_candidates + 1) if records else []
+        tried = []
+        for kf_id, score in cands:
+            if score < self.settings.loop_min_similarity:
+                continue
+            other = records[kf_id].kf
+            r: dict[str, Any] = {}
+            out = registrar.register(frame, features, prepared, other, np.eye(4), _Timer({}), r)
+            tried.append(kf_id)
+            if out is not None and r.get("n_inliers", 0) >= self.settings.loop_min_inliers:
+                rec.update(relocalized_to=kf_id, method=r.get("method"), n_inliers=r.get("n_inliers"))
+                return other, out[0], out[1]
+        rec["relocalization"] = f"no earlier keyframe confirmed (tried {tried or 'none'})"
+        return None
 
     def _insert_keyframe(self, kf: Keyframe) -> None:
         s = self.settings
         self.backend.add_keyframe(kf.kf_id, kf.T_world_kf)
         if kf.kf_id > 0:
-            assert kf.T_prev_kf is not None and kf.information is not None
-            self.backend.add_edge(kf.kf_id - 1, kf.kf_id, kf.T_prev_kf, kf.information, "odometry")
+            assert kf.T_prev_kf is not None and kf.information is not None and kf.ref_id is not None
+            self.backend.add_edge(kf.ref_id, kf.kf_id, kf.T_prev_kf, kf.information, "odometry")
         estimate = self.backend.poses()
         # edges to a few earlier keyframes (RGBDSLAMv2-style), seeded with the current estimate
         for other in self.keyframes[-(s.local_edges + 1):-1][::-1]:

@@ -9,6 +9,7 @@ registered against the keyframe. The keyframe policy decides when a tracked fram
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -26,7 +27,8 @@ __all__ = ["FrameResult", "Keyframe", "Odometry"]
 
 @dataclass
 class Keyframe:
-    """A frame later frames register to; ``T_prev_kf`` and ``information`` describe its odometry edge."""
+    """A frame later frames register to; ``T_prev_kf`` and ``information`` describe its odometry edge to
+    keyframe ``ref_id`` (the previous keyframe, or the earlier one tracking was re-localized against)."""
 
     kf_id: int
     frame: RGBDFrame
@@ -35,6 +37,7 @@ class Keyframe:
     T_world_kf: NDArray[np.float64]
     T_prev_kf: NDArray[np.float64] | None = None
     information: NDArray[np.float64] | None = None
+    ref_id: int | None = None
 
 
 @dataclass
@@ -109,6 +112,9 @@ class Odometry:
         self._n_keyframes = 0
         self._T_kf_last = np.eye(4)  # pose of the last tracked frame in the keyframe
         self._velocity = np.eye(4)  # last relative motion between consecutive tracked frames
+        #: called when a frame cannot be registered to the current keyframe: (frame, features, prepared, record)
+        #: -> (earlier keyframe, T_kf_frame, information) or None; the mapper provides it
+        self.relocalizer: Callable[..., tuple[Keyframe, NDArray[np.float64], NDArray[np.float64]] | None] | None = None
 
     # -- one frame ---------------------------------------------------------------------------------------
     def process(self, frame: RGBDFrame) -> FrameResult:
@@ -130,6 +136,15 @@ class Odometry:
 
         guess = self._T_kf_last @ self._velocity
         outcome = self.register(frame, feats, prepared, kf, guess, timed, rec)
+        if outcome is None and self.relocalizer is not None:
+            reasons = [r for r in (rec.get("feature_failure"), rec.get("icp", {}).get("rejected")) if r]
+            with timed("relocalization"):
+                found = self.relocalizer(frame, feats, prepared, rec)
+            if found is not None:  # view returned to an earlier keyframe: track from there
+                kf, T_kf_cur, information = found
+                self.keyframe, self._velocity = kf, np.eye(4)
+                outcome = (T_kf_cur, information, 0.0)
+                rec["lost_reason"] = "; ".join(reasons)
         if outcome is None:
             reasons = [r for r in (rec.get("feature_failure"), rec.get("icp", {}).get("rejected")) if r]
             return self._fail(frame, rec, timings, "; ".join(reasons) or "no estimator produced a pose")
@@ -141,7 +156,7 @@ class Odometry:
         result = FrameResult(frame, T_world_cam, rec, kf_id=kf.kf_id, T_kf_cur=T_kf_cur)
         if self.policy.is_keyframe(T_kf_cur, frame.timestamp - kf.frame.timestamp, overlap):
             new = self._make_keyframe(frame, feats, prepared, T_world_cam)
-            new.T_prev_kf, new.information = T_kf_cur, information
+            new.T_prev_kf, new.information, new.ref_id = T_kf_cur, information, kf.kf_id
             rec["new_keyframe"] = True
             result.new_keyframe = new
             result.kf_id, result.T_kf_cur = new.kf_id, np.eye(4)

@@ -31,7 +31,8 @@ from .trajectory import TrajectoryWriter
 
 __all__ = ["RunSummary", "default_output_dir", "detect_source", "run_pipeline"]
 
-STAGES = ("decode", "decode_wait", "preprocess", "features", "matching", "estimation", "icp_prepare", "icp", "backend")
+STAGES = ("decode", "decode_wait", "preprocess", "features", "matching", "estimation", "icp_prepare", "icp", "backend",
+          "relocalization")
 
 
 class _Prefetcher:
@@ -179,6 +180,8 @@ def run_pipeline(config: ResolvedConfig, output_dir: Path, progress: bool | None
         odometry = Odometry(config)
         mapper = Mapper(Odometry(config), config.stage("backend").build(), _optional(config, "loop_closure"),  # type: ignore[union-attr, arg-type]
                         config.mapping, background=config.mapping.background, odometry_writer=odo_writer)
+        odometry.relocalizer = lambda frame, feats, prepared, rec: mapper.relocalize(  # type: ignore[union-attr]
+            odometry, frame, feats, prepared, rec)
         for sink in sinks:
             sink.open(output_dir)
         show = config.pipeline.progress if progress is None else progress

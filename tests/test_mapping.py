@@ -220,3 +220,31 @@ def test_accuracy_study_against_exact_synthetic_lengths(tmp_path, capsys):
     accuracies = [float(line.rsplit("accuracy ", 1)[1].split()[0]) for line in out.splitlines() if line.startswith("pair")]
     assert len(accuracies) == 3 and min(accuracies) > 97.0, out
     assert "overall: 3 objects, mean accuracy" in out
+
+
+def test_tracking_lost_then_relocalized_against_an_earlier_keyframe(tmp_path):
+    """A covered lens for 13 frames while the camera turns 68 degrees: those frames are lost (no invented
+    pose), and when the view returns to the start of the loop the tracker re-localizes on an early keyframe."""
+    import cv2
+
+    from slamkit.testing import make_tum_folder
+
+    rec = make_tum_folder(tmp_path / "covered", ["source.path=loop", "source.n_frames=90", "source.turns=1.3",
+                                                 "source.translation_m=0.5"])
+    blank = set(range(62, 75))
+    rgb = sorted((rec / "rgb").iterdir())
+    depth = sorted((rec / "depth").iterdir())
+    for i in blank:
+        cv2.imwrite(str(rgb[i]), np.zeros((240, 320, 3), np.uint8))
+        cv2.imwrite(str(depth[i]), np.zeros((240, 320), np.uint16))
+    out = tmp_path / "run"
+    from slamkit.cli import main
+
+    assert main(["run", str(rec), "-o", str(out), "-q", "--set", "registration=null", "--set", "features.max_features=300"]) == 0
+    stats = json.loads((out / "stats.json").read_text())
+    assert set(stats["lost_frames"]) == blank
+    back = [r for r in stats["per_frame"] if r.get("relocalized_to") is not None]
+    assert back and back[0]["index"] == 75 and back[0]["relocalized_to"] <= 6, back[:1]
+    t, _ = read_tum(out / "trajectory.txt")
+    assert len(t) == 90 - len(blank)
+    assert stats["evaluation"]["ate"]["rmse_m"] < 0.02
