@@ -36,7 +36,7 @@ def write_tum_folder(
         rgb_list.write("# colour images\n# timestamp filename\n")
         depth_list.write("# depth images (uint16, value / depth_scale = metres)\n# timestamp filename\n")
         for frame in frames:
-            name = f"{frame.timestamp:.6f}.png"
+            name = f"{n:06d}.png"  # the lists carry the timestamps
             cv2.imwrite(str(out / "rgb" / name), frame.color)
             raw = np.clip(np.round(frame.depth_m.astype(np.float64) * depth_scale), 0, 65535).astype(np.uint16)
             cv2.imwrite(str(out / "depth" / name), raw)
