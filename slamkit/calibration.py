@@ -19,6 +19,7 @@ from .errors import DataError
 from .types import CameraModel
 
 __all__ = [
+    "Charuco",
     "DepthFit",
     "IntrinsicsResult",
     "board_points",
@@ -26,6 +27,7 @@ __all__ = [
     "edge_alignment_px",
     "fit_depth_correction",
     "kinect_disparity_to_m",
+    "render_charuco",
     "render_checkerboard",
 ]
 
@@ -44,24 +46,59 @@ def render_checkerboard(
 ) -> NDArray[np.uint8]:
     """Grey image of a checkerboard with ``cols`` x ``rows`` inner corners seen through ``camera`` (with its
     distortion): every pixel is undistorted, cast onto the board plane and shaded (vectorized)."""
+    p_board, inside = _board_hits(camera, T_cam_board)
+    i = np.floor(p_board[:, 0] / square + 1.0)
+    j = np.floor(p_board[:, 1] / square + 1.0)
+    inside &= (i >= 0) & (i <= cols) & (j >= 0) & (j <= rows)
+    img = np.full(len(p_board), background, np.float64)
+    img[inside] = np.where(((i + j) % 2 == 0)[inside], 20.0, 235.0)
+    img = cv2.GaussianBlur(img.reshape(camera.height, camera.width), (0, 0), 0.7)
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+@dataclass(frozen=True)
+class Charuco:
+    """A ChArUco board: ``squares_x`` x ``squares_y`` squares of ``square`` metres, markers of ``marker`` metres."""
+
+    squares_x: int
+    squares_y: int
+    square: float
+    marker: float
+    dictionary: str = "DICT_4X4_50"
+
+    def board(self) -> Any:
+        aruco = cv2.aruco
+        if not hasattr(aruco, self.dictionary):
+            raise DataError(f"unknown ArUco dictionary {self.dictionary!r} (for example DICT_4X4_50, DICT_5X5_100)")
+        d = aruco.getPredefinedDictionary(getattr(aruco, self.dictionary))
+        return aruco.CharucoBoard((self.squares_x, self.squares_y), self.square, self.marker, d)
+
+
+def render_charuco(camera: CameraModel, T_cam_board: F64, spec: Charuco, px_per_m: float = 4000.0) -> NDArray[np.uint8]:
+    """Grey image of a ChArUco board seen through ``camera`` (board texture from OpenCV, ray cast per pixel)."""
+    w, h = round(spec.squares_x * spec.square * px_per_m), round(spec.squares_y * spec.square * px_per_m)
+    texture = spec.board().generateImage((w, h))
+    p_board, inside = _board_hits(camera, T_cam_board)
+    col = np.floor(p_board[:, 0] * px_per_m).astype(np.intp)
+    row = np.floor(p_board[:, 1] * px_per_m).astype(np.intp)
+    inside &= (col >= 0) & (col < w) & (row >= 0) & (row < h)
+    img = np.full(len(p_board), 160.0)
+    img[inside] = texture[row[inside], col[inside]]
+    return np.clip(cv2.GaussianBlur(img.reshape(camera.height, camera.width), (0, 0), 0.7), 0, 255).astype(np.uint8)
+
+
+def _board_hits(camera: CameraModel, T_cam_board: F64) -> tuple[F64, NDArray[np.bool_]]:
+    """Board-plane coordinates (metres) of every pixel's ray, and where the ray meets the plane in front."""
     u, v = np.meshgrid(np.arange(camera.width, dtype=np.float64), np.arange(camera.height, dtype=np.float64))
     pix = np.stack([u.ravel(), v.ravel()], axis=1).reshape(-1, 1, 2)
     dist = np.asarray(camera.distortion, np.float64) if camera.has_distortion else None
     xy = cv2.undistortPoints(pix, camera.K, dist).reshape(-1, 2)
     rays = np.concatenate([xy, np.ones((len(xy), 1))], axis=1)
     R, t = T_cam_board[:3, :3], T_cam_board[:3, 3]
-    n = R[:, 2]  # board normal in the camera frame
+    n = R[:, 2]
     with np.errstate(divide="ignore", invalid="ignore"):
         s = (n @ t) / (rays @ n)
-    p_cam = rays * s[:, None]
-    p_board = (p_cam - t) @ R
-    i = np.floor(p_board[:, 0] / square + 1.0)
-    j = np.floor(p_board[:, 1] / square + 1.0)
-    inside = (s > 0) & (i >= 0) & (i <= cols) & (j >= 0) & (j <= rows)
-    img = np.full(len(rays), background, np.float64)
-    img[inside] = np.where(((i + j) % 2 == 0)[inside], 20.0, 235.0)
-    img = cv2.GaussianBlur(img.reshape(camera.height, camera.width), (0, 0), 0.7)
-    return np.clip(img, 0, 255).astype(np.uint8)
+    return (rays * s[:, None] - t) @ R, s > 0
 
 
 @dataclass
@@ -82,29 +119,45 @@ def detect_board(gray: NDArray[np.uint8], cols: int, rows: int) -> NDArray[np.fl
 
 
 def calibrate_intrinsics(
-    images: dict[str, NDArray[np.uint8]], cols: int, rows: int, square: float, distortion: bool = True
+    images: dict[str, NDArray[np.uint8]], cols: int, rows: int, square: float, distortion: bool = True,
+    charuco: Charuco | None = None,
 ) -> IntrinsicsResult:
-    """Intrinsics and distortion from named grey images of a checkerboard (OpenCV ``calibrateCamera``)."""
+    """Intrinsics and distortion from named grey images of a checkerboard (``cols`` x ``rows`` inner corners)
+    or a ChArUco board (OpenCV ``calibrateCamera``; ChArUco views may show the board partly)."""
     sizes = {name: img.shape[:2] for name, img in images.items()}
     if len(set(sizes.values())) > 1:
         listing = ", ".join(f"{n}: {s[1]}x{s[0]}" for n, s in sizes.items())
         raise DataError(f"images have different sizes ({listing}); calibrate one camera mode at a time")
-    obj, found, names, rejected = board_points(cols, rows, square), [], [], []
+    found, objs, names, rejected = [], [], [], []
+    if charuco is not None:
+        board = charuco.board()
+        detector = cv2.aruco.CharucoDetector(board)
+        all_obj = board.getChessboardCorners()
     for name, img in images.items():
-        corners = detect_board(img, cols, rows)
-        (found if corners is not None else rejected).append(corners if corners is not None else name)
-        if corners is not None:
+        if charuco is not None:
+            corners, ids, _, _ = detector.detectBoard(img)
+            ok = ids is not None and len(ids) >= 6
+            obj = all_obj[np.asarray(ids).ravel()] if ok else None
+        else:
+            corners = detect_board(img, cols, rows)
+            ok, obj = corners is not None, board_points(cols, rows, square)
+        if ok:
+            found.append(np.asarray(corners, np.float32).reshape(-1, 1, 2))
+            objs.append(np.asarray(obj, np.float32))
             names.append(name)
+        else:
+            rejected.append(name)
     if len(found) < MIN_VIEWS:
-        raise DataError(f"the {cols}x{rows} board was found in {len(found)} of {len(images)} images "
+        what = f"ChArUco {charuco.squares_x}x{charuco.squares_y}" if charuco else f"{cols}x{rows}"
+        raise DataError(f"the {what} board was found in {len(found)} of {len(images)} images "
                         f"(not found in: {', '.join(rejected) or 'none'}); need at least {MIN_VIEWS}, "
                         f"so {MIN_VIEWS - len(found)} more view(s) with the whole board visible")
     h, w = next(iter(sizes.values()))
     flags = 0 if distortion else (cv2.CALIB_FIX_K1 | cv2.CALIB_FIX_K2 | cv2.CALIB_FIX_K3 | cv2.CALIB_ZERO_TANGENT_DIST)
-    rms, K, D, rvecs, tvecs = cv2.calibrateCamera([obj] * len(found), found, (w, h), None, None, flags=flags)
+    rms, K, D, rvecs, tvecs = cv2.calibrateCamera(objs, found, (w, h), None, None, flags=flags)
     per_image = {}
     extr = []
-    for name, corners, r, t in zip(names, found, rvecs, tvecs):
+    for name, obj, corners, r, t in zip(names, objs, found, rvecs, tvecs):
         proj, _ = cv2.projectPoints(obj, r, t, K, D)
         diff = proj.reshape(-1, 2) - corners.reshape(-1, 2)
         per_image[name] = float(np.sqrt(np.mean(np.sum(diff**2, axis=1))))

@@ -6,16 +6,27 @@ and ``depth_scale`` (raw units per metre). Every source accepts one through its 
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import yaml
+from numpy.typing import NDArray
 
 from .errors import ConfigError
 from .registry import unknown_message
 from .types import CameraModel
 
-__all__ = ["KNOWN_CAMERAS", "camera_from_dict", "camera_to_dict", "load_camera_file", "resolve_camera"]
+__all__ = [
+    "KNOWN_CAMERAS",
+    "DepthToColor",
+    "camera_from_dict",
+    "camera_to_dict",
+    "load_camera_file",
+    "resolve_camera",
+    "resolve_depth_registration",
+]
 
 #: TUM RGB-D benchmark calibrations (640x480, depth PNG value / 5000 = metres) and the ROS default.
 KNOWN_CAMERAS: dict[str, CameraModel] = {
@@ -32,7 +43,7 @@ def camera_from_dict(data: dict[str, Any], where: str) -> CameraModel:
     missing = [k for k in _FIELDS if k not in data]
     if missing:
         raise ConfigError(f"{where}: camera is missing {', '.join(missing)}")
-    unknown = set(data) - {*_FIELDS, "distortion", "depth_scale", "depth_correction"}
+    unknown = set(data) - {*_FIELDS, "distortion", "depth_scale", "depth_correction", "depth_camera", "T_color_depth"}
     if unknown:
         raise ConfigError(f"{where}: unknown camera key(s) {', '.join(sorted(unknown))}")
     try:
@@ -100,3 +111,59 @@ def resolve_camera(spec: str | dict[str, Any], folder: Path | None = None) -> Ca
     if path.suffix in (".yaml", ".yml") or path.exists():
         return load_camera_file(path)
     raise ConfigError(f"source.camera: {unknown_message('camera', spec, [*KNOWN_CAMERAS, 'auto', '<file.yaml>'])}")
+
+
+@dataclass(frozen=True, eq=False)
+class DepthToColor:
+    """Registers depth from a separate depth camera to the colour camera (the 7-Scenes-style unregistered case).
+
+    Every depth pixel is back-projected with the depth camera, moved by ``T_color_depth`` and projected into the
+    colour camera (with its distortion); where several land on one colour pixel the nearest wins (z-buffer).
+    """
+
+    depth_camera: CameraModel
+    color_camera: CameraModel
+    T_color_depth: NDArray[np.float64]
+
+    def apply(self, depth_m: NDArray[np.float32]) -> NDArray[np.float32]:
+        import cv2
+
+        from .geometry import backproject_depth, transform_points
+
+        pts, _ = backproject_depth(depth_m, self.depth_camera)
+        p = transform_points(self.T_color_depth, pts)
+        p = p[p[:, 2] > 1e-6]
+        c = self.color_camera
+        dist = np.asarray(c.distortion, np.float64) if c.has_distortion else None
+        uv, _ = cv2.projectPoints(p, np.zeros(3), np.zeros(3), c.K, dist)
+        uv = np.rint(uv.reshape(-1, 2)).astype(np.intp)
+        ok = (uv[:, 0] >= 0) & (uv[:, 0] < c.width) & (uv[:, 1] >= 0) & (uv[:, 1] < c.height)
+        flat, z = uv[ok, 1] * c.width + uv[ok, 0], p[ok, 2]
+        order = np.lexsort((z, flat))  # by pixel, nearest first
+        first = np.ones(len(order), bool)
+        first[1:] = flat[order][1:] != flat[order][:-1]
+        out = np.zeros(c.width * c.height, np.float32)
+        out[flat[order][first]] = z[order][first]
+        return out.reshape(c.height, c.width)
+
+
+def resolve_depth_registration(spec: str | dict[str, Any], color: CameraModel, folder: Path | None = None) -> DepthToColor | None:
+    """The depth-to-colour registration a camera file describes (``depth_camera`` + ``T_color_depth``), or None
+    when depth is already registered to colour (the TUM and Kinect default)."""
+    data: Any = spec
+    if isinstance(spec, str):
+        path = Path(spec) if spec not in KNOWN_CAMERAS and spec != "auto" else None
+        if spec == "auto" and folder is not None and (folder / "camera.yaml").exists():
+            path = folder / "camera.yaml"
+        if path is None or not path.exists():
+            return None
+        data = yaml.safe_load(path.read_text()) or {}
+    if not isinstance(data, dict) or "depth_camera" not in data:
+        return None
+    if "T_color_depth" not in data:
+        raise ConfigError("camera: depth_camera needs T_color_depth (4x4, depth camera to colour camera)")
+    T = np.asarray(data["T_color_depth"], dtype=np.float64)
+    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+        raise ConfigError(f"camera: T_color_depth must be a 4x4 matrix of numbers, got shape {T.shape}")
+    depth_cam = camera_from_dict({"depth_scale": color.depth_scale, **data["depth_camera"]}, "camera.depth_camera")
+    return DepthToColor(depth_cam, color, T)

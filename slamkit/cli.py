@@ -228,17 +228,26 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     from .camera import camera_to_dict
 
     if args.what == "intrinsics":
+        board = args.board.lower()
+        charuco = None
         try:
-            cols, rows = (int(v) for v in args.board.lower().split("x"))
+            if board.startswith("charuco:"):
+                cols, rows = (int(v) for v in board.split(":", 1)[1].split("x"))
+                if args.marker is None:
+                    raise SlamkitError("a ChArUco board needs --marker METRES (the marker side)")
+                charuco = cal.Charuco(cols, rows, args.square, args.marker, args.dictionary)
+            else:
+                cols, rows = (int(v) for v in board.split("x"))
         except ValueError:
-            raise SlamkitError(f"--board {args.board!r}: expected COLSxROWS inner corners, for example 9x6") from None
+            raise SlamkitError(f"--board {args.board!r}: expected COLSxROWS inner corners (9x6) or "
+                               "charuco:SQUARESxSQUARES (charuco:5x7)") from None
         images = {}
         for p in args.images:
             img = cv2.imread(p, cv2.IMREAD_GRAYSCALE)
             if img is None:
                 raise SourceError(f"{p}: missing or not a readable image")
             images[p] = img
-        res = cal.calibrate_intrinsics(images, cols, rows, args.square, distortion=not args.no_distortion)
+        res = cal.calibrate_intrinsics(images, cols, rows, args.square, distortion=not args.no_distortion, charuco=charuco)
         for name, err in res.per_image_px.items():
             print(f"{name}: reprojection RMS {err:.3f} px")
         for name in res.rejected:
@@ -410,9 +419,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     ca = sub.add_parser("calibrate", help="camera intrinsics, depth correction, colour-depth registration check")
     casub = ca.add_subparsers(dest="what", required=True)
-    ci = casub.add_parser("intrinsics", help="intrinsics and distortion from checkerboard images")
+    ci = casub.add_parser("intrinsics", help="intrinsics and distortion from checkerboard or ChArUco images (colour or IR)")
     ci.add_argument("images", nargs="+")
-    ci.add_argument("--board", required=True, help="inner corners COLSxROWS, e.g. 9x6")
+    ci.add_argument("--board", required=True, help="checkerboard inner corners COLSxROWS (9x6), or charuco:SQUARESxSQUARES")
+    ci.add_argument("--marker", type=float, help="ChArUco marker side in metres")
+    ci.add_argument("--dictionary", default="DICT_4X4_50", help="ChArUco ArUco dictionary")
     ci.add_argument("--square", type=float, required=True, help="square size in metres")
     ci.add_argument("--out", default="camera.yaml", help="camera file to write")
     ci.add_argument("--depth-scale", type=float, default=1000.0, help="raw depth units per metre of the sensor")

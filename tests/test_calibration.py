@@ -151,3 +151,105 @@ def test_relpose_prints_the_angle_between_two_frames(capsys):
     assert angle == pytest.approx(truth, abs=0.1) and "translation:" in out
     assert main(["relpose", str(sample), "0", "99"]) == 2
     assert "has no frame 99" in capsys.readouterr().err
+
+
+def test_unregistered_depth_camera_is_registered_to_colour(tmp_path):
+    """7-Scenes-style: a separate depth camera (other intrinsics, 2.5 cm to the side, slightly turned); the
+    camera file's depth_camera and T_color_depth let the TUM source register depth to colour."""
+    import cv2
+    import yaml
+    from slamkit_plugins.sources.synthetic import Renderer
+
+    from slamkit.camera import camera_to_dict
+    from slamkit.testing import resolve
+
+    src = resolve(["source.type=synthetic", "source.width=320", "source.height=240"]).build_source()
+    color_cam = src.camera
+    depth_cam = CameraModel(256, 192, 230.0, 231.0, 127.5, 95.5, (), 5000.0)
+    T_color_depth = se3(Rotation.from_euler("y", 1.5, degrees=True).as_matrix(), [0.025, 0.0, 0.0])
+    T_wc = src.poses[0]
+    color, true_depth, _ = Renderer(src.scene, color_cam).render(T_wc)
+    _, raw_depth, _ = Renderer(src.scene, depth_cam).render(T_wc @ T_color_depth)
+    root = tmp_path / "unregistered"
+    (root / "rgb").mkdir(parents=True)
+    (root / "depth").mkdir()
+    cv2.imwrite(str(root / "rgb" / "0.png"), color)
+    cv2.imwrite(str(root / "depth" / "0.png"), np.round(raw_depth * 5000).astype(np.uint16))
+    (root / "rgb.txt").write_text("1.0 rgb/0.png\n")
+    (root / "depth.txt").write_text("1.0 depth/0.png\n")
+    cam = camera_to_dict(color_cam)
+    cam["depth_camera"] = {k: v for k, v in camera_to_dict(depth_cam).items() if k != "depth_scale"}
+    cam["T_color_depth"] = T_color_depth.tolist()
+    (root / "camera.yaml").write_text(yaml.safe_dump(cam))
+    frame = next(iter(resolve(["source.type=tum", f"source.path={root}"]).build_source().frames()))
+    assert frame.depth_m.shape == (240, 320)
+    both = (frame.depth_m > 0) & (true_depth > 0)
+    assert both.mean() > 0.6
+    err = np.abs(frame.depth_m[both] - true_depth[both])
+    assert np.median(err) < 0.005, np.median(err)  # registered; unregistered it would be centimetres off
+    naive = cv2.resize(raw_depth, (320, 240), interpolation=cv2.INTER_NEAREST)
+    assert np.median(np.abs(naive[both] - true_depth[both])) > 3 * np.median(err)
+
+
+def test_charuco_intrinsics_from_rendered_boards(tmp_path, capsys):
+    import cv2
+
+    from slamkit.calibration import Charuco, render_charuco
+
+    spec = Charuco(7, 5, 0.04, 0.03)
+    rng = np.random.default_rng(3)
+    paths = []
+    for k in range(7):
+        R = Rotation.from_euler("xyz", rng.uniform(-0.4, 0.4, 3)).as_matrix()
+        t = np.array([rng.uniform(-0.1, 0.1), rng.uniform(-0.07, 0.07), rng.uniform(0.55, 0.85)]) - R @ [0.14, 0.1, 0]
+        p = tmp_path / f"charuco_{k}.png"
+        cv2.imwrite(str(p), render_charuco(TRUE, se3(R, t), spec))
+        paths.append(str(p))
+    out = tmp_path / "cam.yaml"
+    assert main(["calibrate", "intrinsics", *paths, "--board", "charuco:7x5", "--square", "0.04", "--marker", "0.03",
+                 "--out", str(out)]) == 0
+    from slamkit.camera import load_camera_file
+
+    cam = load_camera_file(out)
+    assert cam.fx == pytest.approx(TRUE.fx, rel=0.015) and cam.fy == pytest.approx(TRUE.fy, rel=0.015)
+    assert "overall RMS" in capsys.readouterr().out
+
+
+def test_depth_correction_from_rgbd_frames_of_a_checkerboard(tmp_path, capsys):
+    """Frames of a board at six distances, depth read through a known distortion; the board pose (solvePnP)
+    gives the true distance and `calibrate depth RECORDING` recovers the correction."""
+    import cv2
+
+    from slamkit.calibration import _board_hits
+    from slamkit.recording import write_tum_folder
+    from slamkit.types import RGBDFrame
+
+    cam = CameraModel(640, 480, 531.0, 528.5, 322.4, 243.1, (), 5000.0)
+    frames, k = [], 0
+    for z0 in (0.6, 0.9, 1.2, 1.5, 1.8, 2.1):
+        for tilt in (-0.2, 0.25):
+            R = Rotation.from_euler("xy", [tilt, 0.15]).as_matrix()
+            T = se3(R, np.array([0.0, 0.0, z0]) - R @ [0.24, 0.15, 0.0])  # 9x6 corners of 6 cm, centred
+            gray = render_checkerboard(cam, T, 9, 6, 0.06)
+            _p_board, hit = _board_hits(cam, T)
+            # depth of the board plane along the optical axis, then the sensor's distortion
+            u, v = np.meshgrid(np.arange(640.0), np.arange(480.0))
+            rays = np.stack([(u - cam.cx) / cam.fx, (v - cam.cy) / cam.fy, np.ones_like(u)], axis=2).reshape(-1, 3)
+            n, t = T[:3, 2], T[:3, 3]
+            z = ((n @ t) / (rays @ n)).reshape(480, 640)
+            z_meas = np.where(hit.reshape(480, 640), 0.98 * z + 0.02 - 0.01 * z**2, 0).astype(np.float32)
+            frames.append(RGBDFrame(k, 100.0 + k / 30, cv2.cvtColor(gray, cv2.COLOR_GRAY2BGR), z_meas, cam))
+            k += 1
+    rec = tmp_path / "boards"
+    write_tum_folder(iter(frames), rec)
+    camfile = tmp_path / "cam.yaml"
+    assert main(["calibrate", "depth", str(rec), "--board", "9x6", "--square", "0.06", "--camera-file", str(camfile)]) == 0
+    out = capsys.readouterr().out
+    import yaml
+
+    fit = yaml.safe_load(camfile.read_text())["depth_correction"]
+    assert fit["degree"] >= 2, out
+    zs = np.linspace(0.6, 2.0, 8)
+    measured = 0.98 * zs + 0.02 - 0.01 * zs**2
+    corrected = np.polynomial.polynomial.polyval(measured, fit["coefficients"])
+    assert np.max(np.abs(corrected - zs)) < 0.004, (corrected - zs, out)

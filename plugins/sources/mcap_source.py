@@ -12,7 +12,7 @@ import numpy as np
 from pydantic import Field
 
 from slamkit import PluginConfig, RGBDFrame, Source, SourceError, StampedPose, hookimpl
-from slamkit.camera import resolve_camera
+from slamkit.camera import resolve_camera, resolve_depth_registration
 from slamkit.geometry import rotation_from_quat_xyzw, se3
 from slamkit.mcap_format import CALIBRATION_TOPIC, COLOR_TOPIC, DEPTH_TOPIC, GT_TOPIC, camera_from_calibration
 
@@ -171,6 +171,8 @@ class McapSource(Source):
     def frames(self) -> Iterator[RGBDFrame]:
         c: McapSource.Config = self.config  # type: ignore[assignment]
         cam = resolve_camera(c.camera) if c.camera is not None else None
+        # a camera file with depth_camera + T_color_depth: depth comes from its own camera (7-Scenes style)
+        reg = resolve_depth_registration(c.camera, cam) if c.camera is not None and cam is not None else None
         colors: deque[tuple[float, Any]] = deque()
         depths: deque[tuple[float, Any]] = deque()
         index = 0
@@ -198,6 +200,8 @@ class McapSource(Source):
                     depth = decode_depth_m(msg_d, self.depth_scale)
                 except ValueError as exc:
                     raise SourceError(f"{self.path}: frame {index} at t={t_c:.6f}: {exc}") from None
+                if reg is not None:
+                    depth = reg.apply(depth)
                 if color.shape[:2] != depth.shape:
                     raise SourceError(f"{self.path}: frame {index}: colour {color.shape[1]}x{color.shape[0]} and depth "
                                       f"{depth.shape[1]}x{depth.shape[0]} differ in size")

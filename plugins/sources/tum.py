@@ -11,7 +11,7 @@ import numpy as np
 from pydantic import Field
 
 from slamkit import PluginConfig, RGBDFrame, Source, SourceError, StampedPose, hookimpl
-from slamkit.camera import resolve_camera
+from slamkit.camera import resolve_camera, resolve_depth_registration
 from slamkit.evaluation import associate
 from slamkit.trajectory import read_tum
 
@@ -66,6 +66,7 @@ class TumSource(Source):
         if not self.root.is_dir():
             raise SourceError(f"TUM folder {self.root} does not exist")
         self.camera = resolve_camera(cfg.camera, self.root)
+        self.depth_registration = resolve_depth_registration(cfg.camera, self.camera, self.root)
         t_rgb, rgb = read_file_list(self.root / "rgb.txt")
         t_depth, depth = read_file_list(self.root / "depth.txt")
         i, j = associate(t_rgb, t_depth, cfg.max_dt)
@@ -89,17 +90,21 @@ class TumSource(Source):
                 raise SourceError(f"{self.root / depth_name}: missing or not a readable image (frame {index})")
             if raw.ndim != 2 or raw.dtype != np.uint16:
                 raise SourceError(f"{self.root / depth_name}: depth must be a 16-bit single-channel PNG")
-            if raw.shape != color.shape[:2]:
+            reg = self.depth_registration
+            depth_cam = reg.depth_camera if reg is not None else cam
+            if reg is None and raw.shape != color.shape[:2]:
                 raise SourceError(
                     f"frame {index}: depth {raw.shape[1]}x{raw.shape[0]} ({depth_name}) and colour "
                     f"{color.shape[1]}x{color.shape[0]} ({rgb_name}) differ in size"
                 )
-            if raw.shape != (cam.height, cam.width):
+            if raw.shape != (depth_cam.height, depth_cam.width) or color.shape[:2] != (cam.height, cam.width):
                 raise SourceError(
                     f"frame {index}: image {raw.shape[1]}x{raw.shape[0]} does not match the camera "
                     f"{cam.width}x{cam.height}; set source.camera"
                 )
             depth = raw.astype(np.float32) * np.float32(1.0 / cam.depth_scale)
+            if reg is not None:
+                depth = reg.apply(depth)
             yield RGBDFrame(index, stamp, color, depth, cam, {"rgb": rgb_name, "depth": depth_name})
 
     def ground_truth(self) -> list[StampedPose] | None:
