@@ -2,7 +2,7 @@
 # edges per keyframe; the pose graph and loop closure run in the background worker (mapping.background).
 features:
   type: orb
-  max_features: 1000
+  max_features: 700
 matcher:
   type: bf_ratio
   ratio: 0.8

@@ -208,8 +208,9 @@ class Mapper:
             self.place.add(kf.kf_id, kf.frame, kf.features)
         self.backend.update()
         # the keyframe's share of the map: one coloured point per map voxel, in the keyframe's camera frame
-        pts, idx = backproject_depth(kf.frame.depth_m, kf.frame.camera, 1, 0.0, s.map_max_depth_m)
-        keep = np.unique(np.floor(pts / s.map_voxel_m).astype(np.int64), axis=0, return_index=True)[1]
+        # (every second pixel is still denser than the map voxels at indoor range; one 1-D voxel key per point)
+        pts, idx = backproject_depth(kf.frame.depth_m, kf.frame.camera, 2, 0.0, s.map_max_depth_m)
+        keep = np.unique(VoxelMap(s.map_voxel_m)._encode(pts.astype(np.float64)), return_index=True)[1]
         colors = kf.frame.color.reshape(-1, 3)[idx[keep]]
         self.keyframes.append(_KeyframeRecord(kf, pts[keep], colors))
         if len(self.keyframes) >= 2:
