@@ -190,7 +190,7 @@ def cmd_relpose(args: argparse.Namespace) -> int:
     from scipy.spatial.transform import Rotation
 
     from .config import load_config
-    from .pipeline import Odometry, _Timer
+    from .pipeline import Odometry, failure_reason
     from .registry import PluginCatalog
     from .run import detect_source
 
@@ -204,11 +204,10 @@ def cmd_relpose(args: argparse.Namespace) -> int:
     rec: dict[str, Any] = {}
     first = odo.process(a)
     assert first.new_keyframe is not None
-    frame, feats, prepared = odo.observe(b, _Timer({}), rec)
-    out = odo.register(frame, feats, prepared, first.new_keyframe, np.eye(4), _Timer({}), rec)
+    frame, feats, prepared = odo.observe(b, rec)
+    out = odo.register(frame, feats, prepared, first.new_keyframe, np.eye(4), rec)
     if out is None:
-        reason = rec.get("feature_failure") or rec.get("icp", {}).get("rejected") or "no estimate"
-        raise SlamkitError(f"frames {args.frame_a} and {args.frame_b} could not be registered: {reason}")
+        raise SlamkitError(f"frames {args.frame_a} and {args.frame_b} could not be registered: {failure_reason(rec)}")
     T = out[0]
     rv = Rotation.from_matrix(T[:3, :3]).as_rotvec()
     angle = float(np.degrees(np.linalg.norm(rv)))

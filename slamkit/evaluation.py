@@ -102,14 +102,22 @@ def absolute_trajectory_error(
     min_pairs: int = 3,
 ) -> AteResult:
     """ATE of estimated camera-to-world poses (Nx4x4) against ground truth (Mx4x4), via evo."""
+    ref, est = _synced(t_est, T_est, t_gt, T_gt, max_dt, min_pairs)
+    return _ate(ref, est, with_scale, len(t_est))
+
+
+def _ate(ref: Any, est: Any, with_scale: bool, n_estimated: int) -> AteResult:
+    """ATE of associated evo trajectories; aligns a copy, so ``est`` stays as estimated."""
+    import copy
+
     from evo.core import metrics
 
-    ref, est = _synced(t_est, T_est, t_gt, T_gt, max_dt, min_pairs)
-    est.align(ref, correct_scale=with_scale)
+    aligned = copy.deepcopy(est)
+    aligned.align(ref, correct_scale=with_scale)
     ape = metrics.APE(metrics.PoseRelation.translation_part)
-    ape.process_data((ref, est))
+    ape.process_data((ref, aligned))
     s = ape.get_all_statistics()
-    return AteResult(float(s["rmse"]), float(s["mean"]), float(s["median"]), float(s["max"]), est.num_poses, len(t_est))
+    return AteResult(float(s["rmse"]), float(s["mean"]), float(s["median"]), float(s["max"]), aligned.num_poses, n_estimated)
 
 
 def evaluate(
@@ -124,8 +132,8 @@ def evaluate(
     from evo.core import metrics
     from evo.core.units import Unit
 
-    ate = absolute_trajectory_error(t_est, T_est, t_gt, T_gt, max_dt, with_scale)
-    ref, est = _synced(t_est, T_est, t_gt, T_gt, max_dt, 3)
+    ref, est = _synced(t_est, T_est, t_gt, T_gt, max_dt, 3)  # associated once, for ATE and RPE
+    ate = _ate(ref, est, with_scale, len(t_est))
     out: dict[str, Any] = {"ate": ate.as_dict(), "alignment": "sim3" if with_scale else "se3", "max_dt_s": max_dt}
     # evo's RPE counts its delta in frames, metres or degrees: one second is the number of frames that span
     # it at the median frame interval of the associated poses

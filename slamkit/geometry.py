@@ -29,6 +29,7 @@ __all__ = [
     "transform_points",
     "umeyama",
     "voxel_downsample",
+    "voxel_keys",
 ]
 
 
@@ -192,6 +193,12 @@ def kinect_sigma_z(z: NDArray[np.floating]) -> NDArray[np.float64]:
     return 0.0012 + 0.0019 * (z - 0.4) ** 2
 
 
+def voxel_keys(points: NDArray[np.floating], voxel: float) -> NDArray[np.int64]:
+    """One int64 key per point for its voxel (21 bits per axis: +-10 km at 1 cm), comparable across clouds."""
+    k = np.floor(np.asarray(points, dtype=np.float64) / voxel).astype(np.int64) + (1 << 20)
+    return (k[:, 0] << 42) | (k[:, 1] << 21) | k[:, 2]
+
+
 def voxel_downsample(
     points: NDArray[np.floating], voxel: float, normals: NDArray[np.floating] | None = None
 ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
@@ -202,11 +209,7 @@ def voxel_downsample(
     pts = np.asarray(points, dtype=np.float64)
     if voxel <= 0 or len(pts) == 0:
         return pts, None if normals is None else np.asarray(normals, dtype=np.float64)
-    keys = np.floor(pts / voxel).astype(np.int64)
-    keys -= keys.min(axis=0)
-    span = keys.max(axis=0) + 1
-    flat = (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]
-    _, inverse, counts = np.unique(flat, return_inverse=True, return_counts=True)
+    _, inverse, counts = np.unique(voxel_keys(pts, voxel), return_inverse=True, return_counts=True)
     m = len(counts)
     out = np.empty((m, 3))
     for a in range(3):

@@ -20,8 +20,8 @@ from numpy.typing import NDArray
 
 from .config import MappingSettings
 from .floorplan import find_floor, render_floorplan
-from .geometry import backproject_depth, se3_inverse, transform_points
-from .pipeline import FrameResult, Keyframe, Odometry, _Timer
+from .geometry import backproject_depth, se3_inverse, transform_points, voxel_keys
+from .pipeline import FrameResult, Keyframe, Odometry, StageTimer, failure_reason
 from .stages import Backend, PlaceRecognizer
 from .trajectory import TrajectoryWriter
 
@@ -43,14 +43,10 @@ class VoxelMap:
         self._col = np.zeros((0, 3))
         self._n = np.zeros(0)
 
-    def _encode(self, pts: F64) -> NDArray[np.int64]:
-        k = np.floor(pts / self.voxel).astype(np.int64) + (1 << 20)  # +-10 km at 1 cm
-        return (k[:, 0] << 42) | (k[:, 1] << 21) | k[:, 2]
-
     def add(self, points_world: F64, colors: NDArray[np.uint8]) -> None:
         if len(points_world) == 0:
             return
-        keys = np.concatenate([self._keys, self._encode(points_world)])
+        keys = np.concatenate([self._keys, voxel_keys(points_world, self.voxel)])
         uniq, inv = np.unique(keys, return_inverse=True)
         m = len(uniq)
         w = np.concatenate([self._n, np.ones(len(points_world))])
@@ -122,7 +118,7 @@ class Mapper:
             self.odometry_writer.write(result.frame.timestamp, result.T_world_cam)
         kf = result.new_keyframe
         if kf is not None:
-            timed = _Timer(timings)
+            timed = StageTimer(timings)
             with timed("backend"):
                 if self.background:
                     if self._worker is None:
@@ -167,7 +163,7 @@ class Mapper:
                 continue
             other = records[kf_id].kf
             r: dict[str, Any] = {}
-            out = registrar.register(frame, features, prepared, other, np.eye(4), _Timer({}), r)
+            out = registrar.register(frame, features, prepared, other, np.eye(4), r)
             tried.append(kf_id)
             if out is not None and r.get("n_inliers", 0) >= self.settings.loop_min_inliers:
                 rec.update(relocalized_to=kf_id, method=r.get("method"), n_inliers=r.get("n_inliers"))
@@ -210,7 +206,7 @@ class Mapper:
         # the keyframe's share of the map: one coloured point per map voxel, in the keyframe's camera frame
         # (every second pixel is still denser than the map voxels at indoor range; one 1-D voxel key per point)
         pts, idx = backproject_depth(kf.frame.depth_m, kf.frame.camera, 2, 0.0, s.map_max_depth_m)
-        keep = np.unique(VoxelMap(s.map_voxel_m)._encode(pts.astype(np.float64)), return_index=True)[1]
+        keep = np.unique(voxel_keys(pts, s.map_voxel_m), return_index=True)[1]
         colors = kf.frame.color.reshape(-1, 3)[idx[keep]]
         self.keyframes.append(_KeyframeRecord(kf, pts[keep], colors))
         if len(self.keyframes) >= 2:
@@ -224,14 +220,14 @@ class Mapper:
     ) -> tuple[F64, F64] | None:
         """Register keyframe ``kf`` to ``other``: (T_other_kf, information) or None."""
         rec: dict[str, Any] = {}
-        out = self.verifier.register(kf.frame, kf.features, kf.prepared, other, guess, _Timer({}), rec)
+        out = self.verifier.register(kf.frame, kf.features, kf.prepared, other, guess, rec)
         if info is not None:
             info.update({k: rec[k] for k in ("n_matches", "n_inliers", "method") if k in rec})
             if "icp" in rec:
                 info["icp_fitness"] = rec["icp"]["fitness"]
         if out is None:
             if info is not None:
-                info["reason"] = rec.get("feature_failure") or rec.get("icp", {}).get("rejected") or "not registered"
+                info["reason"] = failure_reason(rec)
             return None
         if min_inliers and rec.get("n_inliers", 0) < min_inliers:
             if info is not None:

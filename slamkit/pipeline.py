@@ -22,7 +22,7 @@ from .geometry import se3_inverse
 from .stages import FeatureExtractor, KeyframePolicy, Matcher, MotionEstimator, Preprocessor, Registration
 from .types import Features, MotionEstimate, RegistrationResult, RGBDFrame
 
-__all__ = ["FrameResult", "Keyframe", "Odometry"]
+__all__ = ["FrameResult", "Keyframe", "Odometry", "StageTimer", "failure_reason"]
 
 
 @dataclass
@@ -60,12 +60,20 @@ class FrameResult:
         return self.T_world_cam is not None
 
 
-class _Timer:
-    def __init__(self, timings: dict[str, float]) -> None:
-        self.timings = timings
+class StageTimer:
+    """``with timer("icp"): ...`` adds the block's milliseconds to ``timings["icp"]``."""
+
+    def __init__(self, timings: dict[str, float] | None = None) -> None:
+        self.timings = {} if timings is None else timings
 
     def __call__(self, stage: str) -> _Stage:
         return _Stage(self.timings, stage)
+
+
+def failure_reason(rec: dict[str, Any]) -> str:
+    """Why a registration attempt recorded in ``rec`` produced no pose (feature and ICP reasons)."""
+    reasons = [r for r in (rec.get("feature_failure"), rec.get("icp", {}).get("rejected")) if r]
+    return "; ".join(reasons) or "no estimator produced a pose"
 
 
 class _Stage:
@@ -119,9 +127,9 @@ class Odometry:
     # -- one frame ---------------------------------------------------------------------------------------
     def process(self, frame: RGBDFrame) -> FrameResult:
         timings: dict[str, float] = {}
-        timed = _Timer(timings)
+        timed = StageTimer(timings)
         rec: dict[str, Any] = {"index": frame.index, "timestamp": frame.timestamp}
-        frame, feats, prepared = self.observe(frame, timed, rec)
+        frame, feats, prepared = self.observe(frame, rec, timed)
 
         kf = self.keyframe
         if kf is None:
@@ -135,19 +143,18 @@ class Odometry:
             return self._fail(frame, rec, timings, "no valid depth")
 
         guess = self._T_kf_last @ self._velocity
-        outcome = self.register(frame, feats, prepared, kf, guess, timed, rec)
+        outcome = self.register(frame, feats, prepared, kf, guess, rec, timed)
         if outcome is None and self.relocalizer is not None:
-            reasons = [r for r in (rec.get("feature_failure"), rec.get("icp", {}).get("rejected")) if r]
+            lost_reason = failure_reason(rec)
             with timed("relocalization"):
                 found = self.relocalizer(frame, feats, prepared, rec)
             if found is not None:  # view returned to an earlier keyframe: track from there
                 kf, T_kf_cur, information = found
                 self.keyframe, self._velocity = kf, np.eye(4)
                 outcome = (T_kf_cur, information, 0.0)
-                rec["lost_reason"] = "; ".join(reasons)
+                rec["lost_reason"] = lost_reason
         if outcome is None:
-            reasons = [r for r in (rec.get("feature_failure"), rec.get("icp", {}).get("rejected")) if r]
-            return self._fail(frame, rec, timings, "; ".join(reasons) or "no estimator produced a pose")
+            return self._fail(frame, rec, timings, failure_reason(rec))
         T_kf_cur, information, overlap = outcome
         T_world_cam = kf.T_world_kf @ T_kf_cur
         self._velocity = se3_inverse(self._T_kf_last) @ T_kf_cur
@@ -163,8 +170,11 @@ class Odometry:
         rec["timings_ms"] = timings
         return result
 
-    def observe(self, frame: RGBDFrame, timed: _Timer, rec: dict[str, Any]) -> tuple[RGBDFrame, Features | None, Any]:
+    def observe(
+        self, frame: RGBDFrame, rec: dict[str, Any], timed: StageTimer | None = None
+    ) -> tuple[RGBDFrame, Features | None, Any]:
         """Preprocess a frame, extract its features and prepare it for ICP."""
+        timed = timed or StageTimer()
         with timed("preprocess"):
             for p in self.preprocessors:
                 frame = _call(p, "preprocessor", "apply", frame)
@@ -188,10 +198,11 @@ class Odometry:
         prepared: Any,
         ref: Keyframe,
         guess: NDArray[np.float64],
-        timed: _Timer,
         rec: dict[str, Any],
+        timed: StageTimer | None = None,
     ) -> tuple[NDArray[np.float64], NDArray[np.float64], float] | None:
         """Relative pose T_ref_frame (with its information and overlap), or None; details go into ``rec``."""
+        timed = timed or StageTimer()
         estimate: MotionEstimate | None = None
         correspondences = None
         if feats is not None and ref.features is not None:
