@@ -66,6 +66,9 @@ class MappingSettings(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     local_edges: int = Field(2, ge=0, description="also register each new keyframe to this many earlier ones")
+    revisit: bool = Field(
+        True, description="before adding a keyframe, return to an earlier one near the tracked pose if it registers"
+    )
     loop_candidates: int = Field(2, ge=0, description="place-recognition candidates verified per keyframe")
     loop_min_separation: int = Field(10, ge=1, description="keyframes between the two ends of a loop")
     loop_min_similarity: float = Field(0.35, ge=0, le=1, description="place-recognition score to try a candidate")

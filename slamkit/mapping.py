@@ -105,6 +105,7 @@ class Mapper:
     keyframes: list[_KeyframeRecord] = field(default_factory=list)
     anchors: list[tuple[float, int, F64]] = field(default_factory=list)
     loops: list[dict[str, Any]] = field(default_factory=list)
+    revisits: int = 0
     odometry_writer: TrajectoryWriter | None = None
     keyframe_ms: list[float] = field(default_factory=list)
     _worker: ThreadPoolExecutor | None = None
@@ -116,19 +117,41 @@ class Mapper:
             return
         if self.odometry_writer is not None:
             self.odometry_writer.write(result.frame.timestamp, result.T_world_cam)
-        kf = result.new_keyframe
-        if kf is not None:
-            timed = StageTimer(timings)
-            with timed("backend"):
-                if self.background:
-                    if self._worker is None:
-                        self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="slamkit-mapper")
-                    self._pending = [f for f in self._pending if not f.done() or f.exception()]
-                    self._pending.append(self._worker.submit(self._add_keyframe, kf))
-                else:
-                    self._add_keyframe(kf)
+        if result.new_keyframe is not None:
+            self._submit(self._add_keyframe, result.new_keyframe, timings)
+        if result.revisit is not None:
+            self._submit(self._add_revisit, result.revisit, timings)
         assert result.kf_id is not None and result.T_kf_cur is not None
         self.anchors.append((result.frame.timestamp, result.kf_id, result.T_kf_cur))
+
+    def _submit(self, work: Any, item: Any, timings: dict[str, float]) -> None:
+        """Run graph work in the worker thread (in order), or here when not in the background."""
+        with StageTimer(timings)("backend"):
+            if not self.background:
+                work(item)
+                return
+            if self._worker is None:
+                self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="slamkit-mapper")
+            self._pending = [f for f in self._pending if not f.done() or f.exception()]
+            self._pending.append(self._worker.submit(work, item))
+
+    def _add_revisit(self, edge: tuple[int, int, F64, F64]) -> None:
+        a, b, T_a_b, information = edge
+        self.backend.add_edge(a, b, T_a_b, information, "revisit")  # the backend is the worker's alone
+        self.backend.update()
+        self.revisits += 1
+
+    def nearest_keyframes(self, T_world_cam: F64, n: int = 3) -> list[Keyframe]:
+        """The ``n`` keyframes whose poses (as tracked) are nearest to ``T_world_cam``: translation plus
+        rotation angle at one metre of lever; for the odometry's return to an earlier keyframe."""
+        records = list(self.keyframes)  # a copy: atomic, the worker only appends
+        if not records:
+            return []
+        T = np.stack([r.kf.T_world_kf for r in records])
+        dt = np.linalg.norm(T[:, :3, 3] - T_world_cam[:3, 3], axis=1)
+        cos = (np.einsum("nij,ij->n", T[:, :3, :3], T_world_cam[:3, :3]) - 1) / 2
+        order = np.argsort(dt + np.arccos(np.clip(cos, -1, 1)))[:n]
+        return [records[i].kf for i in order]
 
     def wait(self) -> None:
         """Finish the queued keyframes (re-raising a worker's error) and stop the worker."""
@@ -262,6 +285,7 @@ class Mapper:
             "keyframes": len(self.keyframes),
             "loop_candidates": self.loops,
             "loops_accepted": sum(1 for lp in self.loops if lp.get("accepted")),
+            "revisits": self.revisits,
             "graph_file": saved.name if saved else None,
             "map_points": len(vmap),
             "map_bytes": vmap.nbytes,

@@ -45,7 +45,9 @@ class FrameResult:
     """What the odometry decided for one frame; ``record`` is its row in ``stats.json``.
 
     ``T_world_cam`` is the odometry (chained) pose, None when the frame is lost; ``kf_id`` and ``T_kf_cur``
-    anchor the frame to its keyframe, so its pose follows when the backend moves the keyframe.
+    anchor the frame to its keyframe, so its pose follows when the backend moves the keyframe. After tracking
+    returns to an earlier keyframe, ``T_world_cam`` still continues the chain of relative motions (the raw
+    odometry), while keyframe poses stay consistent with the keyframe tracking returned to.
     """
 
     frame: RGBDFrame
@@ -54,6 +56,8 @@ class FrameResult:
     kf_id: int | None = None
     T_kf_cur: NDArray[np.float64] | None = None
     new_keyframe: Keyframe | None = None
+    #: tracking moved on to an earlier keyframe it came back to: (from kf, to kf, T_from_to, information)
+    revisit: tuple[int, int, NDArray[np.float64], NDArray[np.float64]] | None = None
 
     @property
     def tracked(self) -> bool:
@@ -104,8 +108,12 @@ class Odometry:
     """Stateful tracker. Feed frames in time order to :meth:`process`.
 
     Each frame is registered to the current keyframe (so drift grows per keyframe, not per frame); the
-    keyframe policy decides when the frame becomes the new keyframe. Every new keyframe is reported with its
-    relative pose to the previous keyframe and the registration's information matrix, for the backend.
+    keyframe policy decides when the frame becomes the new keyframe. Before a new one is made, the frame is
+    registered to the nearest earlier keyframes (``keyframe_finder``, the mapper's): when one is close enough
+    that the policy would keep it, tracking returns to it and no keyframe is added, so a camera that comes
+    back to a place reuses its keyframes (no drift is added there, and the keyframe count grows with the
+    explored space, not with time). Every new keyframe is reported with its relative pose to the previous
+    keyframe and the registration's information matrix, for the backend.
     """
 
     def __init__(self, config: ResolvedConfig) -> None:
@@ -120,9 +128,13 @@ class Odometry:
         self._n_keyframes = 0
         self._T_kf_last = np.eye(4)  # pose of the last tracked frame in the keyframe
         self._velocity = np.eye(4)  # last relative motion between consecutive tracked frames
+        self._kf_since = 0.0  # when tracking started on the current keyframe
+        self._T_odom_map = np.eye(4)  # raw odometry chain <- keyframe world (they part when tracking returns)
         #: called when a frame cannot be registered to the current keyframe: (frame, features, prepared, record)
         #: -> (earlier keyframe, T_kf_frame, information) or None; the mapper provides it
         self.relocalizer: Callable[..., tuple[Keyframe, NDArray[np.float64], NDArray[np.float64]] | None] | None = None
+        #: T_world_cam -> earlier keyframes nearest to that pose, nearest first; the mapper provides it
+        self.keyframe_finder: Callable[[NDArray[np.float64]], list[Keyframe]] | None = None
 
     # -- one frame ---------------------------------------------------------------------------------------
     def process(self, frame: RGBDFrame) -> FrameResult:
@@ -150,25 +162,65 @@ class Odometry:
                 found = self.relocalizer(frame, feats, prepared, rec)
             if found is not None:  # view returned to an earlier keyframe: track from there
                 kf, T_kf_cur, information = found
-                self.keyframe, self._velocity = kf, np.eye(4)
+                self._switch(kf, T_kf_cur, frame.timestamp)
+                self._velocity = np.eye(4)
                 outcome = (T_kf_cur, information, 0.0)
                 rec["lost_reason"] = lost_reason
         if outcome is None:
             return self._fail(frame, rec, timings, failure_reason(rec))
         T_kf_cur, information, overlap = outcome
-        T_world_cam = kf.T_world_kf @ T_kf_cur
+        T_map_cam = kf.T_world_kf @ T_kf_cur
         self._velocity = se3_inverse(self._T_kf_last) @ T_kf_cur
         self._T_kf_last = T_kf_cur
         rec.update(status="ok", keyframe=kf.kf_id)
-        result = FrameResult(frame, T_world_cam, rec, kf_id=kf.kf_id, T_kf_cur=T_kf_cur)
-        if self.policy.is_keyframe(T_kf_cur, frame.timestamp - kf.frame.timestamp, overlap):
-            new = self._make_keyframe(frame, feats, prepared, T_world_cam)
-            new.T_prev_kf, new.information, new.ref_id = T_kf_cur, information, kf.kf_id
-            rec["new_keyframe"] = True
-            result.new_keyframe = new
-            result.kf_id, result.T_kf_cur = new.kf_id, np.eye(4)
+        result = FrameResult(frame, self._T_odom_map @ T_map_cam, rec, kf_id=kf.kf_id, T_kf_cur=T_kf_cur)
+        if self.policy.is_keyframe(T_kf_cur, frame.timestamp - self._kf_since, overlap):
+            with timed("revisit"):
+                back = self._revisit(frame, feats, prepared, kf, T_map_cam, rec)
+            if back is not None:
+                old, T_old_cur, info_old = back
+                result.revisit = (kf.kf_id, old.kf_id, T_kf_cur @ se3_inverse(T_old_cur),
+                                  _chained_information(information, info_old))
+                # the raw chain goes on from this frame's chained pose; the keyframe world follows ``old``
+                self._T_odom_map = result.T_world_cam @ se3_inverse(old.T_world_kf @ T_old_cur)  # type: ignore[operator]
+                self._switch(old, T_old_cur, frame.timestamp)
+                rec["keyframe"] = old.kf_id
+                result.kf_id, result.T_kf_cur = old.kf_id, T_old_cur
+            else:
+                new = self._make_keyframe(frame, feats, prepared, T_map_cam)
+                new.T_prev_kf, new.information, new.ref_id = T_kf_cur, information, kf.kf_id
+                rec["new_keyframe"] = True
+                result.new_keyframe = new
+                result.kf_id, result.T_kf_cur = new.kf_id, np.eye(4)
         rec["timings_ms"] = timings
         return result
+
+    def _revisit(
+        self, frame: RGBDFrame, feats: Features | None, prepared: Any, current: Keyframe, T_map_cam: NDArray[np.float64],
+        rec: dict[str, Any], n_candidates: int = 2,
+    ) -> tuple[Keyframe, NDArray[np.float64], NDArray[np.float64]] | None:
+        """An earlier keyframe this frame is close enough to for the policy to keep tracking against it:
+        (keyframe, T_kf_cur, information) from a registration seeded with the current pose estimate."""
+        if self.keyframe_finder is None:
+            return None
+        tried = 0
+        for other in self.keyframe_finder(T_map_cam):
+            if other.kf_id == current.kf_id:
+                continue
+            guess = se3_inverse(other.T_world_kf) @ T_map_cam
+            if self.policy.is_keyframe(guess, 0.0, 0.0):
+                continue
+            if tried == n_candidates:
+                break
+            tried += 1
+            r: dict[str, Any] = {}
+            out = self.register(frame, feats, prepared, other, guess, r)
+            if out is None or (self.registration is not None and r.get("method") != "icp"):
+                continue  # dense confirmation is required where a registration stage exists
+            if not self.policy.is_keyframe(out[0], 0.0, out[2]):
+                rec["revisited"] = other.kf_id
+                return other, out[0], out[1]
+        return None
 
     def observe(
         self, frame: RGBDFrame, rec: dict[str, Any], timed: StageTimer | None = None
@@ -260,9 +312,11 @@ class Odometry:
     def _make_keyframe(self, frame: RGBDFrame, feats: Features | None, prepared: Any, T_world: NDArray[np.float64]) -> Keyframe:
         kf = Keyframe(self._n_keyframes, frame, feats, prepared, T_world)
         self._n_keyframes += 1
-        self.keyframe = kf
-        self._T_kf_last = np.eye(4)
+        self._switch(kf, np.eye(4), frame.timestamp)
         return kf
+
+    def _switch(self, kf: Keyframe, T_kf_cur: NDArray[np.float64], stamp: float) -> None:
+        self.keyframe, self._T_kf_last, self._kf_since = kf, T_kf_cur, stamp
 
     def _reject_icp(
         self, result: RegistrationResult, estimate: MotionEstimate | None, source: Any, target: Any
@@ -288,6 +342,13 @@ class Odometry:
     def _fail(self, frame: RGBDFrame, rec: dict[str, Any], timings: dict[str, float], reason: str) -> FrameResult:
         rec.update(status="lost", reason=reason, timings_ms=timings)
         return FrameResult(frame, None, rec)
+
+
+def _chained_information(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Information of a relative pose composed from two registrations: their covariances add (first order,
+    frames' adjoints neglected: the two registrations share the frame, and are taken at small offsets)."""
+    cov = np.linalg.pinv(a, hermitian=True) + np.linalg.pinv(b, hermitian=True)
+    return np.asarray(np.linalg.pinv(0.5 * (cov + cov.T), hermitian=True))
 
 
 def _feature_information(estimate: MotionEstimate) -> NDArray[np.float64]:

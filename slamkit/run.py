@@ -182,6 +182,8 @@ def run_pipeline(config: ResolvedConfig, output_dir: Path, progress: bool | None
                         config.mapping, background=config.mapping.background, odometry_writer=odo_writer)
         odometry.relocalizer = lambda frame, feats, prepared, rec: mapper.relocalize(  # type: ignore[union-attr]
             odometry, frame, feats, prepared, rec)
+        if config.mapping.revisit:
+            odometry.keyframe_finder = mapper.nearest_keyframes
         for sink in sinks:
             sink.open(output_dir)
         show = config.pipeline.progress if progress is None else progress

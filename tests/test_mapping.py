@@ -97,13 +97,30 @@ def test_voxel_map_memory_is_bounded_by_the_scene():
     assert n <= 21**3
 
 
+LOOP = ["source.path=loop", "source.n_frames=80", "source.turns=1.15", "source.translation_m=0.5",
+        "registration=null", "features.max_features=300"]
+
+
 @pytest.fixture(scope="module")
 def loop_run(tmp_path_factory):
-    """A closed synthetic loop (1.15 turns), feature-only odometry so that it drifts measurably."""
+    """A closed synthetic loop (1.15 turns), feature-only odometry so that it drifts measurably; tracking does
+    not return to earlier keyframes by itself, so closing the loop is place recognition's job."""
     out = tmp_path_factory.mktemp("loop")
-    summary = run_synthetic(out, ["source.path=loop", "source.n_frames=80", "source.turns=1.15", "source.translation_m=0.5",
-                                  "registration=null", "features.max_features=300"])
+    summary = run_synthetic(out, [*LOOP, "mapping.revisit=false"])
     return out, summary
+
+
+def test_tracking_returns_to_the_first_keyframes_when_the_loop_comes_round(tmp_path, loop_run):
+    run_synthetic(tmp_path, LOOP)
+    stats = json.loads((tmp_path / "stats.json").read_text())
+    back = [(f["index"], f["revisited"]) for f in stats["per_frame"] if "revisited" in f]
+    assert back and stats["mapping"]["revisits"] == len(back)
+    # the second pass over the start (frames 70-79 of 80 at 1.15 turns) is tracked against the first keyframes
+    assert all(i >= 60 and kf <= 8 for i, kf in back), back
+    without = json.loads((loop_run[0] / "stats.json").read_text())
+    assert stats["mapping"]["keyframes"] < without["mapping"]["keyframes"]
+    ate, ate_odo = stats["evaluation"]["ate"]["rmse_m"], stats["evaluation"]["ate_odometry"]["rmse_m"]
+    assert ate < 0.85 * ate_odo, (ate, ate_odo)
 
 
 def test_synthetic_loop_is_closed_and_improves_the_trajectory(loop_run):
