@@ -5,7 +5,7 @@ For each length it prints frames, keyframes, median ms per frame over the first 
 peak RSS, and the fused map's size; flat map bytes with growing frame counts show memory bounded by the
 scene, and the keyframe count shows what still grows.
 
-    python benchmarks/scaling.py --frames 300 1000 [--config configs/fast.yaml]
+    python benchmarks/scaling.py --frames 300 1000 5000 [--config configs/fast.yaml]   # default pipeline if none
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--frames", type=int, nargs="+", default=[300, 1000])
-    ap.add_argument("--config", default=str(ROOT / "configs" / "fast.yaml"))
+    ap.add_argument("--config", help="pipeline YAML (default: the default pipeline)")
     ap.add_argument("--frames-per-turn", type=int, default=150)
     args = ap.parse_args()
     print("| frames | keyframes | ms/frame first 10% | ms/frame last 10% | peak RSS MB | map points | map MB | ATE cm |")
@@ -44,11 +44,11 @@ def main() -> int:
     return 0
 
 
-def _run(out: Path, config: str, overrides: list[str]) -> tuple[dict, float]:
+def _run(out: Path, config: str | None, overrides: list[str]) -> tuple[dict, float]:
     import os
     import subprocess
 
-    cmd = [sys.executable, "-m", "slamkit.cli", "run", "-o", str(out), "-q", "--config", config]
+    cmd = [sys.executable, "-m", "slamkit.cli", "run", "-o", str(out), "-q", *(["--config", config] if config else [])]
     for o in overrides:
         cmd += ["--set", o]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)

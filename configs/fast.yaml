@@ -1,21 +1,16 @@
-# Speed first on two CPU cores: ORB features, GICP on 3 cm voxels of every second pixel, fewer extra graph
-# edges per keyframe; the pose graph and loop closure run in the background worker (mapping.background).
+# Speed first on two CPU cores: the default's half-size SIFT with fewer keypoints, GICP on every third pixel
+# with fewer iterations; the pose graph and loop closure run in the background worker (mapping.background).
 features:
-  type: orb
-  max_features: 700
-matcher:
-  type: bf_ratio
-  ratio: 0.8
-estimator:
-  type: ransac_3d
-  max_iterations: 300
+  type: sift
+  max_features: 600
+  image_scale: 0.5
+  contrast_threshold: 0.03
 registration:
   type: gicp
   method: GICP
   voxel_m: 0.03
-  pixel_stride: 2
+  pixel_stride: 3
   max_correspondence_m: 0.05
-  max_iterations: 20
-mapping:
-  local_edges: 1
-  loop_candidates: 1
+  max_iterations: 15
+  translation_eps_m: 1.0e-4
+  rotation_eps_rad: 1.0e-4

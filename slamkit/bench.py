@@ -14,9 +14,11 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from .run import STAGES as RUN_STAGES
+
 __all__ = ["STAGES", "bench", "run_one"]
 
-STAGES = ("decode", "decode_wait", "preprocess", "features", "matching", "estimation", "icp_prepare", "icp", "backend", "total")
+STAGES = (*(s for s in RUN_STAGES if s != "relocalization"), "total")
 
 
 def run_one(recording: Path, config: str | None, overrides: list[str], out: Path) -> tuple[dict[str, Any], float]:

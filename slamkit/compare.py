@@ -26,10 +26,11 @@ import numpy as np
 import yaml
 
 from .errors import ConfigError, SlamkitError
+from .run import STAGES as RUN_STAGES
 
 __all__ = ["Variant", "compare", "parse_vary", "write_report"]
 
-STAGES = ("decode", "preprocess", "features", "matching", "estimation", "icp_prepare", "icp", "backend", "total")
+STAGES = (*(s for s in RUN_STAGES if s not in ("decode_wait", "relocalization")), "total")
 
 
 @dataclass(frozen=True)

@@ -57,6 +57,10 @@ class PipelineSettings(BaseModel):
     fallback: Literal["constant_velocity", "identity"] = Field(
         "constant_velocity", description="initial guess for ICP when the feature estimate fails"
     )
+    flow_tracking: bool = Field(
+        True, description="between keyframes, follow the keyframe's keypoints with optical flow instead of matching"
+    )
+    flow_min_tracks: int = Field(40, ge=3, description="fewer surviving flow tracks: extract and match features")
     progress: bool = Field(True, description="show a progress bar on stderr")
 
 

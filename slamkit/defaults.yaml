@@ -2,6 +2,9 @@
 # SIFT features -> ratio-test matching -> 3D-3D RANSAC initial motion -> ICP refinement against the current
 # keyframe (GICP: the most accurate and the fastest variant in benchmarks/registration.py) -> GTSAM pose graph
 # with local edges and verified loop closures.
+# SIFT runs on the half-size image (OpenCV's SIFT doubles its input first, so this is the full-size image
+# without the upsampled octave: about 4x cheaper), with a lower contrast threshold to keep enough keypoints;
+# GICP on 3 cm voxels, converged at 0.1 mm / 1e-4 rad (far below the sensor's noise).
 source:
   type: tum
 preprocess:
@@ -11,6 +14,8 @@ preprocess:
 features:
   type: sift
   max_features: 1000
+  image_scale: 0.5
+  contrast_threshold: 0.02
 matcher:
   type: bf_ratio
   ratio: 0.8
@@ -19,8 +24,10 @@ estimator:
 registration:
   type: gicp
   method: GICP
-  voxel_m: 0.02
+  voxel_m: 0.03
   max_correspondence_m: 0.05
+  translation_eps_m: 1.0e-4
+  rotation_eps_rad: 1.0e-4
 pipeline:
   min_inliers: 12
 keyframes:

@@ -8,8 +8,10 @@ registered against the keyframe. The keyframe policy decides when a tracked fram
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -18,9 +20,10 @@ from numpy.typing import NDArray
 
 from .config import ResolvedConfig
 from .errors import PluginError, SlamkitError
+from .flow import FlowTracker
 from .geometry import se3_inverse
 from .stages import FeatureExtractor, KeyframePolicy, Matcher, MotionEstimator, Preprocessor, Registration
-from .types import Features, MotionEstimate, RegistrationResult, RGBDFrame
+from .types import Features, Matches, MotionEstimate, RegistrationResult, RGBDFrame
 
 __all__ = ["FrameResult", "Keyframe", "Odometry", "StageTimer", "failure_reason"]
 
@@ -133,6 +136,9 @@ class Odometry:
         #: called when a frame cannot be registered to the current keyframe: (frame, features, prepared, record)
         #: -> (earlier keyframe, T_kf_frame, information) or None; the mapper provides it
         self.relocalizer: Callable[..., tuple[Keyframe, NDArray[np.float64], NDArray[np.float64]] | None] | None = None
+        #: follows the keyframe's keypoints between keyframes (pipeline.flow_tracking) instead of matching
+        self.flow = FlowTracker(self.settings.flow_min_tracks) if self.settings.flow_tracking and self.features else None
+        self._inliers: tuple[NDArray[np.float32], NDArray[np.int64]] | None = None
         #: T_world_cam -> earlier keyframes nearest to that pose, nearest first; the mapper provides it
         self.keyframe_finder: Callable[[NDArray[np.float64]], list[Keyframe]] | None = None
 
@@ -141,9 +147,10 @@ class Odometry:
         timings: dict[str, float] = {}
         timed = StageTimer(timings)
         rec: dict[str, Any] = {"index": frame.index, "timestamp": frame.timestamp}
-        frame, feats, prepared = self.observe(frame, rec, timed)
-
         kf = self.keyframe
+        follow = self.flow is not None and kf is not None and self.flow.following(kf.kf_id)
+        frame, feats, prepared = self.observe(frame, rec, timed, features=not follow)  # flow: features on demand
+
         if kf is None:
             if not rec["valid_depth"]:
                 return self._fail(frame, rec, timings, "no valid depth in the first frame")
@@ -152,10 +159,26 @@ class Odometry:
             rec["timings_ms"] = timings
             return FrameResult(frame, np.eye(4), rec, kf_id=new.kf_id, T_kf_cur=np.eye(4), new_keyframe=new)
         if not rec["valid_depth"]:
+            self._stop_flow()
             return self._fail(frame, rec, timings, "no valid depth")
 
         guess = self._T_kf_last @ self._velocity
-        outcome = self.register(frame, feats, prepared, kf, guess, rec, timed)
+        outcome = None
+        if follow:
+            assert self.flow is not None and kf.features is not None
+            with timed("flow"):
+                tracked = self.flow.track(frame, kf.features)
+            if tracked is not None:
+                rec["n_tracked"] = len(tracked[1])
+                outcome = self.register(frame, tracked[0], prepared, kf, guess, rec, timed, matches=tracked[1])
+            if outcome is not None and self._inliers is not None:
+                self.flow.keep_only(self._inliers[1])
+            else:  # too few tracks, or they did not register: match features as usual
+                rec["flow"] = "fallback"
+                feats = self._features(frame, feats, rec, timed)
+        if outcome is None:
+            outcome = self.register(frame, feats, prepared, kf, guess, rec, timed)
+            self._seed_flow(kf, frame, outcome is not None)
         if outcome is None and self.relocalizer is not None:
             lost_reason = failure_reason(rec)
             with timed("relocalization"):
@@ -166,6 +189,7 @@ class Odometry:
                 self._velocity = np.eye(4)
                 outcome = (T_kf_cur, information, 0.0)
                 rec["lost_reason"] = lost_reason
+                self._seed_flow(kf, frame, True)
         if outcome is None:
             return self._fail(frame, rec, timings, failure_reason(rec))
         T_kf_cur, information, overlap = outcome
@@ -175,6 +199,7 @@ class Odometry:
         rec.update(status="ok", keyframe=kf.kf_id)
         result = FrameResult(frame, self._T_odom_map @ T_map_cam, rec, kf_id=kf.kf_id, T_kf_cur=T_kf_cur)
         if self.policy.is_keyframe(T_kf_cur, frame.timestamp - self._kf_since, overlap):
+            feats = self._features(frame, feats, rec, timed)  # a keyframe (new or returned to) needs its own
             with timed("revisit"):
                 back = self._revisit(frame, feats, prepared, kf, T_map_cam, rec)
             if back is not None:
@@ -184,6 +209,7 @@ class Odometry:
                 # the raw chain goes on from this frame's chained pose; the keyframe world follows ``old``
                 self._T_odom_map = result.T_world_cam @ se3_inverse(old.T_world_kf @ T_old_cur)  # type: ignore[operator]
                 self._switch(old, T_old_cur, frame.timestamp)
+                self._seed_flow(old, frame, True)
                 rec["keyframe"] = old.kf_id
                 result.kf_id, result.T_kf_cur = old.kf_id, T_old_cur
             else:
@@ -194,6 +220,27 @@ class Odometry:
                 result.kf_id, result.T_kf_cur = new.kf_id, np.eye(4)
         rec["timings_ms"] = timings
         return result
+
+    # -- flow tracking between keyframes -----------------------------------------------------------------
+    def _features(self, frame: RGBDFrame, feats: Features | None, rec: dict[str, Any], timed: StageTimer) -> Features | None:
+        """This frame's own features, extracted now if the frame was followed by flow."""
+        if feats is None and self.features is not None:
+            feats = self._extract(frame, timed)
+            rec["n_keypoints"] = len(feats)
+        return feats
+
+    def _seed_flow(self, kf: Keyframe, frame: RGBDFrame, registered: bool) -> None:
+        """Follow ``kf`` from this frame on: from the feature inliers of the registration just made."""
+        if self.flow is None:
+            return
+        if registered and self._inliers is not None:
+            self.flow.seed(kf.kf_id, frame, *self._inliers)
+        else:
+            self.flow.stop()
+
+    def _stop_flow(self) -> None:
+        if self.flow is not None:
+            self.flow.stop()
 
     def _revisit(
         self, frame: RGBDFrame, feats: Features | None, prepared: Any, current: Keyframe, T_map_cam: NDArray[np.float64],
@@ -223,25 +270,35 @@ class Odometry:
         return None
 
     def observe(
-        self, frame: RGBDFrame, rec: dict[str, Any], timed: StageTimer | None = None
+        self, frame: RGBDFrame, rec: dict[str, Any], timed: StageTimer | None = None, features: bool = True
     ) -> tuple[RGBDFrame, Features | None, Any]:
-        """Preprocess a frame, extract its features and prepare it for ICP."""
+        """Preprocess a frame, extract its features (unless ``features`` is False) and prepare it for ICP."""
         timed = timed or StageTimer()
         with timed("preprocess"):
             for p in self.preprocessors:
                 frame = _call(p, "preprocessor", "apply", frame)
         n_valid = int(np.count_nonzero(frame.depth_m > 0))
         rec["valid_depth"] = round(n_valid / frame.depth_m.size, 4)
-        feats = None
-        if self.features is not None:
-            with timed("features"):
-                feats = _call(self.features, "features", "extract", frame)
-            rec["n_keypoints"] = len(feats)
-        prepared = None
+        feats, prepared = None, None
+        pending = None
+        if self.features is not None and features:
+            if self.registration is not None and n_valid:
+                # feature extraction and ICP preparation both run in C++ without the GIL: side by side
+                pending = _feature_worker().submit(self._extract, frame, timed)
+            else:
+                feats = self._extract(frame, timed)
         if self.registration is not None and n_valid:
             with timed("icp_prepare"):
                 prepared = _call(self.registration, "registration", "prepare", frame)
+        if pending is not None:
+            feats = pending.result()
+        if feats is not None:
+            rec["n_keypoints"] = len(feats)
         return frame, feats, prepared
+
+    def _extract(self, frame: RGBDFrame, timed: StageTimer) -> Features:
+        with timed("features"):
+            return _call(self.features, "features", "extract", frame)  # type: ignore[no-any-return]
 
     def register(
         self,
@@ -252,15 +309,22 @@ class Odometry:
         guess: NDArray[np.float64],
         rec: dict[str, Any],
         timed: StageTimer | None = None,
+        matches: Matches | None = None,
     ) -> tuple[NDArray[np.float64], NDArray[np.float64], float] | None:
-        """Relative pose T_ref_frame (with its information and overlap), or None; details go into ``rec``."""
+        """Relative pose T_ref_frame (with its information and overlap), or None; details go into ``rec``.
+
+        ``matches`` between ``feats`` and the reference's features skip the matcher (flow tracks). The feature
+        inliers are kept in ``self._inliers`` (pixels in this frame, reference keypoint indices), or None.
+        """
         timed = timed or StageTimer()
         estimate: MotionEstimate | None = None
         correspondences = None
+        self._inliers = None
         if feats is not None and ref.features is not None:
             assert self.matcher is not None and self.estimator is not None
-            with timed("matching"):
-                matches = _call(self.matcher, "matcher", "match", feats, ref.features)
+            if matches is None:
+                with timed("matching"):
+                    matches = _call(self.matcher, "matcher", "match", feats, ref.features)
             rec["n_matches"] = len(matches)
             with timed("estimation"):
                 estimate = _call(self.estimator, "estimator", "estimate", feats, ref.features, matches, frame)
@@ -271,6 +335,7 @@ class Odometry:
                 )
             if estimate.success:
                 m = matches.subset(estimate.inliers)
+                self._inliers = (feats.keypoints_px[m.query_idx], m.train_idx)
                 correspondences = (
                     feats.points_cam[m.query_idx].astype(np.float64),
                     ref.features.points_cam[m.train_idx].astype(np.float64),
@@ -312,6 +377,9 @@ class Odometry:
     def _make_keyframe(self, frame: RGBDFrame, feats: Features | None, prepared: Any, T_world: NDArray[np.float64]) -> Keyframe:
         kf = Keyframe(self._n_keyframes, frame, feats, prepared, T_world)
         self._n_keyframes += 1
+        if self.flow is not None and feats is not None:
+            ok = np.flatnonzero(feats.has_depth)
+            self.flow.seed(kf.kf_id, frame, feats.keypoints_px[ok], ok)
         self._switch(kf, np.eye(4), frame.timestamp)
         return kf
 
@@ -342,6 +410,12 @@ class Odometry:
     def _fail(self, frame: RGBDFrame, rec: dict[str, Any], timings: dict[str, float], reason: str) -> FrameResult:
         rec.update(status="lost", reason=reason, timings_ms=timings)
         return FrameResult(frame, None, rec)
+
+
+@functools.cache
+def _feature_worker() -> ThreadPoolExecutor:
+    """The one thread that extracts features while the caller prepares the frame for ICP."""
+    return ThreadPoolExecutor(max_workers=1, thread_name_prefix="slamkit-features")
 
 
 def _chained_information(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:

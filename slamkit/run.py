@@ -31,8 +31,8 @@ from .trajectory import TrajectoryWriter
 
 __all__ = ["RunSummary", "default_output_dir", "detect_source", "run_pipeline"]
 
-STAGES = ("decode", "decode_wait", "preprocess", "features", "matching", "estimation", "icp_prepare", "icp", "backend",
-          "relocalization")
+STAGES = ("decode", "decode_wait", "preprocess", "features", "flow", "matching", "estimation", "icp_prepare", "icp",
+          "revisit", "backend", "relocalization")
 
 
 class _Prefetcher:

@@ -27,7 +27,7 @@ def test_run_on_synthetic_recovers_ground_truth(small_tum, tmp_path, capsys):
     np.testing.assert_allclose(T[0], np.eye(4), atol=1e-9)
     stats = json.loads((out / "stats.json").read_text())
     assert stats["frames"] == 12 and stats["lost"] == 0
-    assert {"features", "matching", "estimation", "icp", "decode"} <= set(stats["stage_ms"])
+    assert {"features", "flow", "estimation", "icp", "decode"} <= set(stats["stage_ms"])  # flow between keyframes
     assert stats["evaluation"]["ate"]["rmse_m"] == pytest.approx(ate.rmse_m, rel=1e-6)
     assert all(r["n_inliers"] >= 12 for r in stats["per_frame"][1:])
     assert "ATE vs ground truth" in capsys.readouterr().out

@@ -27,7 +27,7 @@ def test_file_merges_over_defaults_and_overrides_win(catalog, tmp_path):
     path = _write(tmp_path, "source: {type: synthetic}\nfeatures: {max_features: 300}\n")
     cfg = load_config(path, ["features.max_features=200", "registration.type=irls", "registration.kernel=huber"], catalog)
     assert cfg.stage("features").config.max_features == 200
-    assert cfg.stage("features").config.contrast_threshold == 0.04  # kept from the default SIFT section
+    assert cfg.stage("features").config.contrast_threshold == 0.02  # kept from the default SIFT section
     reg = cfg.stage("registration")
     assert reg.info.name == "irls" and reg.config.kernel == "huber"
 

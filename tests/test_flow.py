@@ -1,0 +1,67 @@
+"""Optical-flow tracking of keyframe keypoints between keyframes."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+from slamkit.flow import FlowTracker
+from slamkit.geometry import se3_inverse, transform_points
+from slamkit.testing import resolve, run_synthetic
+
+
+@pytest.fixture(scope="module")
+def sequence():
+    src = resolve(["source.type=synthetic", "source.width=320", "source.height=240", "source.n_frames=12"]).build_source()
+    frames = [src.render(i) for i in range(4)]
+    gt = [g.T_world_cam for g in src.ground_truth()[:4]]
+    feats = resolve(["source.type=synthetic"]).stage("features").build().extract(frames[0])
+    return frames, gt, feats
+
+
+def test_flow_puts_keypoints_where_the_true_motion_does(sequence):
+    frames, gt, feats = sequence
+    ok = np.flatnonzero(feats.has_depth)
+    flow = FlowTracker(min_tracks=20)
+    flow.seed(0, frames[0], feats.keypoints_px[ok], ok)
+    for k in (1, 2, 3):
+        out = flow.track(frames[k], feats)
+        assert out is not None
+    tracked, matches = out
+    assert len(matches) >= 0.7 * len(ok)
+    # where the keyframe's 3D points land in frame 3 under the true motion
+    cam = frames[3].camera
+    p = transform_points(se3_inverse(gt[3]) @ gt[0], feats.points_cam[matches.train_idx].astype(np.float64))
+    uv = np.stack([cam.fx * p[:, 0] / p[:, 2] + cam.cx, cam.fy * p[:, 1] / p[:, 2] + cam.cy], axis=1)
+    err = np.linalg.norm(tracked.keypoints_px - uv, axis=1)
+    assert np.median(err) < 0.5, np.median(err)
+    # the tracked points were lifted with frame 3's own depth
+    assert np.isfinite(tracked.points_cam).all() and len(tracked) == len(matches)
+
+
+def test_flow_gives_up_when_the_view_is_gone(sequence):
+    frames, _, feats = sequence
+    ok = np.flatnonzero(feats.has_depth)
+    flow = FlowTracker(min_tracks=20)
+    flow.seed(0, frames[0], feats.keypoints_px[ok], ok)
+    covered = dataclasses.replace(frames[1], color=np.zeros_like(frames[1].color))
+    assert flow.track(covered, feats) is None
+    assert not flow.following(0)
+
+
+def test_pipeline_follows_keyframes_by_flow_and_extracts_features_on_keyframes_only(tmp_path):
+    run_synthetic(tmp_path / "flow")
+    run_synthetic(tmp_path / "match", ["pipeline.flow_tracking=false"])
+    flow = json.loads((tmp_path / "flow" / "stats.json").read_text())
+    match = json.loads((tmp_path / "match" / "stats.json").read_text())
+    frames = flow["per_frame"][1:]
+    followed = [f for f in frames if "n_tracked" in f and f.get("flow") != "fallback"]
+    assert len(followed) >= 0.5 * len(frames)
+    # a followed frame computes features only when it becomes a keyframe or returns to one
+    assert all(f.get("new_keyframe") or "revisited" in f for f in followed if "n_keypoints" in f)
+    assert flow["lost"] == match["lost"] == 0
+    ate, ate_match = flow["evaluation"]["ate"]["rmse_m"], match["evaluation"]["ate"]["rmse_m"]
+    assert ate < 0.01 and ate < 1.5 * ate_match + 0.002, (ate, ate_match)
