@@ -126,17 +126,13 @@ class DepthToColor:
     T_color_depth: NDArray[np.float64]
 
     def apply(self, depth_m: NDArray[np.float32]) -> NDArray[np.float32]:
-        import cv2
-
-        from .geometry import backproject_depth, transform_points
+        from .geometry import backproject_depth, project_points, transform_points
 
         pts, _ = backproject_depth(depth_m, self.depth_camera)
         p = transform_points(self.T_color_depth, pts)
         p = p[p[:, 2] > 1e-6]
         c = self.color_camera
-        dist = np.asarray(c.distortion, np.float64) if c.has_distortion else None
-        uv, _ = cv2.projectPoints(p, np.zeros(3), np.zeros(3), c.K, dist)
-        uv = np.rint(uv.reshape(-1, 2)).astype(np.intp)
+        uv = np.rint(project_points(p, c)).astype(np.intp)
         ok = (uv[:, 0] >= 0) & (uv[:, 0] < c.width) & (uv[:, 1] >= 0) & (uv[:, 1] < c.height)
         flat, z = uv[ok, 1] * c.width + uv[ok, 0], p[ok, 2]
         order = np.lexsort((z, flat))  # by pixel, nearest first

@@ -61,6 +61,9 @@ class PipelineSettings(BaseModel):
         True, description="between keyframes, follow the keyframe's keypoints with optical flow instead of matching"
     )
     flow_min_tracks: int = Field(40, ge=3, description="fewer surviving flow tracks: extract and match features")
+    preload: bool = Field(
+        False, description="decode the whole recording before processing (benchmarks: no reader thread sharing the cores)"
+    )
     progress: bool = Field(True, description="show a progress bar on stderr")
 
 

@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from .geometry import lift_pixels
+from .geometry import kinect_sigma_z, lift_pixels, project_points, se3_inverse, transform_points
 from .types import Features, Matches, RGBDFrame
 
 __all__ = ["FlowTracker"]
@@ -51,6 +51,20 @@ class FlowTracker:
             return
         self._tracks = _Tracks(kf_id, frame.gray, np.asarray(px, np.float32).reshape(-1, 2),
                                np.asarray(kf_idx, np.int64))
+
+    def seed_projected(self, kf_id: int, frame: RGBDFrame, keyframe: Features, T_kf_cur: NDArray[np.float64]) -> None:
+        """Start tracks of keyframe ``kf_id`` where its 3D keypoints project into ``frame`` (at pose
+        ``T_kf_cur``), keeping those the frame's own depth sees at that distance (not occluded, not gone)."""
+        ok = np.flatnonzero(keyframe.has_depth)
+        p = transform_points(se3_inverse(T_kf_cur), keyframe.points_cam[ok].astype(np.float64))
+        front = p[:, 2] > 0.1
+        ok, p = ok[front], p[front]
+        uv = project_points(p, frame.camera)
+        h, w = frame.depth_m.shape
+        inside = (uv[:, 0] >= 0) & (uv[:, 1] >= 0) & (uv[:, 0] <= w - 1) & (uv[:, 1] <= h - 1)
+        z = lift_pixels(uv.astype(np.float32), frame.depth_m, frame.camera)[:, 2]
+        seen = inside & (np.abs(z - p[:, 2]) < 3 * kinect_sigma_z(p[:, 2]) + 0.01)  # NaN: no depth there
+        self.seed(kf_id, frame, uv[seen].astype(np.float32), ok[seen])
 
     def stop(self) -> None:
         self._tracks = None

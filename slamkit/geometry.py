@@ -6,6 +6,7 @@ Every function is vectorized; shapes are stated in the docstrings.
 from __future__ import annotations
 
 from functools import lru_cache
+from typing import Any
 
 import cv2
 import numpy as np
@@ -20,6 +21,7 @@ __all__ = [
     "lift_pixels",
     "organized_normals",
     "pixel_rays",
+    "project_points",
     "quat_xyzw_from_rotation",
     "rotation_angle_deg",
     "rotation_from_quat_xyzw",
@@ -159,6 +161,16 @@ def backproject_depth(
         w = depth_m.shape[1]
         idx = (idx // w) * stride * camera.width + (idx % w) * stride
     return pts, idx
+
+
+def project_points(points_cam: NDArray[np.floating[Any]], camera: CameraModel) -> NDArray[np.float64]:
+    """Nx2 pixel coordinates (distorted image) of Nx3 camera points in front of the camera (z > 0)."""
+    p = np.asarray(points_cam, np.float64).reshape(-1, 3)
+    if len(p) == 0:
+        return np.zeros((0, 2))
+    dist = np.asarray(camera.distortion, np.float64) if camera.has_distortion else None
+    uv, _ = cv2.projectPoints(p, np.zeros(3), np.zeros(3), camera.K, dist)
+    return np.asarray(uv.reshape(-1, 2))
 
 
 def lift_pixels(

@@ -199,8 +199,9 @@ class Odometry:
         rec.update(status="ok", keyframe=kf.kf_id)
         result = FrameResult(frame, self._T_odom_map @ T_map_cam, rec, kf_id=kf.kf_id, T_kf_cur=T_kf_cur)
         if self.policy.is_keyframe(T_kf_cur, frame.timestamp - self._kf_since, overlap):
-            feats = self._features(frame, feats, rec, timed)  # a keyframe (new or returned to) needs its own
-            with timed("revisit"):
+            if self.registration is None:  # without ICP a return is verified by features
+                feats = self._features(frame, feats, rec, timed)
+            with timed("revisit"):  # a frame followed by flow has no features: ICP alone, from its pose
                 back = self._revisit(frame, feats, prepared, kf, T_map_cam, rec)
             if back is not None:
                 old, T_old_cur, info_old = back
@@ -209,10 +210,11 @@ class Odometry:
                 # the raw chain goes on from this frame's chained pose; the keyframe world follows ``old``
                 self._T_odom_map = result.T_world_cam @ se3_inverse(old.T_world_kf @ T_old_cur)  # type: ignore[operator]
                 self._switch(old, T_old_cur, frame.timestamp)
-                self._seed_flow(old, frame, True)
+                self._seed_flow(old, frame, True, T_old_cur)
                 rec["keyframe"] = old.kf_id
                 result.kf_id, result.T_kf_cur = old.kf_id, T_old_cur
             else:
+                feats = self._features(frame, feats, rec, timed)  # a new keyframe needs its own
                 new = self._make_keyframe(frame, feats, prepared, T_map_cam)
                 new.T_prev_kf, new.information, new.ref_id = T_kf_cur, information, kf.kf_id
                 rec["new_keyframe"] = True
@@ -229,12 +231,15 @@ class Odometry:
             rec["n_keypoints"] = len(feats)
         return feats
 
-    def _seed_flow(self, kf: Keyframe, frame: RGBDFrame, registered: bool) -> None:
-        """Follow ``kf`` from this frame on: from the feature inliers of the registration just made."""
+    def _seed_flow(self, kf: Keyframe, frame: RGBDFrame, registered: bool, T_kf_cur: NDArray[np.float64] | None = None) -> None:
+        """Follow ``kf`` from this frame on: from the feature inliers of the registration just made, or (a
+        registration by ICP alone) where its keypoints project at the registered pose ``T_kf_cur``."""
         if self.flow is None:
             return
         if registered and self._inliers is not None:
             self.flow.seed(kf.kf_id, frame, *self._inliers)
+        elif registered and T_kf_cur is not None and kf.features is not None:
+            self.flow.seed_projected(kf.kf_id, frame, kf.features, T_kf_cur)
         else:
             self.flow.stop()
 

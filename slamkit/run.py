@@ -84,6 +84,19 @@ class _Prefetcher:
         self._thread.join(timeout=5)
 
 
+def _decode_all(source: Any, limit: int | None) -> list[Any]:
+    out: list[Any] = []
+    frames = iter(source.frames())
+    while limit is None or len(out) < limit:
+        t0 = time.perf_counter()
+        frame = next(frames, None)
+        if frame is None:
+            break
+        frame.meta["decode_ms"] = (time.perf_counter() - t0) * 1e3
+        out.append(frame)
+    return out
+
+
 def detect_source(catalog: PluginCatalog, path: Path) -> str:
     """Name of the source plugin that can open ``path``; an error lists what the sources accept."""
     if not path.exists():
@@ -194,7 +207,10 @@ def run_pipeline(config: ResolvedConfig, output_dir: Path, progress: bool | None
 
             bar = tqdm(total=total, unit="frame", file=sys.stderr, dynamic_ncols=True, leave=False)
         live = bool(getattr(source, "live", False))  # a live sensor is read on demand: it drops frames itself
-        frames: Any = iter(source.frames()) if live else _Prefetcher(iter(source.frames()))
+        if config.pipeline.preload and not live:  # decode everything first: processing alone on the cores
+            frames: Any = iter(_decode_all(source, limit))
+        else:
+            frames = iter(source.frames()) if live else _Prefetcher(iter(source.frames()))
         prefetcher = frames if isinstance(frames, _Prefetcher) else None
         while limit is None or summary.frames < limit:
             t0 = time.perf_counter()

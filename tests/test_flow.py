@@ -33,9 +33,7 @@ def test_flow_puts_keypoints_where_the_true_motion_does(sequence):
     tracked, matches = out
     assert len(matches) >= 0.7 * len(ok)
     # where the keyframe's 3D points land in frame 3 under the true motion
-    cam = frames[3].camera
-    p = transform_points(se3_inverse(gt[3]) @ gt[0], feats.points_cam[matches.train_idx].astype(np.float64))
-    uv = np.stack([cam.fx * p[:, 0] / p[:, 2] + cam.cx, cam.fy * p[:, 1] / p[:, 2] + cam.cy], axis=1)
+    uv = _true_pixels(feats, matches.train_idx, se3_inverse(gt[3]) @ gt[0], frames[3].camera)
     err = np.linalg.norm(tracked.keypoints_px - uv, axis=1)
     assert np.median(err) < 0.5, np.median(err)
     # the tracked points were lifted with frame 3's own depth
@@ -65,3 +63,25 @@ def test_pipeline_follows_keyframes_by_flow_and_extracts_features_on_keyframes_o
     assert flow["lost"] == match["lost"] == 0
     ate, ate_match = flow["evaluation"]["ate"]["rmse_m"], match["evaluation"]["ate"]["rmse_m"]
     assert ate < 0.01 and ate < 1.5 * ate_match + 0.002, (ate, ate_match)
+
+
+def _true_pixels(feats, kf_idx, T_cur_kf, cam):
+    p = transform_points(T_cur_kf, feats.points_cam[kf_idx].astype(np.float64))
+    return np.stack([cam.fx * p[:, 0] / p[:, 2] + cam.cx, cam.fy * p[:, 1] / p[:, 2] + cam.cy], axis=1)
+
+
+def test_tracks_restart_where_the_keyframe_points_project(sequence):
+    """After a return to a keyframe by ICP alone, tracks start at the projections of its 3D keypoints."""
+    frames, gt, feats = sequence
+    flow = FlowTracker(min_tracks=20)
+    flow.seed_projected(0, frames[2], feats, se3_inverse(gt[0]) @ gt[2])
+    assert flow.following(0)
+    tracked, matches = flow.track(frames[3], feats)
+    assert len(matches) >= 0.6 * int(feats.has_depth.sum())
+    err = np.linalg.norm(tracked.keypoints_px - _true_pixels(feats, matches.train_idx, se3_inverse(gt[3]) @ gt[0],
+                                                              frames[3].camera), axis=1)
+    assert np.median(err) < 0.5, np.median(err)
+    # a wrong pose puts the projections where the depth disagrees: most are not seeded
+    wrong = se3_inverse(gt[0]) @ gt[2] @ np.array([[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0.5], [0, 0, 0, 1.0]])
+    flow.seed_projected(0, frames[2], feats, wrong)
+    assert not flow.following(0) or len(flow._tracks.kf_idx) < 0.2 * len(matches)

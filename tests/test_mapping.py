@@ -265,3 +265,14 @@ def test_tracking_lost_then_relocalized_against_an_earlier_keyframe(tmp_path):
     t, _ = read_tum(out / "trajectory.txt")
     assert len(t) == 90 - len(blank)
     assert stats["evaluation"]["ate"]["rmse_m"] < 0.02
+
+
+def test_with_icp_tracking_returns_to_the_first_keyframes_by_icp_alone(tmp_path):
+    """Flow-followed frames carry no features: the return is found from the tracked pose and verified by ICP."""
+    run_synthetic(tmp_path, LOOP[:4])  # the same loop, with the default GICP
+    stats = json.loads((tmp_path / "stats.json").read_text())
+    back = [f for f in stats["per_frame"] if "revisited" in f]
+    assert back and all(f["index"] >= 60 and f["revisited"] <= 8 for f in back)
+    assert all("n_keypoints" not in f for f in back)  # no feature extraction on those frames
+    ate, ate_odo = stats["evaluation"]["ate"]["rmse_m"], stats["evaluation"]["ate_odometry"]["rmse_m"]
+    assert ate < 0.85 * ate_odo, (ate, ate_odo)
