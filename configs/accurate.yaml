@@ -9,6 +9,8 @@ registration:
   type: gicp
   method: GICP
   voxel_m: 0.02
+  pixel_stride: 2
+  max_iterations: 30
   max_correspondence_m: 0.05
   translation_eps_m: 1.0e-5
   rotation_eps_rad: 1.0e-5

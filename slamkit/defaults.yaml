@@ -4,7 +4,9 @@
 # with local edges and verified loop closures.
 # SIFT runs on the half-size image (OpenCV's SIFT doubles its input first, so this is the full-size image
 # without the upsampled octave: about 4x cheaper), with a lower contrast threshold to keep enough keypoints;
-# GICP on 3 cm voxels, converged at 0.1 mm / 1e-4 rad (far below the sensor's noise).
+# GICP on 3 cm voxels of every third pixel (at indoor range the sampled pixels are still closer together than
+# the voxels), converged at 0.1 mm / 1e-4 rad (far below the sensor's noise); it takes 3-5 iterations.
+# Between keyframes the keyframe's keypoints are followed by optical flow (pipeline.flow_tracking).
 source:
   type: tum
 preprocess:
@@ -25,6 +27,8 @@ registration:
   type: gicp
   method: GICP
   voxel_m: 0.03
+  pixel_stride: 3
+  max_iterations: 15
   max_correspondence_m: 0.05
   translation_eps_m: 1.0e-4
   rotation_eps_rad: 1.0e-4
