@@ -106,6 +106,7 @@ class Mapper:
     anchors: list[tuple[float, int, F64]] = field(default_factory=list)
     loops: list[dict[str, Any]] = field(default_factory=list)
     revisits: int = 0
+    _revisit_pairs: set[tuple[int, int]] = field(default_factory=set)
     odometry_writer: TrajectoryWriter | None = None
     keyframe_ms: list[float] = field(default_factory=list)
     _worker: ThreadPoolExecutor | None = None
@@ -136,10 +137,16 @@ class Mapper:
             self._pending.append(self._worker.submit(work, item))
 
     def _add_revisit(self, edge: tuple[int, int, F64, F64]) -> None:
+        """One edge per pair of keyframes: a camera going back and forth returns between the same two
+        again and again, and repeating the edge would only grow the graph (and overweight that pair)."""
         a, b, T_a_b, information = edge
+        self.revisits += 1
+        pair = (min(a, b), max(a, b))
+        if pair in self._revisit_pairs:
+            return
+        self._revisit_pairs.add(pair)
         self.backend.add_edge(a, b, T_a_b, information, "revisit")  # the backend is the worker's alone
         self.backend.update()
-        self.revisits += 1
 
     def nearest_keyframes(self, T_world_cam: F64, n: int = 3) -> list[Keyframe]:
         """The ``n`` keyframes whose poses (as tracked) are nearest to ``T_world_cam``: translation plus
