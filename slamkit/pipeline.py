@@ -2,6 +2,8 @@
 
 For each frame: preprocess -> features -> match against the current keyframe -> outlier rejection and
 initial motion -> ICP refinement seeded with it -> chain the relative pose onto the keyframe's pose.
+Between keyframes, optical-flow tracks of the keyframe's keypoints (``slamkit.flow``) stand in for features
+and matching.
 A frame that cannot be registered keeps no pose (it is reported, never invented); the next frame is again
 registered against the keyframe. The keyframe policy decides when a tracked frame becomes the keyframe.
 """
@@ -110,7 +112,8 @@ def _call(plugin: Any, kind: str, method: str, *args: Any) -> Any:
 class Odometry:
     """Stateful tracker. Feed frames in time order to :meth:`process`.
 
-    Each frame is registered to the current keyframe (so drift grows per keyframe, not per frame); the
+    Each frame is registered to the current keyframe (so drift grows per keyframe, not per frame), with flow
+    tracks of the keyframe's keypoints as correspondences while they last; the
     keyframe policy decides when the frame becomes the new keyframe. Before a new one is made, the frame is
     registered to the nearest earlier keyframes (``keyframe_finder``, the mapper's): when one is close enough
     that the policy would keep it, tracking returns to it and no keyframe is added, so a camera that comes
@@ -350,11 +353,13 @@ class Odometry:
 
         if estimate is not None and estimate.success:
             T_init, rec["initial_guess"] = estimate.T_target_source, "features"
+        elif feats is None and self.features is not None:  # registered by ICP alone: the caller's pose guess
+            T_init, rec["initial_guess"] = guess, "pose"
         elif self.settings.fallback == "constant_velocity":
             T_init, rec["initial_guess"] = guess, "constant_velocity"
         else:
             T_init, rec["initial_guess"] = np.eye(4), "identity"
-        if rec["initial_guess"] != "features" and self.features is not None:
+        if rec["initial_guess"] not in ("features", "pose") and self.features is not None:
             rec["fallback"] = rec["initial_guess"]
 
         if self.registration is not None and prepared is not None and ref.prepared is not None:
