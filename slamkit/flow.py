@@ -32,9 +32,10 @@ class _Tracks:
 
 class FlowTracker:
     """Tracks of one keyframe's keypoints. ``window`` and ``levels`` are the LK window (pixels) and pyramid
-    depth; a track survives when tracking it back lands within ``max_fb_px`` of where it started."""
+    depth (15 px on 3 levels follows about 60 px of motion between frames: 7 degrees at 30 Hz on a Kinect);
+    a track survives when tracking it back lands within ``max_fb_px`` of where it started."""
 
-    def __init__(self, min_tracks: int, window: int = 21, levels: int = 3, max_fb_px: float = 1.0) -> None:
+    def __init__(self, min_tracks: int, window: int = 15, levels: int = 3, max_fb_px: float = 1.0) -> None:
         self.min_tracks = min_tracks
         self._lk = dict(winSize=(window, window), maxLevel=levels,
                         criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01))
