@@ -176,8 +176,8 @@ class Odometry:
                 outcome = self.register(frame, tracked[0], prepared, kf, guess, rec, timed, matches=tracked[1])
             if outcome is not None and self._inliers is not None:
                 self.flow.keep_only(self._inliers[1])
-            else:  # too few tracks, or they did not register: match features as usual
-                rec["flow"] = "fallback"
+            else:  # too few tracks, or no motion estimate from them: match features as usual
+                rec["flow"], outcome = "fallback", None
                 feats = self._features(frame, feats, rec, timed)
         if outcome is None:
             outcome = self.register(frame, feats, prepared, kf, guess, rec, timed)
