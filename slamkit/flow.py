@@ -9,6 +9,7 @@ frame; when too few survive, the odometry falls back to extracting and matching 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import cv2
 import numpy as np
@@ -37,8 +38,8 @@ class FlowTracker:
 
     def __init__(self, min_tracks: int, window: int = 15, levels: int = 3, max_fb_px: float = 1.0) -> None:
         self.min_tracks = min_tracks
-        self._lk = dict(winSize=(window, window), maxLevel=levels,
-                        criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01))
+        self.window, self.levels = (window, window), levels
+        self.criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)
         self.max_fb_px = max_fb_px
         self._tracks: _Tracks | None = None
 
@@ -61,10 +62,8 @@ class FlowTracker:
         front = p[:, 2] > 0.1
         ok, p = ok[front], p[front]
         uv = project_points(p, frame.camera)
-        h, w = frame.depth_m.shape
-        inside = (uv[:, 0] >= 0) & (uv[:, 1] >= 0) & (uv[:, 0] <= w - 1) & (uv[:, 1] <= h - 1)
         z = lift_pixels(uv.astype(np.float32), frame.depth_m, frame.camera)[:, 2]
-        seen = inside & (np.abs(z - p[:, 2]) < 3 * kinect_sigma_z(p[:, 2]) + 0.01)  # NaN: no depth there
+        seen = _inside(uv, frame) & (np.abs(z - p[:, 2]) < 3 * kinect_sigma_z(p[:, 2]) + 0.01)  # NaN: no depth there
         self.seed(kf_id, frame, uv[seen].astype(np.float32), ok[seen])
 
     def stop(self) -> None:
@@ -78,16 +77,14 @@ class FlowTracker:
             return None
         gray = frame.gray
         p0 = t.px.reshape(-1, 1, 2)
-        p1, ok1, _ = cv2.calcOpticalFlowPyrLK(t.gray, gray, p0, None, **self._lk)
+        p1, ok1, _ = self._lk(t.gray, gray, p0)
         if p1 is None:
             self._tracks = None
             return None
-        back, ok2, _ = cv2.calcOpticalFlowPyrLK(gray, t.gray, p1, None, **self._lk)
+        back, ok2, _ = self._lk(gray, t.gray, p1)
         fb = np.linalg.norm((back - p0).reshape(-1, 2), axis=1)
-        h, w = frame.depth_m.shape
         px = p1.reshape(-1, 2)
-        keep = (ok1.ravel() == 1) & (ok2.ravel() == 1) & (fb < self.max_fb_px)
-        keep &= (px[:, 0] >= 0) & (px[:, 1] >= 0) & (px[:, 0] <= w - 1) & (px[:, 1] <= h - 1)
+        keep = (ok1.ravel() == 1) & (ok2.ravel() == 1) & (fb < self.max_fb_px) & _inside(px, frame)
         pts = lift_pixels(px, frame.depth_m, frame.camera)
         keep &= np.isfinite(pts[:, 2])
         n = int(keep.sum())
@@ -99,6 +96,10 @@ class FlowTracker:
         feats = Features(px, keyframe.descriptors[kf_idx], pts, keyframe.binary)
         return feats, Matches(np.arange(n, dtype=np.int64), kf_idx, np.zeros(n, np.float32))
 
+    def _lk(self, a: NDArray[np.uint8], b: NDArray[np.uint8], pts: NDArray[np.float32]) -> tuple[Any, Any, Any]:
+        return cv2.calcOpticalFlowPyrLK(a, b, pts, None, winSize=self.window, maxLevel=self.levels,
+                                        criteria=self.criteria)
+
     def keep_only(self, kf_idx: NDArray[np.int64]) -> None:
         """Drop the tracks whose keyframe keypoint is not in ``kf_idx`` (the last estimate's outliers)."""
         t = self._tracks
@@ -109,3 +110,9 @@ class FlowTracker:
             self._tracks = None
         else:
             self._tracks = _Tracks(t.kf_id, t.gray, t.px[keep], t.kf_idx[keep])
+
+
+def _inside(uv: NDArray[np.floating], frame: RGBDFrame) -> NDArray[np.bool_]:
+    h, w = frame.depth_m.shape
+    inside: NDArray[np.bool_] = (uv[:, 0] >= 0) & (uv[:, 1] >= 0) & (uv[:, 0] <= w - 1) & (uv[:, 1] <= h - 1)
+    return inside

@@ -52,7 +52,7 @@ class VoxelMap:
         w = np.concatenate([self._n, np.ones(len(points_world))])
         s = np.concatenate([self._sum, points_world])
         c = np.concatenate([self._col, colors.astype(np.float64)])
-        self._n = np.bincount(inv, weights=w, minlength=m)
+        self._n = np.bincount(inv, weights=w, minlength=m).astype(np.float64, copy=False)  # float (weights); typed int
         self._sum = np.stack([np.bincount(inv, weights=s[:, a], minlength=m) for a in range(3)], axis=1)
         self._col = np.stack([np.bincount(inv, weights=c[:, a], minlength=m) for a in range(3)], axis=1)
         self._keys = uniq
@@ -221,10 +221,9 @@ class Mapper:
                 if score < s.loop_min_similarity:
                     entry.update(accepted=False, reason=f"similarity {score:.2f} < mapping.loop_min_similarity")
                 else:
-                    other = self.keyframes[cand].kf
                     guess = se3_inverse(estimate[cand]) @ kf.T_world_kf
                     info: dict[str, Any] = {}
-                    edge = self._verify(kf, other, guess, s.loop_min_inliers, info)
+                    edge = self._verify(kf, self.keyframes[cand].kf, guess, s.loop_min_inliers, info)
                     entry.update(info)
                     entry["accepted"] = edge is not None
                     if edge is not None:

@@ -306,7 +306,8 @@ class Odometry:
 
     def _extract(self, frame: RGBDFrame, timed: StageTimer) -> Features:
         with timed("features"):
-            return _call(self.features, "features", "extract", frame)  # type: ignore[no-any-return]
+            feats: Features = _call(self.features, "features", "extract", frame)
+        return feats
 
     def register(
         self,
