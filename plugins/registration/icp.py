@@ -56,12 +56,24 @@ class Level:
     points: F64
     normals: F64 | None
     _tree: cKDTree | None = None
+    #: a C++ k-d tree of the points already built by the plugin (small-gicp), used for the evaluation
+    native_tree: Any = None
 
     @property
     def tree(self) -> cKDTree:
         if self._tree is None:
             self._tree = cKDTree(self.points)
         return self._tree
+
+    def nearest(self, query: F64, max_d: float, threads: int) -> tuple[F64, NDArray[np.intp]]:
+        """Distance to and index of each query point's nearest point (inf beyond ``max_d``)."""
+        if self.native_tree is not None:
+            j, d2 = self.native_tree.batch_nearest_neighbor_search(query, num_threads=threads)
+            d = np.sqrt(np.asarray(d2, np.float64))
+            d[d > max_d] = np.inf
+            return d, np.asarray(j, np.intp)
+        d, j = self.tree.query(query, distance_upper_bound=max_d, workers=threads)
+        return d, j
 
 
 @dataclass
@@ -165,7 +177,7 @@ class DenseIcp(Registration):
             return RegistrationResult.failed("diverged (non-finite transform)")
         max_d = self.cfg.max_correspondence_m
         p = transform_points(T, src.points)
-        d, j = tgt.tree.query(p, distance_upper_bound=max_d, workers=self.cfg.threads)
+        d, j = tgt.nearest(p, max_d, self.cfg.threads)
         m = np.isfinite(d)
         fitness = float(m.mean())
         if m.sum() < MIN_POINTS:
@@ -393,7 +405,8 @@ class SmallGicp(DenseIcp):
             cloud = small_gicp.voxelgrid_sampling(pts.astype(np.float64), voxel, 1)
             tree = small_gicp.KdTree(cloud, c.threads)
             small_gicp.estimate_normals_covariances(cloud, tree, c.num_neighbors, c.threads)
-            prepared.levels.append(Level(voxel, np.asarray(cloud.points())[:, :3], np.asarray(cloud.normals())[:, :3]))
+            prepared.levels.append(Level(voxel, np.asarray(cloud.points())[:, :3], np.asarray(cloud.normals())[:, :3],
+                                         native_tree=tree))
             level_extra = {"cloud": cloud, "tree": tree}
             if c.method == "VGICP":
                 vmap = small_gicp.GaussianVoxelMap(max(c.vgicp_voxel_m, voxel))
