@@ -162,7 +162,7 @@ class Odometry:
             rec["timings_ms"] = timings
             return FrameResult(frame, np.eye(4), rec, kf_id=new.kf_id, T_kf_cur=np.eye(4), new_keyframe=new)
         if not rec["valid_depth"]:
-            self._stop_flow()
+            self._seed_flow(kf, frame, registered=False)  # the tracks end here
             return self._fail(frame, rec, timings, "no valid depth")
 
         guess = self._T_kf_last @ self._velocity
@@ -244,10 +244,6 @@ class Odometry:
         elif registered and T_kf_cur is not None and kf.features is not None:
             self.flow.seed_projected(kf.kf_id, frame, kf.features, T_kf_cur)
         else:
-            self.flow.stop()
-
-    def _stop_flow(self) -> None:
-        if self.flow is not None:
             self.flow.stop()
 
     def _revisit(

@@ -6,6 +6,7 @@ however the run ends (finished, Ctrl-C, or an error), so nothing already compute
 
 from __future__ import annotations
 
+import itertools
 import json
 import queue
 import sys
@@ -49,11 +50,9 @@ class _Prefetcher:
 
     def _run(self, frames: Iterator[Any]) -> None:
         try:
+            timed = _timed(frames)
             while not self._stop.is_set():
-                t0 = time.perf_counter()
-                frame = next(frames, self._END)
-                if frame is not self._END:
-                    frame.meta["decode_ms"] = (time.perf_counter() - t0) * 1e3
+                frame = next(timed, self._END)
                 self._put(frame)
                 if frame is self._END:
                     return
@@ -84,17 +83,15 @@ class _Prefetcher:
         self._thread.join(timeout=5)
 
 
-def _decode_all(source: Any, limit: int | None) -> list[Any]:
-    out: list[Any] = []
-    frames = iter(source.frames())
-    while limit is None or len(out) < limit:
+def _timed(frames: Iterator[Any]) -> Iterator[Any]:
+    """The frames, each stamped with the milliseconds it took to read and decode (``meta["decode_ms"]``)."""
+    while True:
         t0 = time.perf_counter()
         frame = next(frames, None)
         if frame is None:
-            break
+            return
         frame.meta["decode_ms"] = (time.perf_counter() - t0) * 1e3
-        out.append(frame)
-    return out
+        yield frame
 
 
 def detect_source(catalog: PluginCatalog, path: Path) -> str:
@@ -208,7 +205,7 @@ def run_pipeline(config: ResolvedConfig, output_dir: Path, progress: bool | None
             bar = tqdm(total=total, unit="frame", file=sys.stderr, dynamic_ncols=True, leave=False)
         live = bool(getattr(source, "live", False))  # a live sensor is read on demand: it drops frames itself
         if config.pipeline.preload and not live:  # decode everything first: processing alone on the cores
-            frames: Any = iter(_decode_all(source, limit))
+            frames: Any = iter(list(itertools.islice(_timed(iter(source.frames())), limit)))
         else:
             frames = iter(source.frames()) if live else _Prefetcher(iter(source.frames()))
         prefetcher = frames if isinstance(frames, _Prefetcher) else None
