@@ -181,7 +181,7 @@ class Odometry:
                 feats = self._features(frame, feats, rec, timed)
         if outcome is None:
             outcome = self.register(frame, feats, prepared, kf, guess, rec, timed)
-            self._seed_flow(kf, frame, outcome is not None)
+            self._seed_flow(kf, frame, outcome is not None, None if outcome is None else outcome[0])
         if outcome is None and self.relocalizer is not None:
             lost_reason = failure_reason(rec)
             with timed("relocalization"):
@@ -192,7 +192,7 @@ class Odometry:
                 self._velocity = np.eye(4)
                 outcome = (T_kf_cur, information, 0.0)
                 rec["lost_reason"] = lost_reason
-                self._seed_flow(kf, frame, True)
+                self._seed_flow(kf, frame, True, T_kf_cur)
         if outcome is None:
             return self._fail(frame, rec, timings, failure_reason(rec))
         T_kf_cur, information, overlap = outcome
@@ -235,11 +235,12 @@ class Odometry:
         return feats
 
     def _seed_flow(self, kf: Keyframe, frame: RGBDFrame, registered: bool, T_kf_cur: NDArray[np.float64] | None = None) -> None:
-        """Follow ``kf`` from this frame on: from the feature inliers of the registration just made, or (a
-        registration by ICP alone) where its keypoints project at the registered pose ``T_kf_cur``."""
+        """Follow ``kf`` from this frame on: from the feature inliers of the registration just made, or (too
+        few of them, or a registration by ICP alone) where its keypoints project at the registered pose
+        ``T_kf_cur``: blur or little texture can leave few matches while most keypoints are still in view."""
         if self.flow is None:
             return
-        if registered and self._inliers is not None:
+        if registered and self._inliers is not None and len(self._inliers[1]) >= self.flow.min_tracks:
             self.flow.seed(kf.kf_id, frame, *self._inliers)
         elif registered and T_kf_cur is not None and kf.features is not None:
             self.flow.seed_projected(kf.kf_id, frame, kf.features, T_kf_cur)

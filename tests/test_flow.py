@@ -10,6 +10,7 @@ import pytest
 
 from slamkit.flow import FlowTracker
 from slamkit.geometry import se3_inverse, transform_points
+from slamkit.pipeline import Odometry
 from slamkit.testing import resolve, run_synthetic
 
 
@@ -85,3 +86,20 @@ def test_tracks_restart_where_the_keyframe_points_project(sequence):
     wrong = se3_inverse(gt[0]) @ gt[2] @ np.array([[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0.5], [0, 0, 0, 1.0]])
     flow.seed_projected(0, frames[2], feats, wrong)
     assert not flow.following(0) or len(flow._tracks.kf_idx) < 0.2 * len(matches)
+
+
+def test_few_feature_inliers_still_seed_tracks_from_the_registered_pose(sequence):
+    """Blur or little texture can leave fewer feature inliers than flow needs while the keyframe's keypoints
+    are still in view: the tracks then start where those project at the registered pose."""
+    frames, _, _ = sequence
+    odo = Odometry(resolve(["source.type=synthetic", "source.width=320", "source.height=240"]))
+    first = odo.process(frames[0])
+    kf = first.new_keyframe
+    frame, feats, prepared = odo.observe(frames[2], {})
+    out = odo.register(frame, feats, prepared, kf, np.eye(4), {})
+    assert out is not None and odo._inliers is not None
+    px, idx = odo._inliers
+    odo._inliers = (px[:10], idx[:10])  # as if only ten matches had survived
+    odo._seed_flow(kf, frame, True, out[0])
+    assert odo.flow.following(kf.kf_id)
+    assert len(odo.flow._tracks.kf_idx) > max(odo.flow.min_tracks, 10)
