@@ -1,5 +1,5 @@
 # Speed first on two CPU cores: the default with fewer SIFT keypoints (they are extracted on keyframes only)
-# and GICP on every fourth pixel; the pose graph and loop closure run in the background worker.
+# and VGICP on every fourth pixel; the pose graph and loop closure run in the background worker.
 features:
   type: sift
   max_features: 500

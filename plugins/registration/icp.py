@@ -407,12 +407,7 @@ class SmallGicp(DenseIcp):
             small_gicp.estimate_normals_covariances(cloud, tree, c.num_neighbors, c.threads)
             prepared.levels.append(Level(voxel, np.asarray(cloud.points())[:, :3], np.asarray(cloud.normals())[:, :3],
                                          native_tree=tree))
-            level_extra = {"cloud": cloud, "tree": tree}
-            if c.method == "VGICP":
-                vmap = small_gicp.GaussianVoxelMap(max(c.vgicp_voxel_m, voxel))
-                vmap.insert(cloud)
-                level_extra["voxelmap"] = vmap
-            prepared.extra[f"level{k}"] = level_extra
+            prepared.extra[f"level{k}"] = {"cloud": cloud, "tree": tree}
         return prepared
 
     def register(self, source, target, T_init, correspondences=None):  # type: ignore[no-untyped-def, override]
@@ -436,13 +431,24 @@ class SmallGicp(DenseIcp):
             )
             if c.method == "VGICP":  # the voxel-map overload takes no registration_type
                 kwargs.pop("registration_type")
-                res = small_gicp.align(t["voxelmap"], s["cloud"], **kwargs)
+                res = small_gicp.align(self._voxelmap(t, level.voxel), s["cloud"], **kwargs)
             else:
                 res = small_gicp.align(t["cloud"], s["cloud"], t["tree"], **kwargs)
             T = np.asarray(res.T_target_source)
             iterations += int(res.iterations)
             converged = bool(res.converged)
         return self._evaluate(source.finest, target.finest, T, iterations, converged)
+
+    def _voxelmap(self, level: dict[str, Any], voxel: float) -> Any:
+        """The target's Gaussian voxel map, built the first time the frame is a target (a keyframe), not
+        for every frame."""
+        import small_gicp
+
+        if "voxelmap" not in level:
+            vmap = small_gicp.GaussianVoxelMap(max(self.config.vgicp_voxel_m, voxel))  # type: ignore[attr-defined]
+            vmap.insert(level["cloud"])
+            level["voxelmap"] = vmap
+        return level["voxelmap"]
 
 
 class KissConfig(IcpConfig):
