@@ -1,18 +1,11 @@
-# Accuracy first: SIFT on the full-size image, GICP at 2 cm with tight convergence, one more local edge per
-# keyframe.
+# Accuracy first: SIFT on the full-size image (2000 keypoints) for keyframes and their verification, and one
+# more local edge per keyframe (4); the default's VGICP on 3 cm voxels of every third pixel.
+# Measured over four start frames of each TUM excerpt (README): denser ICP (2 cm voxels, every second
+# pixel) helped fr1_xyz a little (1.36 -> 1.33 cm) but hurt fr1_rpy (3.03 -> 4.41 cm), so it is not used.
 features:
   type: sift
   max_features: 2000
   image_scale: 1.0
   contrast_threshold: 0.04
-registration:
-  type: gicp
-  method: GICP
-  voxel_m: 0.02
-  pixel_stride: 2
-  max_iterations: 30
-  max_correspondence_m: 0.05
-  translation_eps_m: 1.0e-5
-  rotation_eps_rad: 1.0e-5
 mapping:
-  local_edges: 3
+  local_edges: 4

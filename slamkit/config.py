@@ -72,7 +72,9 @@ class MappingSettings(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    local_edges: int = Field(2, ge=0, description="also register each new keyframe to this many earlier ones")
+    local_edges: int = Field(
+        3, ge=0, description="also register each new keyframe to this many earlier ones (besides the odometry edge)"
+    )
     revisit: bool = Field(
         True, description="before adding a keyframe, return to an earlier one near the tracked pose if it registers"
     )
