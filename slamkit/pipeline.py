@@ -162,7 +162,7 @@ class Odometry:
             rec["timings_ms"] = timings
             return FrameResult(frame, np.eye(4), rec, kf_id=new.kf_id, T_kf_cur=np.eye(4), new_keyframe=new)
         if not rec["valid_depth"]:
-            self._seed_flow(kf, frame, registered=False)  # the tracks end here
+            self._seed_flow(kf, frame, None)  # the tracks end here
             return self._fail(frame, rec, timings, "no valid depth")
 
         guess = self._T_kf_last @ self._velocity
@@ -181,7 +181,7 @@ class Odometry:
                 feats = self._features(frame, feats, rec, timed)
         if outcome is None:
             outcome = self.register(frame, feats, prepared, kf, guess, rec, timed)
-            self._seed_flow(kf, frame, outcome is not None, None if outcome is None else outcome[0])
+            self._seed_flow(kf, frame, None if outcome is None else outcome[0])
         if outcome is None and self.relocalizer is not None:
             lost_reason = failure_reason(rec)
             with timed("relocalization"):
@@ -192,7 +192,7 @@ class Odometry:
                 self._velocity = np.eye(4)
                 outcome = (T_kf_cur, information, 0.0)
                 rec["lost_reason"] = lost_reason
-                self._seed_flow(kf, frame, True, T_kf_cur)
+                self._seed_flow(kf, frame, T_kf_cur)
         if outcome is None:
             return self._fail(frame, rec, timings, failure_reason(rec))
         T_kf_cur, information, overlap = outcome
@@ -213,7 +213,7 @@ class Odometry:
                 # the raw chain goes on from this frame's chained pose; the keyframe world follows ``old``
                 self._T_odom_map = result.T_world_cam @ se3_inverse(old.T_world_kf @ T_old_cur)  # type: ignore[operator]
                 self._switch(old, T_old_cur, frame.timestamp)
-                self._seed_flow(old, frame, True, T_old_cur)
+                self._seed_flow(old, frame, T_old_cur)
                 rec["keyframe"] = old.kf_id
                 result.kf_id, result.T_kf_cur = old.kf_id, T_old_cur
             else:
@@ -234,15 +234,16 @@ class Odometry:
             rec["n_keypoints"] = len(feats)
         return feats
 
-    def _seed_flow(self, kf: Keyframe, frame: RGBDFrame, registered: bool, T_kf_cur: NDArray[np.float64] | None = None) -> None:
-        """Follow ``kf`` from this frame on: from the feature inliers of the registration just made, or (too
-        few of them, or a registration by ICP alone) where its keypoints project at the registered pose
-        ``T_kf_cur``: blur or little texture can leave few matches while most keypoints are still in view."""
+    def _seed_flow(self, kf: Keyframe, frame: RGBDFrame, T_kf_cur: NDArray[np.float64] | None) -> None:
+        """Follow ``kf`` from this frame, registered to it at ``T_kf_cur`` (None: not registered, the tracks
+        end): from the feature inliers of that registration, or (too few of them, or a registration by ICP
+        alone) where its keypoints project at ``T_kf_cur``: blur or little texture can leave few matches while
+        most keypoints are still in view."""
         if self.flow is None:
             return
-        if registered and self._inliers is not None and len(self._inliers[1]) >= self.flow.min_tracks:
+        if T_kf_cur is not None and self._inliers is not None and len(self._inliers[1]) >= self.flow.min_tracks:
             self.flow.seed(kf.kf_id, frame, *self._inliers)
-        elif registered and T_kf_cur is not None and kf.features is not None:
+        elif T_kf_cur is not None and kf.features is not None:
             self.flow.seed_projected(kf.kf_id, frame, kf.features, T_kf_cur)
         else:
             self.flow.stop()

@@ -100,6 +100,6 @@ def test_few_feature_inliers_still_seed_tracks_from_the_registered_pose(sequence
     assert out is not None and odo._inliers is not None
     px, idx = odo._inliers
     odo._inliers = (px[:10], idx[:10])  # as if only ten matches had survived
-    odo._seed_flow(kf, frame, True, out[0])
+    odo._seed_flow(kf, frame, out[0])
     assert odo.flow.following(kf.kf_id)
     assert len(odo.flow._tracks.kf_idx) > max(odo.flow.min_tracks, 10)

@@ -441,7 +441,8 @@ class SmallGicp(DenseIcp):
 
     def _voxelmap(self, level: dict[str, Any], voxel: float) -> Any:
         """The target's Gaussian voxel map, built the first time the frame is a target (a keyframe), not
-        for every frame."""
+        for every frame. Should the tracker and the mapper's verifier both meet a new keyframe at once, each
+        builds the same map and one is kept: wasted work, never a wrong result."""
         import small_gicp
 
         if "voxelmap" not in level:
