@@ -4,8 +4,10 @@
 # with local edges and verified loop closures.
 # SIFT runs on the half-size image (OpenCV's SIFT doubles its input first, so this is the full-size image
 # without the upsampled octave: about 4x cheaper), with a lower contrast threshold to keep enough keypoints;
-# GICP on 3 cm voxels of every third pixel (at indoor range the sampled pixels are still closer together than
-# the voxels), converged at 0.1 mm / 1e-4 rad (far below the sensor's noise); it takes 3-5 iterations.
+# GICP on 3 cm voxels of every fourth pixel at 640x480 (1.5 cm apart at 2 m, 3 cm at 4 m: not coarser than the
+# voxels; over four start frames of each TUM excerpt every third pixel gave fr1_xyz 1.36 cm as well and fr1_rpy
+# 3.37 against 2.86 cm, at more cost), converged at 0.1 mm / 1e-4 rad (far below the sensor's noise); it takes
+# 3-5 iterations.
 # In its voxelized form (VGICP, Koide et al. 2021: the keyframe's points as Gaussians on a 5 cm voxel map,
 # looked up instead of searched): on frame pairs of both TUM excerpts 1, 4 and 8 frames apart it is as
 # accurate as GICP (median errors within 0.1 cm and 0.2 deg either way) and 25-45 % faster per registration.
@@ -30,7 +32,7 @@ registration:
   type: gicp
   method: VGICP
   voxel_m: 0.03
-  pixel_stride: 3
+  pixel_stride: 4
   max_iterations: 15
   max_correspondence_m: 0.05
   translation_eps_m: 1.0e-4

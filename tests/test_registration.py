@@ -60,7 +60,8 @@ def test_motion_between_the_test_frames_is_not_trivial(frame_pair):
 def test_icp_variant_recovers_known_motion_from_feature_guess(name, frame_pair, feature_guess):
     f0, f1, T_true = frame_pair
     estimate, corr = feature_guess
-    icp = _build("registration", name)
+    # every variant on the same points: every second pixel of the 320-pixel frames (pixel_stride is given at 640)
+    icp = _build("registration", name, pixel_stride=4)
     res = icp.register(icp.prepare(f1), icp.prepare(f0), estimate.T_target_source, corr)
     assert res.success, res.reason
     t_err, r_err = _errors(res.T_target_source, T_true)
@@ -301,3 +302,13 @@ def test_every_small_gicp_method_recovers_the_motion(method, frame_pair, feature
     res = icp.register(icp.prepare(f1), icp.prepare(f0), estimate.T_target_source, corr)
     t_err, r_err = _errors(res.T_target_source, T_true)
     assert res.success and t_err < 0.012 and r_err < 0.6, (method, res.reason, t_err, r_err)
+
+
+def test_pixel_stride_samples_the_scene_alike_at_any_resolution():
+    """pixel_stride is given at 640 pixels wide: a 320-pixel frame of the same view gives as many points."""
+    counts = {}
+    for w, h in ((640, 480), (320, 240)):
+        frame = resolve(["source.type=synthetic", f"source.width={w}", f"source.height={h}"]).stage("source").build().render(0)
+        icp = _build("registration", "point_to_plane", voxel_m=0, pixel_stride=4)
+        counts[w] = len(icp.prepare(frame).finest.points)
+    assert counts[640] > 5000 and abs(counts[320] / counts[640] - 1) < 0.1, counts  # unscaled: a quarter

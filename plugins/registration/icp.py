@@ -29,6 +29,8 @@ from slamkit.geometry import (
 
 F64 = NDArray[np.float64]
 MIN_POINTS = 30
+#: the image width at which ``pixel_stride`` is given (the Kinect's VGA)
+REFERENCE_WIDTH = 640
 
 
 class IcpConfig(PluginConfig):
@@ -38,7 +40,11 @@ class IcpConfig(PluginConfig):
     schedule: list[float] | None = Field(
         None, description="coarse-to-fine voxel sizes, e.g. [0.08, 0.04, 0.02]; correspondence distance scales"
     )
-    pixel_stride: int = Field(2, ge=1, description="use every n-th pixel before voxel downsampling")
+    pixel_stride: int = Field(
+        2, ge=1, description="use every n-th pixel of a 640-pixel-wide image before voxel downsampling; scaled with "
+        "the image width (at 320 pixels every round(n/2)-th, at least every pixel), so the sampling on the scene "
+        "does not depend on the resolution"
+    )
     min_depth_m: float = Field(0.3, ge=0)
     max_depth_m: float = Field(4.0, gt=0)
     translation_eps_m: float = Field(1e-5, gt=0, description="converged when the update moves less")
@@ -120,6 +126,9 @@ class DenseIcp(Registration):
             return RegistrationResult.failed(f"too few points for {self.name} ({n_s} source, {n_t} target)", T)
         return None
 
+    def _stride(self, frame: RGBDFrame) -> int:
+        return max(1, int(self.cfg.pixel_stride * frame.camera.width / REFERENCE_WIDTH + 0.5))
+
     def _initial(self, T_init: F64) -> F64:
         T = np.asarray(T_init, dtype=np.float64)
         if not self.cfg.use_initial_guess or T.shape != (4, 4) or not np.all(np.isfinite(T)):
@@ -133,7 +142,7 @@ class DenseIcp(Registration):
         c = self.cfg
         # normals from the organized image (every variant gets them: point-to-plane uses them, and the
         # degeneracy check of every variant needs them)
-        img = _organized(frame, c.pixel_stride)
+        img = _organized(frame, self._stride(frame))
         z = img[..., 2]
         normals_img = organized_normals(img)
         ok = np.isfinite(normals_img).all(axis=2) & (z > c.min_depth_m) & (z < c.max_depth_m)
@@ -397,7 +406,7 @@ class SmallGicp(DenseIcp):
         import small_gicp
 
         c: GicpConfig = self.config  # type: ignore[assignment]
-        pts, _ = backproject_depth(frame.depth_m, frame.camera, c.pixel_stride, c.min_depth_m, c.max_depth_m)
+        pts, _ = backproject_depth(frame.depth_m, frame.camera, self._stride(frame), c.min_depth_m, c.max_depth_m)
         prepared = PreparedFrame([])
         for k, voxel in enumerate(self._voxels()):
             # the voxel grid on one thread: in parallel it orders its points differently run to run, and runs of
