@@ -208,7 +208,7 @@ def cmd_relpose(args: argparse.Namespace) -> int:
     out = odo.register(frame, feats, prepared, first.new_keyframe, np.eye(4), rec)
     if out is None:
         raise SlamkitError(f"frames {args.frame_a} and {args.frame_b} could not be registered: {failure_reason(rec)}")
-    T = out[0]
+    T = out.T
     rv = Rotation.from_matrix(T[:3, :3]).as_rotvec()
     angle = float(np.degrees(np.linalg.norm(rv)))
     axis = rv / np.linalg.norm(rv) if angle > 1e-9 else np.array([0.0, 0.0, 1.0])

@@ -21,7 +21,7 @@ from numpy.typing import NDArray
 from .config import MappingSettings
 from .floorplan import find_floor, render_floorplan
 from .geometry import backproject_depth, se3_inverse, transform_points, voxel_keys
-from .pipeline import FrameResult, Keyframe, Odometry, StageTimer, failure_reason
+from .pipeline import FrameResult, Keyframe, Odometry, Registered, StageTimer, failure_reason
 from .stages import Backend, PlaceRecognizer
 from .trajectory import TrajectoryWriter
 
@@ -179,7 +179,7 @@ class Mapper:
 
     def relocalize(
         self, registrar: Odometry, frame: Any, features: Any, prepared: Any, rec: dict[str, Any]
-    ) -> tuple[Keyframe, F64, F64] | None:
+    ) -> tuple[Keyframe, Registered] | None:
         """Register a frame the tracker lost to the earlier keyframes that look most alike (verified like a
         loop closure); ``registrar`` is the caller's odometry (its plugin instances, its thread)."""
         if self.place is None:
@@ -197,7 +197,7 @@ class Mapper:
             tried.append(kf_id)
             if out is not None and r.get("n_inliers", 0) >= self.settings.loop_min_inliers:
                 rec.update(relocalized_to=kf_id, method=r.get("method"), n_inliers=r.get("n_inliers"))
-                return other, out[0], out[1]
+                return other, out
         rec["relocalization"] = f"no earlier keyframe confirmed (tried {tried or 'none'})"
         return None
 
@@ -266,7 +266,7 @@ class Mapper:
             if info is not None:
                 info["reason"] = "ICP did not confirm the feature estimate"
             return None
-        return out[0], out[1]
+        return out.T, out.information
 
     def finalize(self, out: Path) -> dict[str, Any]:
         self.wait()

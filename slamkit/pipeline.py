@@ -15,7 +15,7 @@ import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -27,7 +27,7 @@ from .geometry import se3_inverse
 from .stages import FeatureExtractor, KeyframePolicy, Matcher, MotionEstimator, Preprocessor, Registration
 from .types import Features, Matches, MotionEstimate, RegistrationResult, RGBDFrame
 
-__all__ = ["FrameResult", "Keyframe", "Odometry", "StageTimer", "failure_reason"]
+__all__ = ["FrameResult", "Keyframe", "Odometry", "Registered", "StageTimer", "failure_reason"]
 
 
 @dataclass
@@ -43,6 +43,17 @@ class Keyframe:
     T_prev_kf: NDArray[np.float64] | None = None
     information: NDArray[np.float64] | None = None
     ref_id: int | None = None
+
+
+class Registered(NamedTuple):
+    """A frame registered to a reference keyframe: the relative pose T_ref_frame, its information matrix, the
+    overlap (ICP fitness or feature confidence), and the feature inliers behind it (pixels in the frame,
+    reference keypoint indices), None where the pose came from ICP alone."""
+
+    T: NDArray[np.float64]
+    information: NDArray[np.float64]
+    overlap: float
+    inliers: tuple[NDArray[np.float32], NDArray[np.int64]] | None = None
 
 
 @dataclass
@@ -137,11 +148,10 @@ class Odometry:
         self._kf_since = 0.0  # when tracking started on the current keyframe
         self._T_odom_map = np.eye(4)  # raw odometry chain <- keyframe world (they part when tracking returns)
         #: called when a frame cannot be registered to the current keyframe: (frame, features, prepared, record)
-        #: -> (earlier keyframe, T_kf_frame, information) or None; the mapper provides it
-        self.relocalizer: Callable[..., tuple[Keyframe, NDArray[np.float64], NDArray[np.float64]] | None] | None = None
+        #: -> (earlier keyframe, the frame registered to it) or None; the mapper provides it
+        self.relocalizer: Callable[..., tuple[Keyframe, Registered] | None] | None = None
         #: follows the keyframe's keypoints between keyframes (pipeline.flow_tracking) instead of matching
         self.flow = FlowTracker(self.settings.flow_min_tracks) if self.settings.flow_tracking and self.features else None
-        self._inliers: tuple[NDArray[np.float32], NDArray[np.int64]] | None = None
         #: T_world_cam -> earlier keyframes nearest to that pose, nearest first; the mapper provides it
         self.keyframe_finder: Callable[[NDArray[np.float64]], list[Keyframe]] | None = None
 
@@ -174,28 +184,28 @@ class Odometry:
             if tracked is not None:
                 rec["n_tracked"] = len(tracked[1])
                 outcome = self.register(frame, tracked[0], prepared, kf, guess, rec, timed, matches=tracked[1])
-            if outcome is not None and self._inliers is not None:
-                self.flow.keep_only(self._inliers[1])
+            if outcome is not None and outcome.inliers is not None:
+                self.flow.keep_only(outcome.inliers[1])
             else:  # too few tracks, or no motion estimate from them: match features as usual
                 rec["flow"], outcome = "fallback", None
                 feats = self._features(frame, feats, rec, timed)
         if outcome is None:
             outcome = self.register(frame, feats, prepared, kf, guess, rec, timed)
-            self._seed_flow(kf, frame, None if outcome is None else outcome[0])
+            self._seed_flow(kf, frame, outcome)
         if outcome is None and self.relocalizer is not None:
             lost_reason = failure_reason(rec)
             with timed("relocalization"):
                 found = self.relocalizer(frame, feats, prepared, rec)
             if found is not None:  # view returned to an earlier keyframe: track from there
-                kf, T_kf_cur, information = found
-                self._switch(kf, T_kf_cur, frame.timestamp)
+                kf, outcome = found
+                self._switch(kf, outcome.T, frame.timestamp)
                 self._velocity = np.eye(4)
-                outcome = (T_kf_cur, information, 0.0)
+                outcome = outcome._replace(overlap=0.0)
                 rec["lost_reason"] = lost_reason
-                self._seed_flow(kf, frame, T_kf_cur)
+                self._seed_flow(kf, frame, outcome)
         if outcome is None:
             return self._fail(frame, rec, timings, failure_reason(rec))
-        T_kf_cur, information, overlap = outcome
+        T_kf_cur, information, overlap, _ = outcome
         T_map_cam = kf.T_world_kf @ T_kf_cur
         self._velocity = se3_inverse(self._T_kf_last) @ T_kf_cur
         self._T_kf_last = T_kf_cur
@@ -207,13 +217,14 @@ class Odometry:
             with timed("revisit"):  # a frame followed by flow has no features: ICP alone, from its pose
                 back = self._revisit(frame, feats, prepared, kf, T_map_cam, rec)
             if back is not None:
-                old, T_old_cur, info_old = back
+                old, there = back
+                T_old_cur = there.T
                 result.revisit = (kf.kf_id, old.kf_id, T_kf_cur @ se3_inverse(T_old_cur),
-                                  _chained_information(information, info_old))
+                                  _chained_information(information, there.information))
                 # the raw chain goes on from this frame's chained pose; the keyframe world follows ``old``
                 self._T_odom_map = result.T_world_cam @ se3_inverse(old.T_world_kf @ T_old_cur)  # type: ignore[operator]
                 self._switch(old, T_old_cur, frame.timestamp)
-                self._seed_flow(old, frame, T_old_cur)
+                self._seed_flow(old, frame, there)
                 rec["keyframe"] = old.kf_id
                 result.kf_id, result.T_kf_cur = old.kf_id, T_old_cur
             else:
@@ -234,26 +245,28 @@ class Odometry:
             rec["n_keypoints"] = len(feats)
         return feats
 
-    def _seed_flow(self, kf: Keyframe, frame: RGBDFrame, T_kf_cur: NDArray[np.float64] | None) -> None:
-        """Follow ``kf`` from this frame, registered to it at ``T_kf_cur`` (None: not registered, the tracks
-        end): from the feature inliers of that registration, or (too few of them, or a registration by ICP
-        alone) where its keypoints project at ``T_kf_cur``: blur or little texture can leave few matches while
-        most keypoints are still in view."""
+    def _seed_flow(self, kf: Keyframe, frame: RGBDFrame, registered: Registered | None) -> None:
+        """Follow ``kf`` from this frame, as registered to it (None: not registered, the tracks end): from the
+        feature inliers of that registration, or (too few of them, or a registration by ICP alone) where its
+        keypoints project at the registered pose: blur or little texture can leave few matches while most
+        keypoints are still in view."""
         if self.flow is None:
             return
-        if T_kf_cur is not None and self._inliers is not None and len(self._inliers[1]) >= self.flow.min_tracks:
-            self.flow.seed(kf.kf_id, frame, *self._inliers)
-        elif T_kf_cur is not None and kf.features is not None:
-            self.flow.seed_projected(kf.kf_id, frame, kf.features, T_kf_cur)
+        if registered is None:
+            self.flow.stop()
+        elif registered.inliers is not None and len(registered.inliers[1]) >= self.flow.min_tracks:
+            self.flow.seed(kf.kf_id, frame, *registered.inliers)
+        elif kf.features is not None:
+            self.flow.seed_projected(kf.kf_id, frame, kf.features, registered.T)
         else:
             self.flow.stop()
 
     def _revisit(
         self, frame: RGBDFrame, feats: Features | None, prepared: Any, current: Keyframe, T_map_cam: NDArray[np.float64],
         rec: dict[str, Any], n_candidates: int = 2,
-    ) -> tuple[Keyframe, NDArray[np.float64], NDArray[np.float64]] | None:
-        """An earlier keyframe this frame is close enough to for the policy to keep tracking against it:
-        (keyframe, T_kf_cur, information) from a registration seeded with the current pose estimate."""
+    ) -> tuple[Keyframe, Registered] | None:
+        """An earlier keyframe this frame is close enough to for the policy to keep tracking against it, and
+        the frame's registration to it, seeded with the current pose estimate."""
         if self.keyframe_finder is None:
             return None
         tried = 0
@@ -270,9 +283,9 @@ class Odometry:
             out = self.register(frame, feats, prepared, other, guess, r)
             if out is None or (self.registration is not None and r.get("method") != "icp"):
                 continue  # dense confirmation is required where a registration stage exists
-            if not self.policy.is_keyframe(out[0], 0.0, out[2]):
+            if not self.policy.is_keyframe(out.T, 0.0, out.overlap):
                 rec["revisited"] = other.kf_id
-                return other, out[0], out[1]
+                return other, out
         return None
 
     def observe(
@@ -317,16 +330,13 @@ class Odometry:
         rec: dict[str, Any],
         timed: StageTimer | None = None,
         matches: Matches | None = None,
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64], float] | None:
-        """Relative pose T_ref_frame (with its information and overlap), or None; details go into ``rec``.
-
-        ``matches`` between ``feats`` and the reference's features skip the matcher (flow tracks). The feature
-        inliers are kept in ``self._inliers`` (pixels in this frame, reference keypoint indices), or None.
-        """
+    ) -> Registered | None:
+        """The frame registered to ``ref``, or None; details go into ``rec``. ``matches`` between ``feats`` and
+        the reference's features skip the matcher (flow tracks)."""
         timed = timed or StageTimer()
         estimate: MotionEstimate | None = None
         correspondences = None
-        self._inliers = None
+        inliers = None
         if feats is not None and ref.features is not None:
             assert self.matcher is not None and self.estimator is not None
             if matches is None:
@@ -342,7 +352,7 @@ class Odometry:
                 )
             if estimate.success:
                 m = matches.subset(estimate.inliers)
-                self._inliers = (feats.keypoints_px[m.query_idx], m.train_idx)
+                inliers = (feats.keypoints_px[m.query_idx], m.train_idx)
                 correspondences = (
                     feats.points_cam[m.query_idx].astype(np.float64),
                     ref.features.points_cam[m.train_idx].astype(np.float64),
@@ -375,11 +385,11 @@ class Odometry:
             why = self._reject_icp(result, estimate, prepared, ref.prepared)
             if why is None:
                 rec["method"] = "icp"
-                return result.T_target_source, result.information, float(result.fitness)
+                return Registered(result.T_target_source, result.information, float(result.fitness), inliers)
             rec["icp"]["rejected"] = why
         if estimate is not None and estimate.success:
             rec["method"] = "features"
-            return estimate.T_target_source, _feature_information(estimate), estimate.confidence
+            return Registered(estimate.T_target_source, _feature_information(estimate), estimate.confidence, inliers)
         return None
 
     # -- helpers -----------------------------------------------------------------------------------------

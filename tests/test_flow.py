@@ -97,9 +97,8 @@ def test_few_feature_inliers_still_seed_tracks_from_the_registered_pose(sequence
     kf = first.new_keyframe
     frame, feats, prepared = odo.observe(frames[2], {})
     out = odo.register(frame, feats, prepared, kf, np.eye(4), {})
-    assert out is not None and odo._inliers is not None
-    px, idx = odo._inliers
-    odo._inliers = (px[:10], idx[:10])  # as if only ten matches had survived
-    odo._seed_flow(kf, frame, out[0])
+    assert out is not None and out.inliers is not None
+    px, idx = out.inliers
+    odo._seed_flow(kf, frame, out._replace(inliers=(px[:10], idx[:10])))  # as if only ten matches had survived
     assert odo.flow.following(kf.kf_id)
     assert len(odo.flow._tracks.kf_idx) > max(odo.flow.min_tracks, 10)
