@@ -111,12 +111,17 @@ def cmd_record(args: argparse.Namespace) -> int:
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    from .evaluation import evaluate
+    from .evaluation import evaluate, scan_time_offset
     from .trajectory import read_tum
 
     t_est, T_est = read_tum(Path(args.estimate))
     t_gt, T_gt = read_tum(Path(args.groundtruth))
+    t_est = t_est + args.offset
     result = evaluate(t_est, T_est, t_gt, T_gt, max_dt=args.max_dt, with_scale=args.sim3)
+    result["offset_s"] = args.offset
+    if args.scan_offset:
+        scan = scan_time_offset(t_est, T_est, t_gt, T_gt, args.scan_offset, max_dt=args.max_dt)
+        result["offset_scan"] = [{"offset_s": round(o, 4), "ate_rmse_m": e} for o, e in scan]
     if args.json:
         print(json.dumps(result, indent=1))
         return 0
@@ -130,6 +135,12 @@ def cmd_eval(args: argparse.Namespace) -> int:
             continue
         scale, unit = (100.0, "cm") if key.endswith("_m") else (1.0, "deg")
         print(f"RPE {key.replace('_', ' ')}: RMSE {s['rmse'] * scale:.3f} {unit}, median {s['median'] * scale:.3f} {unit}")
+    if args.scan_offset:
+        best = min(scan, key=lambda oe: oe[1])
+        print("ATE RMSE (cm) with the estimate's stamps shifted (s): "
+              + ", ".join(f"{o:+.3f}: {e * 100:.2f}" for o, e in scan))
+        print(f"lowest at {best[0]:+.3f} s ({best[1] * 100:.2f} cm): a sensor-latency diagnostic; the ATE above "
+              f"(offset {args.offset:+.3f} s) is the score")
     return 0
 
 
@@ -397,6 +408,11 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("groundtruth", help="ground-truth trajectory (TUM format)")
     ev.add_argument("--max-dt", type=float, default=0.02, help="timestamp association tolerance (s); TUM: 0.02")
     ev.add_argument("--sim3", action="store_true", help="align with scale (monocular-style)")
+    ev.add_argument("--offset", type=float, default=0.0,
+                    help="seconds added to the estimate's stamps before association (TUM evaluate_ate.py --offset)")
+    ev.add_argument("--scan-offset", type=float, metavar="MAX_S", default=0.0,
+                    help="also print the ATE with the stamps shifted by -MAX_S..MAX_S in 5 ms steps: where it is "
+                         "lowest tells the lag between the camera's and the ground truth's clocks")
     ev.add_argument("--json", action="store_true", help="machine-readable output")
     ev.set_defaults(func=cmd_eval)
 

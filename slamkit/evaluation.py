@@ -106,6 +106,44 @@ def absolute_trajectory_error(
     return _ate(ref, est, with_scale, len(t_est))
 
 
+def scan_time_offset(
+    t_est: NDArray[np.float64],
+    T_est: NDArray[np.float64],
+    t_gt: NDArray[np.float64],
+    T_gt: NDArray[np.float64],
+    max_offset: float = 0.05,
+    step: float = 0.005,
+    max_dt: float = 0.02,
+) -> list[tuple[float, float]]:
+    """(offset s, ATE RMSE m) with ``offset`` added to the estimate's stamps, over [-max_offset, max_offset].
+
+    A sensor-latency diagnostic, not a score: where the minimum is far from 0, the camera's stamps and the
+    ground truth's clock disagree (driver latency, an unsynchronized mocap) by about that much, and the ATE at
+    offset 0 carries velocity times that lag. The ground truth is interpolated at the shifted stamps (linear
+    in position, slerp in rotation; only between samples at most ``max_dt`` from the stamp), so that steps
+    finer than its sampling interval still count. Benchmarks report the ATE at offset 0, by association."""
+    from scipy.spatial.transform import Rotation, Slerp
+
+    order = np.argsort(t_gt)
+    tg, Tg = np.asarray(t_gt, np.float64)[order], np.asarray(T_gt, np.float64)[order]
+    slerp = Slerp(tg, Rotation.from_matrix(Tg[:, :3, :3]))
+    n = round(max_offset / step)
+    out = []
+    for k in range(-n, n + 1):
+        shift = k * step
+        t = np.asarray(t_est, np.float64) + shift
+        j = np.clip(np.searchsorted(tg, t), 1, len(tg) - 1)
+        ok = (t >= tg[0]) & (t <= tg[-1]) & (np.minimum(t - tg[j - 1], tg[j] - t) <= max_dt)
+        if ok.sum() < 3:
+            continue
+        G = np.tile(np.eye(4), (int(ok.sum()), 1, 1))
+        G[:, :3, :3] = slerp(t[ok]).as_matrix()
+        G[:, :3, 3] = np.stack([np.interp(t[ok], tg, Tg[:, i, 3]) for i in range(3)], axis=1)
+        ref, est = _evo_trajectory(t[ok], G), _evo_trajectory(t[ok], np.asarray(T_est)[ok])
+        out.append((shift, _ate(ref, est, False, len(t)).rmse_m))
+    return out
+
+
 def _ate(ref: Any, est: Any, with_scale: bool, n_estimated: int) -> AteResult:
     """ATE of associated evo trajectories; aligns a copy, so ``est`` stays as estimated."""
     import copy

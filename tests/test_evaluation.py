@@ -130,3 +130,18 @@ def test_a_failing_recording_is_a_row_and_the_rest_goes_on(two_recordings, tmp_p
     rows = {r["recording"]: r for r in json.loads((out / "results.json").read_text())}
     assert rows["broken"]["status"] == "failed" and "frame 3" in rows["broken"]["error"]
     assert rows["room_b"]["status"] == "ok"
+
+
+def test_offset_scan_finds_a_camera_clock_lag(tmp_path, capsys):
+    """Estimated stamps 30 ms late (driver latency): the scan's minimum is at -30 ms, the score stays at 0."""
+    est, gt = _trajectories(tmp_path, noise=0.002)
+    t, T = read_tum(est)
+    write_tum(tmp_path / "late.txt", [StampedPose(a + 0.027, b) for a, b in zip(t, T)])  # 3 + 27 = 30 ms late
+    assert main(["eval", str(tmp_path / "late.txt"), str(gt), "--scan-offset", "0.05", "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    scan = {round(s["offset_s"], 3): s["ate_rmse_m"] for s in data["offset_scan"]}
+    best = min(scan, key=scan.get)
+    assert best == -0.03 and scan[best] < 0.5 * data["ate"]["rmse_m"]
+    assert data["offset_s"] == 0.0
+    assert main(["eval", str(tmp_path / "late.txt"), str(gt), "--offset", "-0.03", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["ate"]["rmse_m"] == pytest.approx(scan[-0.03])
