@@ -302,7 +302,8 @@ class Odometry:
         pending = None
         if self.features is not None and features:
             if self.registration is not None and n_valid:
-                # feature extraction and ICP preparation both run in C++ without the GIL: side by side
+                # OpenCV's feature extraction releases the GIL, so it runs beside ICP preparation (small-gicp
+                # holds the GIL: two small-gicp calls in two threads would take turns)
                 pending = _feature_worker().submit(self._extract, frame, timed)
             else:
                 feats = self._extract(frame, timed)
