@@ -266,19 +266,17 @@ class Odometry:
         rec: dict[str, Any], n_candidates: int = 2,
     ) -> tuple[Keyframe, Registered] | None:
         """An earlier keyframe this frame is close enough to for the policy to keep tracking against it, and
-        the frame's registration to it, seeded with the current pose estimate."""
+        the frame's registration to it, seeded with the current pose estimate.
+
+        The ``n_candidates`` nearest keyframes by that estimate are tried even where it puts them beyond the
+        policy's thresholds: the estimate has drifted by as much as the return would correct, and only the
+        registration tells (on fr1_rpy at every third frame, ruling them out by the estimate cost 6.47
+        against 2.87 cm ATE)."""
         if self.keyframe_finder is None:
             return None
-        tried = 0
-        for other in self.keyframe_finder(T_map_cam):
-            if other.kf_id == current.kf_id:
-                continue
+        candidates = [other for other in self.keyframe_finder(T_map_cam) if other.kf_id != current.kf_id]
+        for other in candidates[:n_candidates]:
             guess = se3_inverse(other.T_world_kf) @ T_map_cam
-            if self.policy.is_keyframe(guess, 0.0, 0.0):
-                continue
-            if tried == n_candidates:
-                break
-            tried += 1
             r: dict[str, Any] = {}
             out = self.register(frame, feats, prepared, other, guess, r)
             if out is None or (self.registration is not None and r.get("method") != "icp"):

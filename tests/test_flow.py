@@ -102,3 +102,21 @@ def test_few_feature_inliers_still_seed_tracks_from_the_registered_pose(sequence
     odo._seed_flow(kf, frame, out._replace(inliers=(px[:10], idx[:10])))  # as if only ten matches had survived
     assert odo.flow.following(kf.kf_id)
     assert len(odo.flow._tracks.kf_idx) > max(odo.flow.min_tracks, 10)
+
+
+def test_a_drifted_pose_estimate_does_not_rule_out_returning_to_a_keyframe(sequence):
+    """The camera is back at keyframe 0, but the tracked pose has drifted 15 cm from it (beyond the policy's
+    10 cm): the return is still tried, and the registration finds it."""
+    frames, gt, _ = sequence
+    odo = Odometry(resolve(["source.type=synthetic", "source.width=320", "source.height=240"]))
+    kf0 = odo.process(frames[0]).new_keyframe
+    shift = np.eye(4)
+    shift[0, 3] = 0.15
+    drifted = dataclasses.replace(kf0, kf_id=1, T_world_kf=kf0.T_world_kf @ shift)  # keyframe 0, as drifted
+    odo.keyframe_finder = lambda T: [drifted]
+    frame, feats, prepared = odo.observe(frames[1], {})
+    T_true = se3_inverse(gt[0]) @ gt[1]  # frame 1 in keyframe 0, which is the world of the odometry
+    rec: dict = {}
+    back = odo._revisit(frame, feats, prepared, dataclasses.replace(kf0, kf_id=2), T_true, rec)
+    assert back is not None and back[0].kf_id == 1 and rec["revisited"] == 1
+    assert np.linalg.norm(back[1].T[:3, 3] - T_true[:3, 3]) < 0.01  # the images decide, not the estimate
