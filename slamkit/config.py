@@ -57,6 +57,9 @@ class PipelineSettings(BaseModel):
     fallback: Literal["constant_velocity", "identity"] = Field(
         "constant_velocity", description="initial guess for ICP when the feature estimate fails"
     )
+    fallback_must_converge: bool = Field(
+        True, description="reject ICP started from the fallback guess unless it converged (nothing else confirms it)"
+    )
     flow_tracking: bool = Field(
         True, description="between keyframes, follow the keyframe's keypoints with optical flow instead of matching"
     )

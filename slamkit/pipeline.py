@@ -381,7 +381,7 @@ class Odometry:
                 "rmse_m": None if not np.isfinite(result.rmse) else round(float(result.rmse), 5),
                 "converged": bool(result.converged),
             }
-            why = self._reject_icp(result, estimate, prepared, ref.prepared)
+            why = self._reject_icp(result, estimate, prepared, ref.prepared, rec.get("fallback"))
             if why is None:
                 rec["method"] = "icp"
                 return Registered(result.T_target_source, result.information, float(result.fitness), inliers)
@@ -405,11 +405,18 @@ class Odometry:
         self.keyframe, self._T_kf_last, self._kf_since = kf, T_kf_cur, stamp
 
     def _reject_icp(
-        self, result: RegistrationResult, estimate: MotionEstimate | None, source: Any, target: Any
+        self, result: RegistrationResult, estimate: MotionEstimate | None, source: Any, target: Any,
+        fallback: str | None = None,
     ) -> str | None:
         s = self.settings
         if not result.success:
             return result.reason or "no usable result"
+        if fallback and s.fallback_must_converge and not result.converged:
+            # no feature estimate to compare with: an ICP that stopped short of convergence from a motion-model
+            # guess is no evidence of the pose (on fr1_rpy at every 3rd/4th frame such frames, accepted, became
+            # keyframes 35 cm off)
+            return (f"ICP from the {fallback} guess did not converge in {result.iterations} iterations "
+                    "(pipeline.fallback_must_converge)")
         if result.fitness < s.min_fitness:
             return f"fitness {result.fitness:.2f} < pipeline.min_fitness={s.min_fitness}"
         if result.rmse > s.max_rmse_m:

@@ -120,3 +120,23 @@ def test_a_drifted_pose_estimate_does_not_rule_out_returning_to_a_keyframe(seque
     back = odo._revisit(frame, feats, prepared, dataclasses.replace(kf0, kf_id=2), T_true, rec)
     assert back is not None and back[0].kf_id == 1 and rec["revisited"] == 1
     assert np.linalg.norm(back[1].T[:3, 3] - T_true[:3, 3]) < 0.01  # the images decide, not the estimate
+
+
+@pytest.mark.parametrize("max_iterations", [1, 30])
+def test_icp_from_the_motion_model_counts_only_if_it_converges(sequence, max_iterations):
+    """A frame without texture (no feature estimate) is registered by ICP from the constant-velocity guess;
+    unless that ICP converges nothing confirms it, and the frame is lost rather than given a pose."""
+    frames, gt, _ = sequence
+    odo = Odometry(resolve(["source.type=synthetic", "source.width=320", "source.height=240",
+                            f"registration.max_iterations={max_iterations}"]))
+    odo.process(frames[0])
+    assert odo.process(frames[1]).tracked
+    blank = dataclasses.replace(frames[2], color=np.full_like(frames[2].color, 128))
+    out = odo.process(blank)
+    assert out.record.get("fallback") == "constant_velocity"
+    if max_iterations == 1:
+        assert not out.tracked and "did not converge" in out.record["reason"], out.record
+    else:
+        assert out.tracked and out.record["icp"]["converged"]
+        T_true = se3_inverse(gt[0]) @ gt[2]
+        assert np.linalg.norm(out.T_world_cam[:3, 3] - T_true[:3, 3]) < 0.01
