@@ -4,6 +4,9 @@
 # optical-flow tracking between keyframes), on the full-size image.
 pipeline:
   flow_tracking: false
+  # the thesis accepts ICP from a motion-model guess as it comes; its IRLS (converged at 1e-5 m / rad) seldom
+  # meets that tolerance in 30 iterations, so requiring convergence lost 20 of fr1_rpy's 150 frames
+  fallback_must_converge: false
 features:
   type: sift
   max_features: 1500
