@@ -413,8 +413,8 @@ class Odometry:
             return result.reason or "no usable result"
         if fallback and s.fallback_must_converge and not result.converged:
             # no feature estimate to compare with: an ICP that stopped short of convergence from a motion-model
-            # guess is no evidence of the pose (on fr1_rpy at every 3rd/4th frame such frames, accepted, became
-            # keyframes 35 cm off)
+            # guess is no evidence of the pose (on fr1_rpy at every 3rd frame, one such frame, accepted, became a
+            # keyframe 35 cm off)
             return (f"ICP from the {fallback} guess did not converge in {result.iterations} iterations "
                     "(pipeline.fallback_must_converge)")
         if result.fitness < s.min_fitness:
