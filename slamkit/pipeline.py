@@ -252,11 +252,9 @@ class Odometry:
         keypoints are still in view."""
         if self.flow is None:
             return
-        if registered is None:
-            self.flow.stop()
-        elif registered.inliers is not None and len(registered.inliers[1]) >= self.flow.min_tracks:
+        if registered is not None and registered.inliers is not None and len(registered.inliers[1]) >= self.flow.min_tracks:
             self.flow.seed(kf.kf_id, frame, *registered.inliers)
-        elif kf.features is not None:
+        elif registered is not None and kf.features is not None:
             self.flow.seed_projected(kf.kf_id, frame, kf.features, registered.T)
         else:
             self.flow.stop()
