@@ -293,6 +293,8 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
             print(f"wrote depth_correction into {path}; apply it with "
                   f"preprocess: [{{type: depth_correction, camera_file: {path}}}]")
         return 0
+    if args.what == "latency":
+        return _calibrate_latency(args)
     # registration check
     frames = _frames_by_index(Path(args.recording), list(range(args.frames)), list(args.set or []))
     vals = [cal.edge_alignment_px(f.gray, f.depth_m) for f in frames]
@@ -301,6 +303,46 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     verdict = "good" if px <= 1.5 else "check the extrinsics or the depth registration" if px > 3 else "fair"
     print(f"depth edges sit {px:.1f} px from the colour edges (median over {len(frames)} frames; best shift "
           f"dx {dx:+d}, dy {dy:+d} px): {verdict}")
+    return 0
+
+
+def _calibrate_latency(args: argparse.Namespace) -> int:
+    """The depth stream's latency relative to colour, from the first frames of a recording."""
+    from itertools import islice
+
+    import numpy as np
+
+    from .config import load_config
+    from .latency import estimate_depth_latency
+    from .pipeline import Odometry
+    from .registry import PluginCatalog
+    from .run import detect_source
+
+    recording = Path(args.recording)
+    catalog = PluginCatalog()
+    cfg = load_config(Path(args.config) if args.config else None,
+                      [f"source.type={detect_source(catalog, recording)}", f"source.path={json.dumps(str(recording))}",
+                       *(args.set or [])], catalog)
+    odo = Odometry(cfg)
+    if odo.features is None or odo.matcher is None or odo.registration is None:
+        raise SlamkitError("calibrate latency needs features, a matcher and a registration stage in the config")
+    source = cfg.build_source()
+    try:
+        observed = (odo.observe(f, {}) for f in islice(source.frames(), args.frames))
+        est = estimate_depth_latency(observed, odo.matcher, odo.registration, step=args.step)
+    finally:
+        source.close()
+    lo, hi = est.interval_s
+    at_zero = float(est.cost_deg[np.argmin(np.abs(est.offsets_s))])
+    print(f"depth latency {est.latency_s * 1000:+.1f} ms (bootstrap 16-84 %: {lo * 1000:+.1f} to {hi * 1000:+.1f} ms) "
+          f"from {est.n_pairs} colour frame pairs; rotation mismatch {at_zero:.3f} deg at 0 ms, "
+          f"{est.cost_deg.min():.3f} deg at the minimum")
+    if not est.determined:
+        print("not determined: the colour and depth motions fit about equally well over a wide range of latencies "
+              "(too little rotation, or too few frames); record a turning motion or use more --frames")
+        return 1
+    print(f"depth images were taken {est.latency_s * 1000:.1f} ms before their stamps, relative to the colour images; "
+          f"use it with --set source.depth_latency_s={est.latency_s:.4f}")
     return 0
 
 
@@ -432,7 +474,7 @@ def build_parser() -> argparse.ArgumentParser:
     be.add_argument("--set", "-s", action="append", metavar="KEY=VALUE", help="override for every row")
     be.set_defaults(func=cmd_bench)
 
-    ca = sub.add_parser("calibrate", help="camera intrinsics, depth correction, colour-depth registration check")
+    ca = sub.add_parser("calibrate", help="camera intrinsics, depth correction, colour-depth registration check, depth latency")
     casub = ca.add_subparsers(dest="what", required=True)
     ci = casub.add_parser("intrinsics", help="intrinsics and distortion from checkerboard or ChArUco images (colour or IR)")
     ci.add_argument("images", nargs="+")
@@ -459,6 +501,13 @@ def build_parser() -> argparse.ArgumentParser:
     cr.add_argument("--frames", type=int, default=5, help="frames to measure")
     cr.add_argument("--set", "-s", action="append", metavar="KEY=VALUE", help="source options (e.g. source.camera=FILE)")
     cr.set_defaults(func=cmd_calibrate)
+    cl = casub.add_parser("latency", help="the depth stream's latency relative to colour, from a moving recording")
+    cl.add_argument("recording")
+    cl.add_argument("--frames", type=int, default=150, help="first frames to use")
+    cl.add_argument("--step", type=int, default=2, help="colour rotations between frames this far apart")
+    cl.add_argument("--config", "-c", help="pipeline YAML for the feature, matcher and registration stages")
+    cl.add_argument("--set", "-s", action="append", metavar="KEY=VALUE", help="config overrides")
+    cl.set_defaults(func=cmd_calibrate)
 
     rp = sub.add_parser("relpose", help="rotation angle, axis and translation between two frames of a recording")
     rp.add_argument("recording")

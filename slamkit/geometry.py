@@ -19,6 +19,7 @@ __all__ = [
     "backproject_depth",
     "kinect_sigma_z",
     "lift_pixels",
+    "normalized_pixels",
     "organized_normals",
     "pixel_rays",
     "project_points",
@@ -173,6 +174,14 @@ def project_points(points_cam: NDArray[np.floating[Any]], camera: CameraModel) -
     return np.asarray(uv.reshape(-1, 2))
 
 
+def normalized_pixels(uv: NDArray[np.floating[Any]], camera: CameraModel) -> NDArray[np.float64]:
+    """Nx2 normalized image coordinates (x/z, y/z) of Nx2 pixel coordinates of the distorted image."""
+    uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
+    if camera.has_distortion and len(uv):
+        return np.asarray(cv2.undistortPoints(uv.reshape(-1, 1, 2), camera.K, np.asarray(camera.distortion)).reshape(-1, 2))
+    return np.stack([(uv[:, 0] - camera.cx) / camera.fx, (uv[:, 1] - camera.cy) / camera.fy], axis=1)
+
+
 def lift_pixels(
     uv: NDArray[np.float32], depth_m: NDArray[np.float32], camera: CameraModel
 ) -> NDArray[np.float32]:
@@ -188,10 +197,7 @@ def lift_pixels(
     cols = np.clip(np.rint(uv[:, 0]).astype(np.intp), 0, camera.width - 1)
     rows = np.clip(np.rint(uv[:, 1]).astype(np.intp), 0, camera.height - 1)
     z = depth_m[rows, cols].astype(np.float64)
-    if camera.has_distortion:
-        xy = cv2.undistortPoints(uv.reshape(-1, 1, 2), camera.K, np.asarray(camera.distortion)).reshape(-1, 2)
-    else:
-        xy = np.stack([(uv[:, 0] - camera.cx) / camera.fx, (uv[:, 1] - camera.cy) / camera.fy], axis=1)
+    xy = normalized_pixels(uv, camera)
     ok = np.isfinite(z) & (z > 0)
     out[ok, 0] = xy[ok, 0] * z[ok]
     out[ok, 1] = xy[ok, 1] * z[ok]

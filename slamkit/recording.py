@@ -22,6 +22,7 @@ def write_tum_folder(
 ) -> int:
     """Write frames as a TUM RGB-D folder (with ``camera.yaml`` and ``groundtruth.txt``); returns the count.
 
+    Each list carries its image's own stamp where the frame has one (``color_stamp``, ``depth_stamp``).
     Depth is stored as uint16 ``round(metres * depth_scale)`` (TUM: 5000 per metre), 0 where invalid.
     Files are written as frames arrive (bounded memory); the lists are flushed per frame.
     """
@@ -40,8 +41,8 @@ def write_tum_folder(
             cv2.imwrite(str(out / "rgb" / name), frame.color)
             raw = np.clip(np.round(frame.depth_m.astype(np.float64) * depth_scale), 0, 65535).astype(np.uint16)
             cv2.imwrite(str(out / "depth" / name), raw)
-            rgb_list.write(f"{frame.timestamp:.6f} rgb/{name}\n")
-            depth_list.write(f"{frame.timestamp:.6f} depth/{name}\n")
+            rgb_list.write(f"{_or(frame.color_stamp, frame.timestamp):.6f} rgb/{name}\n")
+            depth_list.write(f"{_or(frame.depth_stamp, frame.timestamp):.6f} depth/{name}\n")
             rgb_list.flush()
             depth_list.flush()
             camera = frame.camera
@@ -53,3 +54,7 @@ def write_tum_folder(
     if ground_truth:
         write_tum(out / "groundtruth.txt", ground_truth)
     return n
+
+
+def _or(stamp: float | None, default: float) -> float:
+    return default if stamp is None else stamp

@@ -69,7 +69,10 @@ class CameraModel:
 
 @dataclass(frozen=True, eq=False)
 class RGBDFrame:
-    """One colour image and its registered depth image, taken (nearly) at ``timestamp`` seconds."""
+    """One colour image and its registered depth image, taken (nearly) at ``timestamp`` seconds.
+
+    ``color_stamp`` and ``depth_stamp`` are the two images' own stamps as recorded, where the source has one per
+    image (a Kinect's colour and depth streams are not synchronized); None where it has one for both."""
 
     index: int
     timestamp: float
@@ -77,6 +80,8 @@ class RGBDFrame:
     depth_m: F32  # HxW, metres, 0 = invalid
     camera: CameraModel
     meta: dict[str, Any] = field(default_factory=dict)
+    color_stamp: float | None = None
+    depth_stamp: float | None = None
 
     def __post_init__(self) -> None:
         if self.color.shape[:2] != self.depth_m.shape[:2]:

@@ -253,3 +253,51 @@ def test_depth_correction_from_rgbd_frames_of_a_checkerboard(tmp_path, capsys):
     measured = 0.98 * zs + 0.02 - 0.01 * zs**2
     corrected = np.polynomial.polynomial.polyval(measured, fit["coefficients"])
     assert np.max(np.abs(corrected - zs)) < 0.004, (corrected - zs, out)
+
+
+#: a quick sweep (six times the sample's pace, little translation): angular velocity that changes within a few
+#: frames, which is what makes a latency observable
+FAST_SWEEP = ("source.n_frames=36", "source.speed=6", "source.translation_m=0.05")
+
+
+def _latency_printed(out: str) -> float:
+    import re
+
+    return float(re.search(r"depth latency ([+-][0-9.]+) ms", out).group(1)) / 1000
+
+
+def test_depth_latency_recovered_from_a_recording_whose_depth_lags(tmp_path, capsys):
+    from slamkit.testing import make_tum_folder
+
+    rec = make_tum_folder(tmp_path / "lagging", [*FAST_SWEEP, "source.depth_latency_s=0.02"])
+    assert main(["calibrate", "latency", str(rec)]) == 0
+    out = capsys.readouterr().out
+    assert _latency_printed(out) == pytest.approx(0.02, abs=0.003)
+    assert "--set source.depth_latency_s=0.02" in out
+
+
+def test_depth_latency_of_synchronized_streams_is_zero():
+    from slamkit.latency import estimate_depth_latency
+    from slamkit.pipeline import Odometry
+    from slamkit.testing import SMALL_SYNTHETIC, resolve
+
+    cfg = resolve([*SMALL_SYNTHETIC, *FAST_SWEEP])
+    odo = Odometry(cfg)
+    est = estimate_depth_latency((odo.observe(f, {}) for f in cfg.build_source().frames()), odo.matcher, odo.registration)
+    assert est.determined and abs(est.latency_s) < 0.003
+    lo, hi = est.interval_s
+    assert lo <= est.latency_s + 0.001 and hi >= est.latency_s - 0.001
+
+
+def test_depth_latency_needs_enough_moving_frames(small_tum, capsys):
+    assert main(["calibrate", "latency", str(small_tum), "--frames", "6"]) == 2
+    assert "colour frame pairs" in capsys.readouterr().err
+
+
+def test_depth_latency_of_a_real_kinect(capsys):
+    from conftest import real_sequence
+
+    # fr1_xyz: its depth images fit the motion capture about 20 ms before their stamps and its colour images at
+    # theirs; slamkit measures 16.5 ms (bootstrap 16-17 ms) from the images alone
+    assert main(["calibrate", "latency", str(real_sequence("tum_fr1_xyz_head150"))]) == 0
+    assert 0.010 < _latency_printed(capsys.readouterr().out) < 0.025

@@ -45,6 +45,30 @@ def test_association_uses_nearest_stamp_within_tolerance(tmp_path):
     assert src.camera == KNOWN_CAMERAS["freiburg1"]
 
 
+def test_depth_latency_pairs_colour_and_depth_by_capture_time(tmp_path):
+    import cv2
+
+    (tmp_path / "rgb").mkdir()
+    (tmp_path / "depth").mkdir()
+    rgb_t = [1.000, 1.033, 1.066, 1.100]
+    depth_t = [t + 0.025 for t in rgb_t]  # each depth image stamped 25 ms after it was taken with its colour
+    for t in rgb_t:
+        cv2.imwrite(str(tmp_path / "rgb" / f"{t:.3f}.png"), np.zeros((480, 640, 3), np.uint8))
+    for t in depth_t:
+        cv2.imwrite(str(tmp_path / "depth" / f"{t:.3f}.png"), np.full((480, 640), 5000, np.uint16))
+    (tmp_path / "rgb.txt").write_text("".join(f"{t:.3f} rgb/{t:.3f}.png\n" for t in rgb_t))
+    (tmp_path / "depth.txt").write_text("".join(f"{t:.3f} depth/{t:.3f}.png\n" for t in depth_t))
+    by_stamp = [(f.meta["rgb"], f.meta["depth"]) for f in _tum(tmp_path, "source.camera=freiburg1").frames()]
+    # by stamps, each colour image gets the previous one's depth (8 ms away) and the first none
+    assert by_stamp == [(f"rgb/{a:.3f}.png", f"depth/{b:.3f}.png") for a, b in zip(rgb_t[1:], depth_t)]
+    frames = list(_tum(tmp_path, "source.camera=freiburg1", "source.depth_latency_s=0.025").frames())
+    assert [(f.meta["rgb"], f.meta["depth"]) for f in frames] == [
+        (f"rgb/{a:.3f}.png", f"depth/{b:.3f}.png") for a, b in zip(rgb_t, depth_t)]
+    assert [f.timestamp for f in frames] == pytest.approx(rgb_t)  # the depth's capture time
+    assert [f.depth_stamp for f in frames] == pytest.approx(depth_t)  # as recorded
+    assert [f.color_stamp for f in frames] == pytest.approx(rgb_t)
+
+
 def test_missing_lists_and_folder(tmp_path):
     with pytest.raises(SourceError, match="rgb.txt is missing"):
         _tum(tmp_path)

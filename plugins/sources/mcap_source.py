@@ -81,6 +81,10 @@ class McapSource(Source):
         ground_truth_topic: str = Field(GT_TOPIC)
         camera: str | dict[str, Any] | None = Field(None, description="override the recorded calibration")
         max_dt: float = Field(0.02, gt=0, description="max colour/depth timestamp difference (s)")
+        depth_latency_s: float = Field(
+            0.0, ge=-0.1, le=0.1, description="depth images were taken this long before their stamps, on the colour "
+            "stamps' clock (`slamkit calibrate latency` measures it); colour and depth are paired by capture time"
+        )
 
     @classmethod
     def probe(cls, path: Path) -> bool:
@@ -190,7 +194,7 @@ class McapSource(Source):
                 k = int(np.argmin([abs(t - t_c) for t, _ in depths]))
                 if abs(depths[k][0] - t_c) > c.max_dt:
                     continue
-                _, msg_d = depths[k]
+                t_d, msg_d = depths[k]
                 del depths[k]
                 if cam is None:
                     raise SourceError(f"{self.path}: no calibration before frame {index} (topic "
@@ -205,7 +209,7 @@ class McapSource(Source):
                 if color.shape[:2] != depth.shape:
                     raise SourceError(f"{self.path}: frame {index}: colour {color.shape[1]}x{color.shape[0]} and depth "
                                       f"{depth.shape[1]}x{depth.shape[0]} differ in size")
-                yield RGBDFrame(index, t_c, color, depth, cam, {"mcap": str(self.path)})
+                yield RGBDFrame(index, t_c, color, depth, cam, {"mcap": str(self.path)}, t_c, t_d + c.depth_latency_s)
                 index += 1
 
         try:
@@ -216,6 +220,7 @@ class McapSource(Source):
                     if topic == self.topics["color"]:
                         colors.append((t, decoded))
                     elif topic == self.topics["depth"]:
+                        t -= c.depth_latency_s  # its capture time
                         depths.append((t, decoded))
                         last_depth_t = max(last_depth_t, t)
                     elif topic == self.topics["calibration"] and cam is None:

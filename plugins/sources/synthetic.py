@@ -228,15 +228,17 @@ def kinect_depth(
 
 def camera_path(
     kind: str, n: int, fps: float, scene: Scene, translation_m: float, rotation_deg: float, speed: float,
-    turns: float = 1.0,
+    turns: float = 1.0, time_shift_s: float = 0.0,
 ) -> NDArray[np.float64]:
-    """n camera-to-world poses along a smooth path inside the scene's free middle."""
+    """n camera-to-world poses along a smooth path inside the scene's free middle, at frame times shifted by
+    ``time_shift_s``."""
     sx, sy, _ = scene.size
-    t = np.arange(n) / fps * speed
+    frame = np.arange(n) + time_shift_s * fps
+    t = frame / fps * speed
     center = np.array([sx / 2, sy / 2, 1.3])
     if kind == "loop":
         # a closed circle, looking outwards, one full turn: the start view returns at the end
-        phase = 2 * np.pi * turns * np.arange(n) / max(n - 1, 1)
+        phase = 2 * np.pi * turns * frame / max(n - 1, 1)
         radius = translation_m
         pos = center + np.stack([radius * np.cos(phase), radius * np.sin(phase), 0.05 * np.sin(2 * phase)], 1)
         yaw = phase
@@ -285,6 +287,10 @@ class SyntheticSource(Source):
         max_range_m: float = Field(4.5, gt=0)
         seed: int = Field(0, description="scene layout, textures and noise")
         start_time: float = Field(1000.0, description="timestamp of the first frame (s)")
+        depth_latency_s: float = Field(
+            0.0, ge=-0.1, le=0.1, description="render each depth image this long before its colour image, with the "
+            "same stamp (a Kinect's unsynchronized streams)"
+        )
 
     def __init__(self, config: PluginConfig | None = None) -> None:
         super().__init__(config)
@@ -293,6 +299,9 @@ class SyntheticSource(Source):
                                   (c.width - 1) / 2, (c.height - 1) / 2, (), 5000.0)
         self.scene = Scene.room(c.seed)
         self.poses = camera_path(c.path, c.n_frames, c.fps, self.scene, c.translation_m, c.rotation_deg, c.speed, c.turns)
+        self._depth_poses = self.poses if not c.depth_latency_s else camera_path(
+            c.path, c.n_frames, c.fps, self.scene, c.translation_m, c.rotation_deg, c.speed, c.turns, -c.depth_latency_s
+        )
         self.stamps = c.start_time + np.arange(c.n_frames) / c.fps
         self._renderer: Renderer | None = None
 
@@ -304,11 +313,14 @@ class SyntheticSource(Source):
         if self._renderer is None:
             self._renderer = Renderer(self.scene, self.camera)
         color, depth, cos = self._renderer.render(self.poses[index])
+        if self._depth_poses is not self.poses:
+            _, depth, cos = self._renderer.render(self._depth_poses[index])
         rng = np.random.default_rng([c.seed, index])
         depth = kinect_depth(depth, cos, rng, c.min_range_m, c.max_range_m, c.noise)
         if c.noise:
             color = np.clip(color + rng.normal(0, 2.0, color.shape), 0, 255).astype(np.uint8)
-        return RGBDFrame(index, float(self.stamps[index]), color, depth, self.camera, {"synthetic": True})
+        stamp = float(self.stamps[index])
+        return RGBDFrame(index, stamp, color, depth, self.camera, {"synthetic": True}, stamp, stamp)
 
     def frames(self) -> Iterator[RGBDFrame]:
         for i in range(len(self.poses)):

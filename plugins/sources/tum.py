@@ -37,7 +37,8 @@ def read_file_list(path: Path) -> tuple[np.ndarray, list[str]]:
 
 
 class TumSource(Source):
-    """TUM RGB-D layout folder, colour/depth associated by nearest timestamp, ground truth when present."""
+    """TUM RGB-D layout folder, colour/depth associated by nearest timestamp (the depth's corrected by its latency),
+    ground truth when present."""
 
     name = "tum"
 
@@ -50,7 +51,12 @@ class TumSource(Source):
         start: int = Field(0, ge=0, description="first associated frame to use")
         stride: int = Field(1, ge=1, description="use every n-th frame")
         timestamp: Literal["depth", "rgb"] = Field(
-            "depth", description="stamp each frame with its depth or its colour image's time (they differ by up to max_dt)"
+            "depth", description="stamp each frame with its depth image's capture time or its colour image's stamp "
+            "(they differ by up to max_dt)"
+        )
+        depth_latency_s: float = Field(
+            0.0, ge=-0.1, le=0.1, description="depth images were taken this long before their stamps, on the colour "
+            "stamps' clock (`slamkit calibrate latency` measures it); colour and depth are paired by capture time"
         )
 
     @classmethod
@@ -69,19 +75,21 @@ class TumSource(Source):
         self.depth_registration = resolve_depth_registration(cfg.camera, self.camera, self.root)
         t_rgb, rgb = read_file_list(self.root / "rgb.txt")
         t_depth, depth = read_file_list(self.root / "depth.txt")
-        i, j = associate(t_rgb, t_depth, cfg.max_dt)
+        captured = t_depth - cfg.depth_latency_s
+        i, j = associate(t_rgb, captured, cfg.max_dt)
         if len(i) == 0:
             raise SourceError(f"{self.root}: no colour/depth pair within {cfg.max_dt} s")
         sel = slice(cfg.start, None, cfg.stride)
-        stamps = t_depth[j] if cfg.timestamp == "depth" else t_rgb[i]
-        self._pairs = [(float(s), rgb[a], depth[b]) for s, a, b in zip(stamps[sel], i[sel], j[sel])]
+        stamps = captured[j] if cfg.timestamp == "depth" else t_rgb[i]
+        self._pairs = [(float(s), rgb[a], depth[b], float(t_rgb[a]), float(t_depth[b]))
+                       for s, a, b in zip(stamps[sel], i[sel], j[sel])]
 
     def __len__(self) -> int:
         return len(self._pairs)
 
     def frames(self) -> Iterator[RGBDFrame]:
         cam = self.camera
-        for index, (stamp, rgb_name, depth_name) in enumerate(self._pairs):
+        for index, (stamp, rgb_name, depth_name, color_stamp, depth_stamp) in enumerate(self._pairs):
             color = cv2.imread(str(self.root / rgb_name), cv2.IMREAD_COLOR)
             if color is None:
                 raise SourceError(f"{self.root / rgb_name}: missing or not a readable image (frame {index})")
@@ -105,7 +113,7 @@ class TumSource(Source):
             depth = raw.astype(np.float32) * np.float32(1.0 / cam.depth_scale)
             if reg is not None:
                 depth = reg.apply(depth)
-            yield RGBDFrame(index, stamp, color, depth, cam, {"rgb": rgb_name, "depth": depth_name})
+            yield RGBDFrame(index, stamp, color, depth, cam, {"rgb": rgb_name, "depth": depth_name}, color_stamp, depth_stamp)
 
     def ground_truth(self) -> list[StampedPose] | None:
         path = self.root / "groundtruth.txt"
