@@ -76,13 +76,15 @@ class McapRecorder:
 
         self._write_metadata(frame.camera.depth_scale)
         t = frame.timestamp
+        t_color = t if frame.color_stamp is None else frame.color_stamp  # each image keeps its own stamp
+        t_depth = t if frame.depth_stamp is None else frame.depth_stamp
         params = [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality] if self.color_format == "jpeg" else []
         ok, buf = cv2.imencode(".jpg" if self.color_format == "jpeg" else ".png", frame.color, params)
         if not ok:
             raise SourceError(f"frame {frame.index}: colour could not be encoded as {self.color_format}")
         color = CompressedImage(frame_id=CAMERA_FRAME, format=self.color_format, data=buf.tobytes())
-        _stamp(color.timestamp, t)
-        self._writer.write_message(COLOR_TOPIC, color, log_time=_ns(t), publish_time=_ns(t))
+        _stamp(color.timestamp, t_color)
+        self._writer.write_message(COLOR_TOPIC, color, log_time=_ns(t_color), publish_time=_ns(t_color))
         self.bytes_color += len(color.data)
         mm = np.clip(np.round(frame.depth_m.astype(np.float64) * frame.camera.depth_scale), 0, 65535).astype(np.uint16)
         if self.depth_format == "png":
@@ -91,8 +93,8 @@ class McapRecorder:
         else:
             depth = RawImage(frame_id=CAMERA_FRAME, width=mm.shape[1], height=mm.shape[0], encoding="16UC1",
                              step=mm.shape[1] * 2, data=mm.tobytes())
-        _stamp(depth.timestamp, t)
-        self._writer.write_message(DEPTH_TOPIC, depth, log_time=_ns(t), publish_time=_ns(t))
+        _stamp(depth.timestamp, t_depth)
+        self._writer.write_message(DEPTH_TOPIC, depth, log_time=_ns(t_depth), publish_time=_ns(t_depth))
         self.bytes_depth += len(depth.data)
         cam = frame.camera
         dist = list(cam.distortion) + [0.0] * (5 - len(cam.distortion)) if cam.has_distortion else [0.0] * 5

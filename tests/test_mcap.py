@@ -54,6 +54,29 @@ def test_frames_round_trip(small_tum, recorded):
     assert len(src.ground_truth()) == 12
 
 
+def test_each_image_keeps_its_stamp_and_the_depth_latency_pairs_by_capture_time(small_tum, tmp_path):
+    import shutil
+
+    lagging = tmp_path / "lagging"
+    shutil.copytree(small_tum, lagging)
+    lines = (small_tum / "depth.txt").read_text().splitlines()
+    (lagging / "depth.txt").write_text("".join(  # every depth image stamped 25 ms after it was taken
+        (f"{float(ln.split()[0]) + 0.025:.6f} {ln.split()[1]}" if not ln.startswith("#") else ln) + "\n" for ln in lines))
+    out = tmp_path / "lagging.mcap"
+    assert main(["record", str(lagging), "--out", str(out), "--color-format", "png", "-q",
+                 "--set", "source.depth_latency_s=0.025"]) == 0
+    tum = list(resolve(["source.type=tum", f"source.path={small_tum}"]).build_source().frames())
+    by_stamp = list(_source(out).frames())  # each colour image meets the previous one's depth, 8 ms away
+    assert len(by_stamp) == 11 and np.array_equal(by_stamp[0].depth_m, tum[0].depth_m)
+    assert np.array_equal(by_stamp[0].color, tum[1].color)
+    paired = list(_source(out, "source.depth_latency_s=0.025").frames())
+    assert len(paired) == 12
+    for a, b in zip(tum, paired):
+        assert np.array_equal(a.color, b.color) and np.array_equal(a.depth_m, b.depth_m)
+        assert b.depth_stamp == pytest.approx(a.timestamp + 0.025, abs=1e-6)  # as recorded
+        assert b.color_stamp == pytest.approx(a.timestamp, abs=1e-6)
+
+
 def test_raw_16uc1_depth_and_jpeg_colour(small_tum, tmp_path):
     out = tmp_path / "raw.mcap"
     src = resolve(["source.type=tum", f"source.path={small_tum}"]).build_source()
