@@ -64,6 +64,10 @@ class PipelineSettings(BaseModel):
         True, description="between keyframes, follow the keyframe's keypoints with optical flow instead of matching"
     )
     flow_min_tracks: int = Field(40, ge=3, description="fewer surviving flow tracks: extract and match features")
+    new_segment_after: int = Field(
+        15, ge=0, description="after this many frames lost in a row (re-localization included), start a new segment at "
+        "the next frame with depth and features, placed where tracking was lost until an edge joins it (0: never)"
+    )
     preload: bool = Field(
         False, description="decode the whole recording before processing (benchmarks: no reader thread sharing the cores)"
     )

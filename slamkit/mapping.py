@@ -107,6 +107,10 @@ class Mapper:
     loops: list[dict[str, Any]] = field(default_factory=list)
     revisits: int = 0
     _revisit_pairs: set[tuple[int, int]] = field(default_factory=set)
+    #: segment of each keyframe, and the segments joined by verified edges (union-find parents)
+    _segment: dict[int, int] = field(default_factory=dict)
+    _joined: dict[int, int] = field(default_factory=dict)
+    joins: list[dict[str, Any]] = field(default_factory=list)
     odometry_writer: TrajectoryWriter | None = None
     keyframe_ms: list[float] = field(default_factory=list)
     _worker: ThreadPoolExecutor | None = None
@@ -145,7 +149,7 @@ class Mapper:
         if pair in self._revisit_pairs:
             return
         self._revisit_pairs.add(pair)
-        self.backend.add_edge(a, b, T_a_b, information, "revisit")  # the backend is the worker's alone
+        self.backend.add_edge(a, b, T_a_b, information, self._kind(a, b, "revisit"))  # the backend is the worker's alone
         self.backend.update()
 
     def nearest_keyframes(self, T_world_cam: F64, n: int = 3) -> list[Keyframe]:
@@ -201,22 +205,46 @@ class Mapper:
         rec["relocalization"] = f"no earlier keyframe confirmed (tried {tried or 'none'})"
         return None
 
+    def _group(self, segment: int) -> int:
+        while self._joined.get(segment, segment) != segment:
+            segment = self._joined[segment]
+        return segment
+
+    def _kind(self, a: int, b: int, kind: str) -> str:
+        """``kind`` for a verified edge between keyframes ``a`` and ``b``, or "join" if it is the first between
+        their segments (which it joins)."""
+        ga, gb = self._group(self._segment[a]), self._group(self._segment[b])
+        if ga == gb:
+            return kind
+        self._joined[max(ga, gb)] = min(ga, gb)
+        self.joins.append({"segments": sorted((self._segment[a], self._segment[b])), "keyframes": [a, b], "by": kind})
+        return "join"
+
     def _insert_keyframe(self, kf: Keyframe) -> None:
         s = self.settings
         self.backend.add_keyframe(kf.kf_id, kf.T_world_kf)
+        self._segment[kf.kf_id] = kf.segment
         if kf.kf_id > 0:
-            assert kf.T_prev_kf is not None and kf.information is not None and kf.ref_id is not None
-            self.backend.add_edge(kf.ref_id, kf.kf_id, kf.T_prev_kf, kf.information, "odometry")
+            assert kf.T_prev_kf is not None and kf.ref_id is not None
+            if kf.information is None:  # a new segment: placed where tracking was lost, no measurement
+                self.backend.add_edge(kf.ref_id, kf.kf_id, kf.T_prev_kf, np.zeros((6, 6)), "segment")
+            else:
+                self.backend.add_edge(kf.ref_id, kf.kf_id, kf.T_prev_kf, kf.information, "odometry")
         estimate = self.backend.poses()
         # edges to a few earlier keyframes (RGBDSLAMv2-style), seeded with the current estimate
         for other in self.keyframes[-(s.local_edges + 1):-1][::-1]:
             guess = se3_inverse(estimate[other.kf.kf_id]) @ kf.T_world_kf
             edge = self._verify(kf, other.kf, guess, min_inliers=0)
             if edge is not None:
-                self.backend.add_edge(other.kf.kf_id, kf.kf_id, edge[0], edge[1], "local")
-        # loop closure: appearance candidates, then geometric verification
-        if self.place is not None and kf.kf_id > s.loop_min_separation:
-            for cand, score in self.place.query(kf.frame, kf.features, kf.kf_id - s.loop_min_separation, s.loop_candidates):
+                self.backend.add_edge(other.kf.kf_id, kf.kf_id, edge[0], edge[1], self._kind(other.kf.kf_id, kf.kf_id, "local"))
+        # loop closure: appearance candidates, then geometric verification; keyframes of segments not joined to
+        # this one are candidates however recent (a loop there is what places the segment)
+        if self.place is not None and kf.kf_id > 0:
+            # (at most loop_min_separation - 1 recent ones are dropped, so that many more are asked for)
+            near = self.place.query(kf.frame, kf.features, kf.kf_id - 1, s.loop_candidates + s.loop_min_separation)
+            far = [(c, score) for c, score in near if (kf.kf_id > s.loop_min_separation and c <= kf.kf_id - s.loop_min_separation)
+                   or self._group(self._segment[c]) != self._group(kf.segment)]
+            for cand, score in far[:s.loop_candidates]:
                 entry: dict[str, Any] = {"keyframe": kf.kf_id, "candidate": cand, "similarity": round(score, 3)}
                 if score < s.loop_min_similarity:
                     entry.update(accepted=False, reason=f"similarity {score:.2f} < mapping.loop_min_similarity")
@@ -227,7 +255,7 @@ class Mapper:
                     entry.update(info)
                     entry["accepted"] = edge is not None
                     if edge is not None:
-                        self.backend.add_edge(cand, kf.kf_id, edge[0], edge[1], "loop")
+                        self.backend.add_edge(cand, kf.kf_id, edge[0], edge[1], self._kind(cand, kf.kf_id, "loop"))
                 self.loops.append(entry)
         if self.place is not None:
             self.place.add(kf.kf_id, kf.frame, kf.features)
@@ -243,6 +271,16 @@ class Mapper:
             # and prepared cloud, so its images go (about 2 MB a keyframe at 640x480)
             prev = self.keyframes[-2].kf
             prev.frame = replace(prev.frame, color=np.zeros((1, 1, 3), np.uint8), depth_m=np.zeros((1, 1), np.float32))
+
+    def _segments_summary(self, main: int) -> list[dict[str, Any]]:
+        """Per segment: its first keyframe, how many keyframes it has, and whether it is in the map (joined to
+        the main group) or only placed where tracking was lost."""
+        out = []
+        for seg in sorted(set(self._segment.values())):
+            kfs = [k for k, s in self._segment.items() if s == seg]
+            out.append({"segment": seg, "first_keyframe": min(kfs), "keyframes": len(kfs),
+                        "in_map": self._group(seg) == main})
+        return out
 
     def _verify(
         self, kf: Keyframe, other: Keyframe, guess: F64, min_inliers: int, info: dict[str, Any] | None = None
@@ -275,13 +313,23 @@ class Mapper:
             for stamp, kf_id, T_kf_cur in self.anchors:
                 traj.write(stamp, poses[kf_id] @ T_kf_cur)
         saved = self.backend.save(out / "keyframes.g2o")
-        vmap = VoxelMap(self.settings.map_voxel_m)
+        # the map: the joined segments with the most keyframes; any other is placed only by a guess, so it goes
+        # to a file of its own
+        groups: dict[int, list[_KeyframeRecord]] = {}
         for r in self.keyframes:
-            vmap.add(transform_points(poses[r.kf.kf_id], r.cloud_cam), r.colors)
+            groups.setdefault(self._group(r.kf.segment), []).append(r)
+        main = max(groups, key=lambda g: len(groups[g]), default=0)
+        vmap = VoxelMap(self.settings.map_voxel_m)
+        for g, records in groups.items():
+            part = vmap if g == main else VoxelMap(self.settings.map_voxel_m)
+            for r in records:
+                part.add(transform_points(poses[r.kf.kf_id], r.cloud_cam), r.colors)
+            if g != main and len(part):
+                part.write_ply(out / f"map_segment{g}.ply")
         floor = None
         if len(vmap):
             vmap.write_ply(out / "map.ply")
-            cams = np.array([poses[k] @ T for _, k, T in self.anchors])
+            cams = np.array([poses[k] @ T for _, k, T in self.anchors if self._group(self._segment[k]) == main])
             frame = find_floor(vmap.points, cams)
             render_floorplan(vmap.points, cams[:, :3, 3], frame, self.settings.floorplan_cell_m, out / "floorplan.png")
             floor = {"seen": frame.floor_seen, "support": round(frame.support, 3)}
@@ -292,6 +340,8 @@ class Mapper:
             "loop_candidates": self.loops,
             "loops_accepted": sum(1 for lp in self.loops if lp.get("accepted")),
             "revisits": self.revisits,
+            "segments": self._segments_summary(main),
+            "joins": self.joins,
             "graph_file": saved.name if saved else None,
             "map_points": len(vmap),
             "map_bytes": vmap.nbytes,

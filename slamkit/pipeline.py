@@ -43,6 +43,9 @@ class Keyframe:
     T_prev_kf: NDArray[np.float64] | None = None
     information: NDArray[np.float64] | None = None
     ref_id: int | None = None
+    #: tracking restarts after it stays lost: each restart begins a segment, whose first keyframe's edge to
+    #: ``ref_id`` is no measurement (``information`` is None) but where tracking was lost
+    segment: int = 0
 
 
 class Registered(NamedTuple):
@@ -147,6 +150,8 @@ class Odometry:
         self._velocity = np.eye(4)  # last relative motion between consecutive tracked frames
         self._kf_since = 0.0  # when tracking started on the current keyframe
         self._T_odom_map = np.eye(4)  # raw odometry chain <- keyframe world (they part when tracking returns)
+        self._lost_in_row = 0
+        self._n_segments = 1
         #: called when a frame cannot be registered to the current keyframe: (frame, features, prepared, record)
         #: -> (earlier keyframe, the frame registered to it) or None; the mapper provides it
         self.relocalizer: Callable[..., tuple[Keyframe, Registered] | None] | None = None
@@ -204,12 +209,16 @@ class Odometry:
                 rec["lost_reason"] = lost_reason
                 self._seed_flow(kf, frame, outcome)
         if outcome is None:
+            n = self.settings.new_segment_after
+            if n and self._lost_in_row >= n and feats is not None and len(feats) >= self.settings.min_inliers:
+                return self._new_segment(frame, feats, prepared, rec, timings, kf)
             return self._fail(frame, rec, timings, failure_reason(rec))
+        self._lost_in_row = 0
         T_kf_cur, information, overlap, _ = outcome
         T_map_cam = kf.T_world_kf @ T_kf_cur
         self._velocity = se3_inverse(self._T_kf_last) @ T_kf_cur
         self._T_kf_last = T_kf_cur
-        rec.update(status="ok", keyframe=kf.kf_id)
+        rec.update(status="ok", keyframe=kf.kf_id, segment=kf.segment)
         result = FrameResult(frame, self._T_odom_map @ T_map_cam, rec, kf_id=kf.kf_id, T_kf_cur=T_kf_cur)
         if self.policy.is_keyframe(T_kf_cur, frame.timestamp - self._kf_since, overlap):
             if self.registration is None:  # without ICP a return is verified by features
@@ -236,6 +245,24 @@ class Odometry:
                 result.kf_id, result.T_kf_cur = new.kf_id, np.eye(4)
         rec["timings_ms"] = timings
         return result
+
+    def _new_segment(
+        self, frame: RGBDFrame, feats: Features, prepared: Any, rec: dict[str, Any], timings: dict[str, float], kf: Keyframe
+    ) -> FrameResult:
+        """Restart tracking at this frame: a keyframe of a new segment, placed where tracking was lost (its
+        relation to the map is unknown until the mapper joins the segments by a verified edge)."""
+        lost = self._lost_in_row
+        T_map = kf.T_world_kf @ self._T_kf_last  # the last tracked pose
+        new = self._make_keyframe(frame, feats, prepared, T_map, segment=self._n_segments)
+        self._n_segments += 1
+        new.T_prev_kf, new.ref_id = self._T_kf_last, kf.kf_id
+        self._velocity = np.eye(4)
+        self._lost_in_row = 0
+        rec.update(status="ok", method="new_segment", keyframe=new.kf_id, segment=new.segment, new_keyframe=True,
+                   lost_reason=failure_reason(rec), note=f"tracking restarted after {lost} lost frames: segment "
+                   f"{new.segment} starts here, placed where tracking was lost until an edge joins it to the map")
+        rec["timings_ms"] = timings
+        return FrameResult(frame, self._T_odom_map @ T_map, rec, kf_id=new.kf_id, T_kf_cur=np.eye(4), new_keyframe=new)
 
     # -- flow tracking between keyframes -----------------------------------------------------------------
     def _features(self, frame: RGBDFrame, feats: Features | None, rec: dict[str, Any], timed: StageTimer) -> Features | None:
@@ -390,8 +417,13 @@ class Odometry:
         return None
 
     # -- helpers -----------------------------------------------------------------------------------------
-    def _make_keyframe(self, frame: RGBDFrame, feats: Features | None, prepared: Any, T_world: NDArray[np.float64]) -> Keyframe:
-        kf = Keyframe(self._n_keyframes, frame, feats, prepared, T_world)
+    def _make_keyframe(
+        self, frame: RGBDFrame, feats: Features | None, prepared: Any, T_world: NDArray[np.float64], segment: int | None = None
+    ) -> Keyframe:
+        """A new keyframe, in the current keyframe's segment unless ``segment`` is given."""
+        if segment is None:
+            segment = self.keyframe.segment if self.keyframe is not None else 0
+        kf = Keyframe(self._n_keyframes, frame, feats, prepared, T_world, segment=segment)
         self._n_keyframes += 1
         if self.flow is not None and feats is not None:
             ok = np.flatnonzero(feats.has_depth)
@@ -431,6 +463,7 @@ class Odometry:
         return None
 
     def _fail(self, frame: RGBDFrame, rec: dict[str, Any], timings: dict[str, float], reason: str) -> FrameResult:
+        self._lost_in_row += 1
         rec.update(status="lost", reason=reason, timings_ms=timings)
         return FrameResult(frame, None, rec)
 

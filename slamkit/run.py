@@ -148,6 +148,12 @@ class RunSummary:
         if self.mapping and "keyframes" in self.mapping:
             m = self.mapping
             out.append(f"{m['keyframes']} keyframes, {m['loops_accepted']} loop closures, map {m['map_points']} points")
+            apart = [g["segment"] for g in m["segments"] if not g["in_map"]]
+            if len(m["segments"]) > 1:
+                n = len(m["segments"]) - 1
+                out.append(f"tracking restarted {'once' if n == 1 else f'{n} times'} after it stayed lost: "
+                           + (f"segments {apart} are not joined to the map (placed only where tracking was lost; "
+                              "map_segment*.ply)" if apart else "every segment was joined to the map by a verified edge"))
         if self.evaluation and "ate" in self.evaluation:
             a, o = self.evaluation["ate"], self.evaluation["ate_odometry"]
             out.append(f"ATE vs ground truth: RMSE {a['rmse_m'] * 100:.2f} cm optimized, {o['rmse_m'] * 100:.2f} cm odometry "

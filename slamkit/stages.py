@@ -170,7 +170,11 @@ class Backend(Plugin):
     def add_edge(
         self, a: int, b: int, T_a_b: NDArray[np.float64], information: NDArray[np.float64], kind: str
     ) -> None:
-        """``kind``: "odometry" (consecutive keyframes), "local" (to a recent keyframe) or "loop"."""
+        """``kind``: "odometry" (consecutive keyframes), "local" (to a recent keyframe), "loop", "revisit"
+        (tracking returned to an earlier keyframe), "join" (the first verified edge between two segments: the
+        placement it corrects was a guess, so no robust kernel should discount it) or "segment" (no measurement,
+        ``information`` all zeros: a new segment's first keyframe placed where tracking was lost, to be kept only
+        as a weak prior until a "join" edge places it)."""
 
     def update(self) -> None:
         """Called after each new keyframe and its edges (incremental optimization, if any)."""

@@ -267,6 +267,63 @@ def test_tracking_lost_then_relocalized_against_an_earlier_keyframe(tmp_path):
     assert stats["evaluation"]["ate"]["rmse_m"] < 0.02
 
 
+def _covered_loop(folder, frames, n_frames, turns):
+    """The synthetic loop as a TUM folder, with the lens covered (black colour, no depth) over ``frames``."""
+    import cv2
+
+    from slamkit.testing import make_tum_folder
+
+    rec = make_tum_folder(folder, ["source.path=loop", f"source.n_frames={n_frames}", f"source.turns={turns}",
+                                   "source.translation_m=0.5"])
+    rgb, depth = sorted((rec / "rgb").iterdir()), sorted((rec / "depth").iterdir())
+    for i in frames:
+        cv2.imwrite(str(rgb[i]), np.zeros((240, 320, 3), np.uint8))
+        cv2.imwrite(str(depth[i]), np.zeros((240, 320), np.uint16))
+    return rec
+
+
+def test_tracking_restarts_in_a_new_segment_that_a_loop_closure_joins_to_the_map(tmp_path, capsys):
+    """The lens is covered for 20 frames while the camera turns 104 degrees, to views no keyframe has: the
+    tracker starts a second segment there instead of staying lost, and when the loop comes round to the
+    first views a verified loop closure joins it to the map."""
+    from slamkit.cli import main
+
+    blank = set(range(20, 40))
+    rec = _covered_loop(tmp_path / "covered", blank, 90, 1.3)
+    out = tmp_path / "run"
+    assert main(["run", str(rec), "-o", str(out), "-q"]) == 0
+    assert "every segment was joined to the map" in capsys.readouterr().out
+    stats = json.loads((out / "stats.json").read_text())
+    assert set(stats["lost_frames"]) == blank  # staying lost instead: frames 40-67 too
+    start = stats["per_frame"][40]
+    assert start["method"] == "new_segment" and start["segment"] == 1 and "restarted after 20 lost" in start["note"]
+    segments = stats["mapping"]["segments"]
+    assert [g["segment"] for g in segments] == [0, 1] and all(g["in_map"] for g in segments)
+    assert stats["mapping"]["joins"][0]["segments"] == [0, 1]
+    t, _ = read_tum(out / "trajectory.txt")
+    assert len(t) == 70
+    ev = stats["evaluation"]
+    assert ev["ate"]["rmse_m"] < 0.02 < ev["ate_odometry"]["rmse_m"]  # the raw chain keeps the guessed placement
+
+
+def test_a_segment_that_nothing_joins_is_kept_out_of_the_map(tmp_path, capsys):
+    """Never back to the first views: the two segments stay apart; the map is the one with more keyframes,
+    and the other, placed only where tracking was lost, goes to a file of its own."""
+    from slamkit.cli import main
+
+    rec = _covered_loop(tmp_path / "covered", set(range(15, 35)), 60, 0.8)
+    out = tmp_path / "run"
+    assert main(["run", str(rec), "-o", str(out), "-q"]) == 0
+    stats = json.loads((out / "stats.json").read_text())
+    assert stats["lost"] == 20 and not stats["mapping"]["joins"]
+    segments = stats["mapping"]["segments"]
+    (main_seg,) = [g for g in segments if g["in_map"]]
+    (apart,) = [g for g in segments if not g["in_map"]]
+    assert main_seg["keyframes"] > apart["keyframes"]
+    assert f"segments [{apart['segment']}] are not joined to the map" in capsys.readouterr().out
+    assert (out / "map.ply").exists() and (out / f"map_segment{apart['segment']}.ply").exists()
+
+
 def test_with_icp_tracking_returns_to_the_first_keyframes_by_icp_alone(tmp_path):
     """Flow-followed frames carry no features: the return is found from the tracked pose and verified by ICP."""
     run_synthetic(tmp_path, LOOP[:4])  # the same loop, with the default GICP

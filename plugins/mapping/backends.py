@@ -33,6 +33,11 @@ class RawChain(Backend):
         return dict(self._poses)
 
 
+#: a "segment" edge's sigmas: a join edge (centimetres, milliradians) outweighs it ten thousand times and more
+SEGMENT_SIGMA_RAD = 1.0
+SEGMENT_SIGMA_M = 1.0
+
+
 class GtsamConfig(PluginConfig):
     robust: Literal["huber", "cauchy", "none"] = Field("huber", description="kernel on odometry and local edges")
     loop_robust: Literal["huber", "cauchy", "none"] = Field("cauchy", description="kernel on loop-closure edges")
@@ -75,9 +80,11 @@ class GtsamGraph(Backend):
 
     def _noise(self, information: F64, kind: str) -> Any:
         gtsam = self.gtsam
+        if kind == "segment":  # no measurement: a weak prior on the placement, outweighed by any join
+            return gtsam.noiseModel.Diagonal.Sigmas(np.array([SEGMENT_SIGMA_RAD] * 3 + [SEGMENT_SIGMA_M] * 3))
         base = self._gaussian(information)
         robust = self.cfg.loop_robust if kind == "loop" else self.cfg.robust
-        if robust == "none":
+        if robust == "none" or kind == "join":
             return base
         k = self.cfg.robust_k
         m = gtsam.noiseModel.mEstimator.Huber.Create(k) if robust == "huber" else gtsam.noiseModel.mEstimator.Cauchy.Create(k)
