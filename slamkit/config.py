@@ -44,7 +44,10 @@ class PipelineSettings(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     max_frames: int | None = Field(None, ge=1, description="stop after this many frames")
-    min_inliers: int = Field(12, ge=3, description="feature inliers needed to accept a feature estimate")
+    min_inliers: int = Field(
+        12, ge=3, description="feature inliers needed to accept a feature estimate (with fewer it only seeds ICP, "
+        "which must then converge)"
+    )
     min_fitness: float = Field(
         0.3, ge=0.0, le=1.0, description="ICP overlap (fraction of points matched) needed to accept ICP"
     )

@@ -359,6 +359,7 @@ class Odometry:
         the reference's features skip the matcher (flow tracks)."""
         timed = timed or StageTimer()
         estimate: MotionEstimate | None = None
+        weak: MotionEstimate | None = None  # too few inliers to stand alone: at most a seed for ICP to confirm
         correspondences = None
         inliers = None
         if feats is not None and ref.features is not None:
@@ -371,7 +372,7 @@ class Odometry:
                 estimate = _call(self.estimator, "estimator", "estimate", feats, ref.features, matches, frame)
             rec["n_inliers"] = estimate.n_inliers
             if estimate.success and estimate.n_inliers < self.settings.min_inliers:
-                estimate = MotionEstimate.failed(
+                weak, estimate = estimate, MotionEstimate.failed(
                     f"{estimate.n_inliers} inliers < pipeline.min_inliers={self.settings.min_inliers}"
                 )
             if estimate.success:
@@ -388,6 +389,8 @@ class Odometry:
             T_init, rec["initial_guess"] = estimate.T_target_source, "features"
         elif feats is None and self.features is not None:  # registered by ICP alone: the caller's pose guess
             T_init, rec["initial_guess"] = guess, "pose"
+        elif weak is not None and self.registration is not None:  # counts only if ICP converges from it
+            T_init, rec["initial_guess"] = weak.T_target_source, "weak_features"
         elif self.settings.fallback == "constant_velocity":
             T_init, rec["initial_guess"] = guess, "constant_velocity"
         else:

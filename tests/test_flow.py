@@ -140,3 +140,21 @@ def test_icp_from_the_motion_model_counts_only_if_it_converges(sequence, max_ite
         assert out.tracked and out.record["icp"]["converged"]
         T_true = se3_inverse(gt[0]) @ gt[2]
         assert np.linalg.norm(out.T_world_cam[:3, 3] - T_true[:3, 3]) < 0.01
+
+
+@pytest.mark.parametrize("max_iterations", [1, 30])
+def test_a_feature_estimate_with_too_few_inliers_is_only_a_seed_that_icp_must_confirm(sequence, max_iterations):
+    """Fewer inliers than pipeline.min_inliers: the estimate is not a pose by itself, but ICP may start from it
+    (a large jump where the motion model is far off); the frame counts only if that ICP converges."""
+    frames, gt, _ = sequence
+    odo = Odometry(resolve(["source.type=synthetic", "source.width=320", "source.height=240", "pipeline.min_inliers=1000",
+                            "pipeline.flow_tracking=false", f"registration.max_iterations={max_iterations}"]))
+    odo.process(frames[0])
+    out = odo.process(frames[2])
+    assert out.record["initial_guess"] == "weak_features" and "< pipeline.min_inliers" in out.record["feature_failure"]
+    if max_iterations == 1:
+        assert not out.tracked and "did not converge" in out.record["reason"], out.record
+    else:
+        assert out.tracked and out.record["method"] == "icp"
+        T_true = se3_inverse(gt[0]) @ gt[2]
+        assert np.linalg.norm(out.T_world_cam[:3, 3] - T_true[:3, 3]) < 0.01
