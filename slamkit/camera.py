@@ -21,10 +21,12 @@ from .types import CameraModel
 __all__ = [
     "KNOWN_CAMERAS",
     "DepthToColor",
+    "camera_file_of",
     "camera_from_dict",
     "camera_to_dict",
     "load_camera_file",
     "resolve_camera",
+    "resolve_depth_latency",
     "resolve_depth_registration",
 ]
 
@@ -43,7 +45,8 @@ def camera_from_dict(data: dict[str, Any], where: str) -> CameraModel:
     missing = [k for k in _FIELDS if k not in data]
     if missing:
         raise ConfigError(f"{where}: camera is missing {', '.join(missing)}")
-    unknown = set(data) - {*_FIELDS, "distortion", "depth_scale", "depth_correction", "depth_camera", "T_color_depth"}
+    unknown = set(data) - {*_FIELDS, "distortion", "depth_scale", "depth_correction", "depth_camera", "T_color_depth",
+                           "depth_latency_s"}
     if unknown:
         raise ConfigError(f"{where}: unknown camera key(s) {', '.join(sorted(unknown))}")
     try:
@@ -143,18 +146,37 @@ class DepthToColor:
         return out.reshape(c.height, c.width)
 
 
+def camera_file_of(spec: str | dict[str, Any], folder: Path | None = None) -> Path | None:
+    """The camera file a ``source.camera`` value names (``auto``: ``camera.yaml`` in ``folder``), if any."""
+    if isinstance(spec, dict) or spec in KNOWN_CAMERAS:
+        return None
+    path = (folder / "camera.yaml" if folder is not None else None) if spec == "auto" else Path(spec)
+    return path if path is not None and path.exists() else None
+
+
+def _camera_data(spec: str | dict[str, Any], folder: Path | None) -> dict[str, Any]:
+    """The mapping behind a ``source.camera`` value: inline, or its camera file's ({} for a named camera)."""
+    if isinstance(spec, dict):
+        return spec
+    path = camera_file_of(spec, folder)
+    data = yaml.safe_load(path.read_text()) if path is not None else None
+    return data if isinstance(data, dict) else {}
+
+
+def resolve_depth_latency(spec: str | dict[str, Any], folder: Path | None = None) -> float:
+    """The depth stream's latency behind colour (s) a camera file records (``depth_latency_s``), else 0."""
+    value = _camera_data(spec, folder).get("depth_latency_s", 0.0)
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        raise ConfigError(f"camera: depth_latency_s must be a number of seconds, got {value!r}") from None
+
+
 def resolve_depth_registration(spec: str | dict[str, Any], color: CameraModel, folder: Path | None = None) -> DepthToColor | None:
     """The depth-to-colour registration a camera file describes (``depth_camera`` + ``T_color_depth``), or None
     when depth is already registered to colour (the TUM and Kinect default)."""
-    data: Any = spec
-    if isinstance(spec, str):
-        path = Path(spec) if spec not in KNOWN_CAMERAS and spec != "auto" else None
-        if spec == "auto" and folder is not None and (folder / "camera.yaml").exists():
-            path = folder / "camera.yaml"
-        if path is None or not path.exists():
-            return None
-        data = yaml.safe_load(path.read_text()) or {}
-    if not isinstance(data, dict) or "depth_camera" not in data:
+    data = _camera_data(spec, folder)
+    if "depth_camera" not in data:
         return None
     if "T_color_depth" not in data:
         raise ConfigError("camera: depth_camera needs T_color_depth (4x4, depth camera to colour camera)")

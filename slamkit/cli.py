@@ -327,9 +327,15 @@ def _calibrate_latency(args: argparse.Namespace) -> int:
     if odo.features is None or odo.matcher is None or odo.registration is None:
         raise SlamkitError("calibrate latency needs features, a matcher and a registration stage in the config")
     source = cfg.build_source()
+    cameras = []
+
+    def observed() -> Any:
+        for f in islice(source.frames(), args.frames):
+            cameras.append(f.camera)
+            yield odo.observe(f, {})
+
     try:
-        observed = (odo.observe(f, {}) for f in islice(source.frames(), args.frames))
-        est = estimate_depth_latency(observed, odo.matcher, odo.registration, step=args.step)
+        est = estimate_depth_latency(observed(), odo.matcher, odo.registration, step=args.step)
     finally:
         source.close()
     lo, hi = est.interval_s
@@ -343,6 +349,16 @@ def _calibrate_latency(args: argparse.Namespace) -> int:
         return 1
     print(f"depth images were taken {est.latency_s * 1000:.1f} ms before their stamps, relative to the colour images; "
           f"use it with --set source.depth_latency_s={est.latency_s:.4f}")
+    if args.camera_file:
+        import yaml
+
+        from .camera import camera_to_dict
+
+        path = Path(args.camera_file)
+        data = yaml.safe_load(path.read_text()) if path.exists() else camera_to_dict(cameras[0])
+        data["depth_latency_s"] = round(est.latency_s, 4)
+        path.write_text(yaml.safe_dump(data, sort_keys=False))
+        print(f"wrote depth_latency_s into {path}: the TUM and MCAP sources use it when it is their camera file")
     return 0
 
 
@@ -505,6 +521,8 @@ def build_parser() -> argparse.ArgumentParser:
     cl.add_argument("recording")
     cl.add_argument("--frames", type=int, default=150, help="first frames to use")
     cl.add_argument("--step", type=int, default=2, help="colour rotations between frames this far apart")
+    cl.add_argument("--camera-file", help="write depth_latency_s into this camera file (RECORDING/camera.yaml is "
+                    "the TUM folder's own)")
     cl.add_argument("--config", "-c", help="pipeline YAML for the feature, matcher and registration stages")
     cl.add_argument("--set", "-s", action="append", metavar="KEY=VALUE", help="config overrides")
     cl.set_defaults(func=cmd_calibrate)

@@ -16,6 +16,7 @@ from slamkit.calibration import (
 from slamkit.cli import main
 from slamkit.errors import DataError
 from slamkit.geometry import se3
+from slamkit.testing import resolve
 from slamkit.types import CameraModel
 
 TRUE = CameraModel(640, 480, 531.0, 528.5, 322.4, 243.1, (0.12, -0.25, 0.001, -0.0008, 0.08))
@@ -270,16 +271,20 @@ def test_depth_latency_recovered_from_a_recording_whose_depth_lags(tmp_path, cap
     from slamkit.testing import make_tum_folder
 
     rec = make_tum_folder(tmp_path / "lagging", [*FAST_SWEEP, "source.depth_latency_s=0.02"])
-    assert main(["calibrate", "latency", str(rec)]) == 0
+    assert main(["calibrate", "latency", str(rec), "--camera-file", str(rec / "camera.yaml")]) == 0
     out = capsys.readouterr().out
     assert _latency_printed(out) == pytest.approx(0.02, abs=0.003)
     assert "--set source.depth_latency_s=0.02" in out
+    # written into the folder's camera file, the TUM source pairs by capture time from then on
+    source = resolve(["source.type=tum", f"source.path={rec}"]).build_source()
+    assert source.depth_latency_s == pytest.approx(_latency_printed(out), abs=1e-4)
+    assert source.camera.fx > 0  # the camera file still reads as a camera
 
 
 def test_depth_latency_of_synchronized_streams_is_zero():
     from slamkit.latency import estimate_depth_latency
     from slamkit.pipeline import Odometry
-    from slamkit.testing import SMALL_SYNTHETIC, resolve
+    from slamkit.testing import SMALL_SYNTHETIC
 
     cfg = resolve([*SMALL_SYNTHETIC, *FAST_SWEEP])
     odo = Odometry(cfg)

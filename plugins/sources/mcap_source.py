@@ -12,7 +12,7 @@ import numpy as np
 from pydantic import Field
 
 from slamkit import PluginConfig, RGBDFrame, Source, SourceError, StampedPose, hookimpl
-from slamkit.camera import resolve_camera, resolve_depth_registration
+from slamkit.camera import resolve_camera, resolve_depth_latency, resolve_depth_registration
 from slamkit.geometry import rotation_from_quat_xyzw, se3
 from slamkit.mcap_format import CALIBRATION_TOPIC, COLOR_TOPIC, DEPTH_TOPIC, GT_TOPIC, camera_from_calibration
 
@@ -81,9 +81,10 @@ class McapSource(Source):
         ground_truth_topic: str = Field(GT_TOPIC)
         camera: str | dict[str, Any] | None = Field(None, description="override the recorded calibration")
         max_dt: float = Field(0.02, gt=0, description="max colour/depth timestamp difference (s)")
-        depth_latency_s: float = Field(
-            0.0, ge=-0.1, le=0.1, description="depth images were taken this long before their stamps, on the colour "
-            "stamps' clock (`slamkit calibrate latency` measures it); colour and depth are paired by capture time"
+        depth_latency_s: float | None = Field(
+            None, ge=-0.1, le=0.1, description="depth images were taken this long before their stamps, on the colour "
+            "stamps' clock (`slamkit calibrate latency` measures it); colour and depth are paired by capture time "
+            "(default: the camera file's depth_latency_s, else 0)"
         )
 
     @classmethod
@@ -177,6 +178,8 @@ class McapSource(Source):
         cam = resolve_camera(c.camera) if c.camera is not None else None
         # a camera file with depth_camera + T_color_depth: depth comes from its own camera (7-Scenes style)
         reg = resolve_depth_registration(c.camera, cam) if c.camera is not None and cam is not None else None
+        latency = c.depth_latency_s if c.depth_latency_s is not None else (
+            resolve_depth_latency(c.camera) if c.camera is not None else 0.0)
         colors: deque[tuple[float, Any]] = deque()
         depths: deque[tuple[float, Any]] = deque()
         index = 0
@@ -209,7 +212,7 @@ class McapSource(Source):
                 if color.shape[:2] != depth.shape:
                     raise SourceError(f"{self.path}: frame {index}: colour {color.shape[1]}x{color.shape[0]} and depth "
                                       f"{depth.shape[1]}x{depth.shape[0]} differ in size")
-                yield RGBDFrame(index, t_c, color, depth, cam, {"mcap": str(self.path)}, t_c, t_d + c.depth_latency_s)
+                yield RGBDFrame(index, t_c, color, depth, cam, {"mcap": str(self.path)}, t_c, t_d + latency)
                 index += 1
 
         try:
@@ -220,7 +223,7 @@ class McapSource(Source):
                     if topic == self.topics["color"]:
                         colors.append((t, decoded))
                     elif topic == self.topics["depth"]:
-                        t -= c.depth_latency_s  # its capture time
+                        t -= latency  # its capture time
                         depths.append((t, decoded))
                         last_depth_t = max(last_depth_t, t)
                     elif topic == self.topics["calibration"] and cam is None:

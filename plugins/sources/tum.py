@@ -11,7 +11,7 @@ import numpy as np
 from pydantic import Field
 
 from slamkit import PluginConfig, RGBDFrame, Source, SourceError, StampedPose, hookimpl
-from slamkit.camera import resolve_camera, resolve_depth_registration
+from slamkit.camera import resolve_camera, resolve_depth_latency, resolve_depth_registration
 from slamkit.evaluation import associate
 from slamkit.trajectory import read_tum
 
@@ -54,9 +54,10 @@ class TumSource(Source):
             "depth", description="stamp each frame with its depth image's capture time or its colour image's stamp "
             "(they differ by up to max_dt)"
         )
-        depth_latency_s: float = Field(
-            0.0, ge=-0.1, le=0.1, description="depth images were taken this long before their stamps, on the colour "
-            "stamps' clock (`slamkit calibrate latency` measures it); colour and depth are paired by capture time"
+        depth_latency_s: float | None = Field(
+            None, ge=-0.1, le=0.1, description="depth images were taken this long before their stamps, on the colour "
+            "stamps' clock (`slamkit calibrate latency` measures it); colour and depth are paired by capture time "
+            "(default: the camera file's depth_latency_s, else 0)"
         )
 
     @classmethod
@@ -75,7 +76,8 @@ class TumSource(Source):
         self.depth_registration = resolve_depth_registration(cfg.camera, self.camera, self.root)
         t_rgb, rgb = read_file_list(self.root / "rgb.txt")
         t_depth, depth = read_file_list(self.root / "depth.txt")
-        captured = t_depth - cfg.depth_latency_s
+        self.depth_latency_s = cfg.depth_latency_s if cfg.depth_latency_s is not None else resolve_depth_latency(cfg.camera, self.root)
+        captured = t_depth - self.depth_latency_s
         i, j = associate(t_rgb, captured, cfg.max_dt)
         if len(i) == 0:
             raise SourceError(f"{self.root}: no colour/depth pair within {cfg.max_dt} s")
