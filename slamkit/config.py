@@ -46,7 +46,7 @@ class PipelineSettings(BaseModel):
     max_frames: int | None = Field(None, ge=1, description="stop after this many frames")
     min_inliers: int = Field(
         12, ge=3, description="feature inliers needed to accept a feature estimate (with fewer it only seeds ICP, "
-        "which must then converge)"
+        "which must then converge: with pipeline.fallback_must_converge)"
     )
     min_fitness: float = Field(
         0.3, ge=0.0, le=1.0, description="ICP overlap (fraction of points matched) needed to accept ICP"

@@ -389,8 +389,8 @@ class Odometry:
             T_init, rec["initial_guess"] = estimate.T_target_source, "features"
         elif feats is None and self.features is not None:  # registered by ICP alone: the caller's pose guess
             T_init, rec["initial_guess"] = guess, "pose"
-        elif weak is not None and self.registration is not None:  # counts only if ICP converges from it
-            T_init, rec["initial_guess"] = weak.T_target_source, "weak_features"
+        elif weak is not None and self.registration is not None and self.settings.fallback_must_converge:
+            T_init, rec["initial_guess"] = weak.T_target_source, "weak_features"  # counts only if ICP converges
         elif self.settings.fallback == "constant_velocity":
             T_init, rec["initial_guess"] = guess, "constant_velocity"
         else:
