@@ -152,10 +152,11 @@ class Mapper:
         self.backend.add_edge(a, b, T_a_b, information, self._kind(a, b, "revisit"))  # the backend is the worker's alone
         self.backend.update()
 
-    def nearest_keyframes(self, T_world_cam: F64, n: int = 3) -> list[Keyframe]:
-        """The ``n`` keyframes whose poses (as tracked) are nearest to ``T_world_cam``: translation plus
-        rotation angle at one metre of lever; for the odometry's return to an earlier keyframe."""
-        records = list(self.keyframes)  # a copy: atomic, the worker only appends
+    def nearest_keyframes(self, T_world_cam: F64, segment: int = 0, n: int = 3) -> list[Keyframe]:
+        """The ``n`` keyframes of ``segment`` whose poses (as tracked) are nearest to ``T_world_cam``: translation
+        plus rotation angle at one metre of lever; for the odometry's return to an earlier keyframe (another
+        segment's tracked poses are in a frame of their own)."""
+        records = [r for r in list(self.keyframes) if r.kf.segment == segment]  # a copy: the worker only appends
         if not records:
             return []
         T = np.stack([r.kf.T_world_kf for r in records])
@@ -234,7 +235,8 @@ class Mapper:
         # edges to a few earlier keyframes (RGBDSLAMv2-style), seeded with the current estimate
         for other in self.keyframes[-(s.local_edges + 1):-1][::-1]:
             guess = se3_inverse(estimate[other.kf.kf_id]) @ kf.T_world_kf
-            edge = self._verify(kf, other.kf, guess, min_inliers=0)
+            apart = self._group(other.kf.segment) != self._group(kf.segment)  # a join needs a loop's evidence
+            edge = self._verify(kf, other.kf, guess, min_inliers=s.loop_min_inliers if apart else 0)
             if edge is not None:
                 self.backend.add_edge(other.kf.kf_id, kf.kf_id, edge[0], edge[1], self._kind(other.kf.kf_id, kf.kf_id, "local"))
         # loop closure: appearance candidates, then geometric verification; keyframes of segments not joined to

@@ -157,8 +157,9 @@ class Odometry:
         self.relocalizer: Callable[..., tuple[Keyframe, Registered] | None] | None = None
         #: follows the keyframe's keypoints between keyframes (pipeline.flow_tracking) instead of matching
         self.flow = FlowTracker(self.settings.flow_min_tracks) if self.settings.flow_tracking and self.features else None
-        #: T_world_cam -> earlier keyframes nearest to that pose, nearest first; the mapper provides it
-        self.keyframe_finder: Callable[[NDArray[np.float64]], list[Keyframe]] | None = None
+        #: (T_world_cam, segment) -> earlier keyframes of that segment nearest to that pose, nearest first; the
+        #: mapper provides it
+        self.keyframe_finder: Callable[[NDArray[np.float64], int], list[Keyframe]] | None = None
 
     # -- one frame ---------------------------------------------------------------------------------------
     def process(self, frame: RGBDFrame) -> FrameResult:
@@ -299,7 +300,7 @@ class Odometry:
         against 2.87 cm ATE)."""
         if self.keyframe_finder is None:
             return None
-        candidates = [other for other in self.keyframe_finder(T_map_cam) if other.kf_id != current.kf_id]
+        candidates = [other for other in self.keyframe_finder(T_map_cam, current.segment) if other.kf_id != current.kf_id]
         for other in candidates[:n_candidates]:
             guess = se3_inverse(other.T_world_kf) @ T_map_cam
             r: dict[str, Any] = {}

@@ -113,7 +113,7 @@ def test_a_drifted_pose_estimate_does_not_rule_out_returning_to_a_keyframe(seque
     shift = np.eye(4)
     shift[0, 3] = 0.15
     drifted = dataclasses.replace(kf0, kf_id=1, T_world_kf=kf0.T_world_kf @ shift)  # keyframe 0, as drifted
-    odo.keyframe_finder = lambda T: [drifted]
+    odo.keyframe_finder = lambda T, segment: [drifted]
     frame, feats, prepared = odo.observe(frames[1], {})
     T_true = se3_inverse(gt[0]) @ gt[1]  # frame 1 in keyframe 0, which is the world of the odometry
     rec: dict = {}
