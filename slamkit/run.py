@@ -158,6 +158,9 @@ class RunSummary:
             a, o = self.evaluation["ate"], self.evaluation["ate_odometry"]
             out.append(f"ATE vs ground truth: RMSE {a['rmse_m'] * 100:.2f} cm optimized, {o['rmse_m'] * 100:.2f} cm odometry "
                        f"over {a['n_pairs']} poses")
+            if "ate_in_map" in self.evaluation:
+                m = self.evaluation["ate_in_map"]
+                out.append(f"ATE of the frames in the map alone: {m['rmse_m'] * 100:.2f} cm over {m['n_pairs']} poses")
         if self.error:
             out.append(f"stopped on error: {self.error}")
         out.append(f"outputs in {self.output_dir}")
@@ -276,14 +279,26 @@ def run_pipeline(config: ResolvedConfig, output_dir: Path, progress: bool | None
             t_gt = np.array([p.timestamp for p in gt])
             T_gt = np.array([p.T_world_cam for p in gt])
             try:
-                final = optimized if optimized is not None else tracked_T
-                ev = evaluate(np.array(tracked_t), np.array(final), t_gt, T_gt)
+                final = np.array(optimized if optimized is not None else tracked_T)
+                ev = evaluate(np.array(tracked_t), final, t_gt, T_gt)
                 ev["ate_odometry"] = absolute_trajectory_error(np.array(tracked_t), np.array(tracked_T), t_gt, T_gt).as_dict()
+                in_map = _in_map(summary.mapping, records)
+                if in_map is not None and len(in_map) == len(final) and in_map.sum() >= 3:  # a segment stayed apart
+                    ev["ate_in_map"] = absolute_trajectory_error(np.array(tracked_t)[in_map], final[in_map], t_gt, T_gt).as_dict()
                 summary.evaluation = ev
             except SlamkitError as exc:
                 summary.evaluation = {"error": str(exc)}
         _write_stats(output_dir / "stats.json", summary, records)
     return summary
+
+
+def _in_map(mapping: dict[str, Any] | None, records: list[dict[str, Any]]) -> np.ndarray | None:
+    """Per tracked frame, whether its segment is in the map; None when every segment is."""
+    segments = (mapping or {}).get("segments", [])
+    if all(g["in_map"] for g in segments):
+        return None
+    inside = {g["segment"] for g in segments if g["in_map"]}
+    return np.array([r.get("segment") in inside for r in records if r.get("status") == "ok"], bool)
 
 
 def _optional(config: ResolvedConfig, section: str) -> Any:

@@ -322,6 +322,8 @@ def test_a_segment_that_nothing_joins_is_kept_out_of_the_map(tmp_path, capsys):
     assert main_seg["keyframes"] > apart["keyframes"]
     assert f"segments [{apart['segment']}] are not joined to the map" in capsys.readouterr().out
     assert (out / "map.ply").exists() and (out / f"map_segment{apart['segment']}.ply").exists()
+    ev = stats["evaluation"]  # the whole trajectory includes the guessed placement; the map's frames alone do not
+    assert ev["ate_in_map"]["rmse_m"] < 0.02 < ev["ate"]["rmse_m"]
 
 
 def test_with_icp_tracking_returns_to_the_first_keyframes_by_icp_alone(tmp_path):
