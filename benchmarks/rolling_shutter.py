@@ -17,10 +17,11 @@ import dataclasses
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial.transform import Rotation, Slerp
+from scipy.spatial.transform import Rotation
 
 from slamkit.geometry import backproject_depth, project_points, rotation_angle_deg, se3_inverse
 from slamkit.testing import resolve
+from slamkit.trajectory import interpolate_poses
 
 
 def main() -> int:
@@ -37,7 +38,11 @@ def main() -> int:
     gt = source.ground_truth()
     if not gt:
         raise SystemExit(f"{args.recording} has no ground truth")
-    pose = _interpolator(np.array([p.timestamp for p in gt]), np.stack([p.T_world_cam for p in gt]))
+    gt_t, gt_T = np.array([p.timestamp for p in gt]), np.stack([p.T_world_cam for p in gt])
+
+    def pose(s: float) -> np.ndarray:
+        return interpolate_poses(gt_t, gt_T, np.array([s]))[0]
+
     stages = {k: cfg.stage(k).build() for k in ("features", "matcher", "estimator", "registration")}
     print(f"| pair | ground truth cm / deg | rigid: error cm / deg | deskewed ({args.readout * 1000:.0f} ms): error cm / deg |")
     print("|---|---|---|---|")
@@ -50,18 +55,6 @@ def main() -> int:
             row.append(_fmt(se3_inverse(T_gt) @ _register(a, b, *clouds, stages)))
         print("| " + " | ".join(row) + " |")
     return 0
-
-
-def _interpolator(t: np.ndarray, T: np.ndarray):  # type: ignore[no-untyped-def]
-    slerp = Slerp(t, Rotation.from_matrix(T[:, :3, :3]))
-
-    def pose(s: float) -> np.ndarray:
-        out = np.eye(4)
-        out[:3, :3] = slerp([s]).as_matrix()[0]
-        out[:3, 3] = [np.interp(s, t, T[:, k, 3]) for k in range(3)]
-        return out
-
-    return pose
 
 
 def _deskew(frame, pose, t0: float, readout: float):  # type: ignore[no-untyped-def]

@@ -171,15 +171,19 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0 if rows else EXIT_USER
 
 
-def _frames_by_index(recording: Path, indices: list[int], overrides: list[str]) -> list[Any]:
+def _recording_config(recording: Path, overrides: Sequence[str], config: str | None = None) -> Any:
+    """The resolved config that reads ``recording`` with its detected source (plus a YAML and overrides)."""
     from .config import load_config
     from .registry import PluginCatalog
     from .run import detect_source
 
     catalog = PluginCatalog()
-    cfg = load_config(None, [f"source.type={detect_source(catalog, recording)}",
-                             f"source.path={json.dumps(str(recording))}", *overrides], catalog)
-    source = cfg.build_source()
+    return load_config(Path(config) if config else None, [f"source.type={detect_source(catalog, recording)}",
+                       f"source.path={json.dumps(str(recording))}", *overrides], catalog)
+
+
+def _frames_by_index(recording: Path, indices: list[int], overrides: list[str]) -> list[Any]:
+    source = _recording_config(recording, overrides).build_source()
     found: dict[int, Any] = {}
     try:
         for f in source.frames():
@@ -200,18 +204,11 @@ def cmd_relpose(args: argparse.Namespace) -> int:
     import numpy as np
     from scipy.spatial.transform import Rotation
 
-    from .config import load_config
     from .pipeline import Odometry, failure_reason
-    from .registry import PluginCatalog
-    from .run import detect_source
 
     recording = Path(args.recording)
     a, b = _frames_by_index(recording, [args.frame_a, args.frame_b], list(args.set or []))
-    catalog = PluginCatalog()
-    cfg = load_config(Path(args.config) if args.config else None,
-                      [f"source.type={detect_source(catalog, recording)}", f"source.path={json.dumps(str(recording))}",
-                       *(args.set or [])], catalog)
-    odo = Odometry(cfg)
+    odo = Odometry(_recording_config(recording, args.set or [], args.config))
     rec: dict[str, Any] = {}
     first = odo.process(a)
     assert first.new_keyframe is not None
@@ -312,26 +309,20 @@ def _calibrate_latency(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from .config import load_config
     from .latency import estimate_depth_latency
     from .pipeline import Odometry
-    from .registry import PluginCatalog
-    from .run import detect_source
 
-    recording = Path(args.recording)
-    catalog = PluginCatalog()
-    cfg = load_config(Path(args.config) if args.config else None,
-                      [f"source.type={detect_source(catalog, recording)}", f"source.path={json.dumps(str(recording))}",
-                       *(args.set or [])], catalog)
+    cfg = _recording_config(Path(args.recording), args.set or [], args.config)
     odo = Odometry(cfg)
     if odo.features is None or odo.matcher is None or odo.registration is None:
         raise SlamkitError("calibrate latency needs features, a matcher and a registration stage in the config")
     source = cfg.build_source()
-    cameras = []
+    cameras = []  # the recording's camera, for a camera file written from scratch
 
     def observed() -> Any:
         for f in islice(source.frames(), args.frames):
-            cameras.append(f.camera)
+            if not cameras:
+                cameras.append(f.camera)
             yield odo.observe(f, {})
 
     try:
@@ -367,17 +358,10 @@ def _board_depth_pairs(recording: Path, args: argparse.Namespace, cal: Any) -> t
     import cv2
     import numpy as np
 
-    from .config import load_config
-    from .registry import PluginCatalog
-    from .run import detect_source
-
     cols, rows = (int(v) for v in args.board.lower().split("x"))
     obj = cal.board_points(cols, rows, args.square)
-    catalog = PluginCatalog()
-    cfg = load_config(None, [f"source.type={detect_source(catalog, recording)}", f"source.path={json.dumps(str(recording))}",
-                             *(args.set or [])], catalog)
     measured, true = [], []
-    source = cfg.build_source()
+    source = _recording_config(recording, args.set or []).build_source()
     try:
         for f in source.frames():
             corners = cal.detect_board(f.gray, cols, rows)

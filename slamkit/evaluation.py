@@ -122,11 +122,10 @@ def scan_time_offset(
     offset 0 carries velocity times that lag. The ground truth is interpolated at the shifted stamps (linear
     in position, slerp in rotation; only between samples at most ``max_dt`` from the stamp), so that steps
     finer than its sampling interval still count. Benchmarks report the ATE at offset 0, by association."""
-    from scipy.spatial.transform import Rotation, Slerp
+    from .trajectory import interpolate_poses
 
     order = np.argsort(t_gt)
     tg, Tg = np.asarray(t_gt, np.float64)[order], np.asarray(T_gt, np.float64)[order]
-    slerp = Slerp(tg, Rotation.from_matrix(Tg[:, :3, :3]))
     n = round(max_offset / step)
     out = []
     for k in range(-n, n + 1):
@@ -136,10 +135,8 @@ def scan_time_offset(
         ok = (t >= tg[0]) & (t <= tg[-1]) & (np.minimum(t - tg[j - 1], tg[j] - t) <= max_dt)
         if ok.sum() < 3:
             continue
-        G = np.tile(np.eye(4), (int(ok.sum()), 1, 1))
-        G[:, :3, :3] = slerp(t[ok]).as_matrix()
-        G[:, :3, 3] = np.stack([np.interp(t[ok], tg, Tg[:, i, 3]) for i in range(3)], axis=1)
-        ref, est = _evo_trajectory(t[ok], G), _evo_trajectory(t[ok], np.asarray(T_est)[ok])
+        ref = _evo_trajectory(t[ok], interpolate_poses(tg, Tg, t[ok]))
+        est = _evo_trajectory(t[ok], np.asarray(T_est)[ok])
         out.append((shift, _ate(ref, est, False, len(t)).rmse_m))
     return out
 

@@ -78,8 +78,7 @@ def estimate_depth_latency(
     for frame, feats, prepared in observations:
         if prepared is None or feats is None:
             raise DataError(f"frame {frame.index} has no valid depth; use a recording whose frames have depth")
-        t_c = frame.timestamp if frame.color_stamp is None else frame.color_stamp
-        t_d = frame.timestamp if frame.depth_stamp is None else frame.depth_stamp
+        t_c, t_d = frame.stamps
         R, seg = np.eye(3), segment[-1] + 1 if segment else 0  # a new chain segment unless registered below
         if prev is not None:
             res = registration.register(prepared, prev, velocity, None)

@@ -76,8 +76,7 @@ class McapRecorder:
 
         self._write_metadata(frame.camera.depth_scale)
         t = frame.timestamp
-        t_color = t if frame.color_stamp is None else frame.color_stamp  # each image keeps its own stamp
-        t_depth = t if frame.depth_stamp is None else frame.depth_stamp
+        t_color, t_depth = frame.stamps  # each image keeps its own stamp
         params = [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality] if self.color_format == "jpeg" else []
         ok, buf = cv2.imencode(".jpg" if self.color_format == "jpeg" else ".png", frame.color, params)
         if not ok:

@@ -22,7 +22,7 @@ def write_tum_folder(
 ) -> int:
     """Write frames as a TUM RGB-D folder (with ``camera.yaml`` and ``groundtruth.txt``); returns the count.
 
-    Each list carries its image's own stamp where the frame has one (``color_stamp``, ``depth_stamp``).
+    Each list carries its own image's stamp (``RGBDFrame.stamps``).
     Depth is stored as uint16 ``round(metres * depth_scale)`` (TUM: 5000 per metre), 0 where invalid.
     Files are written as frames arrive (bounded memory); the lists are flushed per frame.
     """
@@ -41,8 +41,9 @@ def write_tum_folder(
             cv2.imwrite(str(out / "rgb" / name), frame.color)
             raw = np.clip(np.round(frame.depth_m.astype(np.float64) * depth_scale), 0, 65535).astype(np.uint16)
             cv2.imwrite(str(out / "depth" / name), raw)
-            rgb_list.write(f"{_or(frame.color_stamp, frame.timestamp):.6f} rgb/{name}\n")
-            depth_list.write(f"{_or(frame.depth_stamp, frame.timestamp):.6f} depth/{name}\n")
+            t_color, t_depth = frame.stamps
+            rgb_list.write(f"{t_color:.6f} rgb/{name}\n")
+            depth_list.write(f"{t_depth:.6f} depth/{name}\n")
             rgb_list.flush()
             depth_list.flush()
             camera = frame.camera
@@ -54,7 +55,3 @@ def write_tum_folder(
     if ground_truth:
         write_tum(out / "groundtruth.txt", ground_truth)
     return n
-
-
-def _or(stamp: float | None, default: float) -> float:
-    return default if stamp is None else stamp

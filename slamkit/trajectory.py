@@ -12,7 +12,19 @@ from .errors import DataError
 from .geometry import quat_xyzw_from_rotation, rotation_from_quat_xyzw
 from .types import StampedPose
 
-__all__ = ["TrajectoryWriter", "format_tum_line", "read_tum", "write_tum"]
+__all__ = ["TrajectoryWriter", "format_tum_line", "interpolate_poses", "read_tum", "write_tum"]
+
+
+def interpolate_poses(t: NDArray[np.float64], T: NDArray[np.float64], at: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Poses of the trajectory (stamps ``t``, sorted; Nx4x4) at the stamps ``at`` inside its span: positions
+    linear, rotations slerped."""
+    from scipy.spatial.transform import Rotation, Slerp
+
+    at = np.atleast_1d(np.asarray(at, np.float64))
+    out = np.tile(np.eye(4), (len(at), 1, 1))
+    out[:, :3, :3] = Slerp(t, Rotation.from_matrix(T[:, :3, :3]))(at).as_matrix()
+    out[:, :3, 3] = np.stack([np.interp(at, t, T[:, i, 3]) for i in range(3)], axis=1)
+    return out
 
 
 def format_tum_line(timestamp: float, T_world_cam: NDArray[np.float64]) -> str:

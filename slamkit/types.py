@@ -92,6 +92,12 @@ class RGBDFrame:
             )
 
     @property
+    def stamps(self) -> tuple[float, float]:
+        """(colour, depth) stamps as recorded; ``timestamp`` for either the source did not stamp apart."""
+        return (self.timestamp if self.color_stamp is None else self.color_stamp,
+                self.timestamp if self.depth_stamp is None else self.depth_stamp)
+
+    @property
     def gray(self) -> NDArray[np.uint8]:
         import cv2
 
