@@ -1,7 +1,8 @@
 """Camera files and the known calibrations of common RGB-D datasets.
 
-A camera file is YAML with ``width, height, fx, fy, cx, cy`` and optional ``distortion`` (k1 k2 p1 p2 k3)
-and ``depth_scale`` (raw units per metre). Every source accepts one through its ``camera`` option.
+A camera file is YAML with ``width, height, fx, fy, cx, cy`` and optional ``distortion`` (k1 k2 p1 p2 k3),
+``depth_scale`` (raw units per metre) and ``depth_readout_s`` (the depth image's rolling-shutter readout, first
+row to last; 0 or absent: all rows at once). Every source accepts one through its ``camera`` option.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from .registry import unknown_message
 from .types import CameraModel
 
 __all__ = [
+    "KINECT_DEPTH_READOUT_S",
     "KNOWN_CAMERAS",
     "DepthToColor",
     "camera_file_of",
@@ -30,11 +32,18 @@ __all__ = [
     "resolve_depth_registration",
 ]
 
-#: TUM RGB-D benchmark calibrations (640x480, depth PNG value / 5000 = metres) and the ROS default.
+#: The depth readout of a Kinect v1-class sensor (PrimeSense: Kinect, Xtion): a rolling shutter read over its
+#: whole 30 Hz frame period. Not measured per device; 20 ms gave the same accuracy on the TUM excerpts.
+KINECT_DEPTH_READOUT_S = 1.0 / 30.0
+
+#: TUM RGB-D benchmark calibrations (640x480, depth PNG value / 5000 = metres; all taken with Kinect v1-class
+#: sensors) and the ROS default (which assumes nothing about the shutter).
 KNOWN_CAMERAS: dict[str, CameraModel] = {
-    "freiburg1": CameraModel(640, 480, 517.3, 516.5, 318.6, 255.3, (0.2624, -0.9531, -0.0054, 0.0026, 1.1633), 5000.0),
-    "freiburg2": CameraModel(640, 480, 520.9, 521.0, 325.1, 249.7, (0.2312, -0.7849, -0.0033, -0.0001, 0.9172), 5000.0),
-    "freiburg3": CameraModel(640, 480, 535.4, 539.2, 320.1, 247.6, (), 5000.0),
+    "freiburg1": CameraModel(640, 480, 517.3, 516.5, 318.6, 255.3, (0.2624, -0.9531, -0.0054, 0.0026, 1.1633), 5000.0,
+                             KINECT_DEPTH_READOUT_S),
+    "freiburg2": CameraModel(640, 480, 520.9, 521.0, 325.1, 249.7, (0.2312, -0.7849, -0.0033, -0.0001, 0.9172), 5000.0,
+                             KINECT_DEPTH_READOUT_S),
+    "freiburg3": CameraModel(640, 480, 535.4, 539.2, 320.1, 247.6, (), 5000.0, KINECT_DEPTH_READOUT_S),
     "ros_default": CameraModel(640, 480, 525.0, 525.0, 319.5, 239.5, (), 5000.0),
 }
 
@@ -46,7 +55,7 @@ def camera_from_dict(data: dict[str, Any], where: str) -> CameraModel:
     if missing:
         raise ConfigError(f"{where}: camera is missing {', '.join(missing)}")
     unknown = set(data) - {*_FIELDS, "distortion", "depth_scale", "depth_correction", "depth_camera", "T_color_depth",
-                           "depth_latency_s"}
+                           "depth_latency_s", "depth_readout_s"}
     if unknown:
         raise ConfigError(f"{where}: unknown camera key(s) {', '.join(sorted(unknown))}")
     try:
@@ -59,16 +68,20 @@ def camera_from_dict(data: dict[str, Any], where: str) -> CameraModel:
             cy=float(data["cy"]),
             distortion=tuple(float(d) for d in (data.get("distortion") or ())),
             depth_scale=float(data.get("depth_scale", 5000.0)),
+            depth_readout_s=float(data.get("depth_readout_s") or 0.0),
         )
     except (TypeError, ValueError) as exc:
         raise ConfigError(f"{where}: camera values must be numbers ({exc})") from None
     if cam.width <= 0 or cam.height <= 0 or cam.fx <= 0 or cam.fy <= 0 or cam.depth_scale <= 0:
         raise ConfigError(f"{where}: camera size, focal lengths and depth_scale must be positive")
+    if not 0.0 <= cam.depth_readout_s <= 0.1:
+        raise ConfigError(f"{where}: depth_readout_s must be between 0 and 0.1 s, got {cam.depth_readout_s}")
     return cam
 
 
 def camera_to_dict(cam: CameraModel) -> dict[str, Any]:
-    return {
+    """The camera-file mapping of a camera (``depth_readout_s`` only for a rolling shutter)."""
+    data = {
         "width": cam.width,
         "height": cam.height,
         "fx": cam.fx,
@@ -78,6 +91,9 @@ def camera_to_dict(cam: CameraModel) -> dict[str, Any]:
         "distortion": list(cam.distortion),
         "depth_scale": cam.depth_scale,
     }
+    if cam.depth_readout_s:
+        data["depth_readout_s"] = cam.depth_readout_s
+    return data
 
 
 def load_camera_file(path: Path) -> CameraModel:

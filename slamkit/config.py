@@ -71,6 +71,10 @@ class PipelineSettings(BaseModel):
         15, ge=0, description="after this many frames lost in a row (re-localization included), start a new segment at "
         "the next frame with depth and features, placed where tracking was lost until an edge joins it (0: never)"
     )
+    rolling_shutter: bool = Field(
+        True, description="undo the depth camera's rolling shutter (camera depth_readout_s) with the motion model's "
+        "velocity"
+    )
     preload: bool = Field(
         False, description="decode the whole recording before processing (benchmarks: no reader thread sharing the cores)"
     )

@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from .geometry import kinect_sigma_z, lift_pixels, project_points, se3_inverse, transform_points
+from .geometry import kinect_sigma_z, lift_frame_pixels, lift_pixels, project_points, se3_inverse, transform_points
 from .types import Features, Matches, RGBDFrame
 
 __all__ = ["FlowTracker"]
@@ -85,7 +85,7 @@ class FlowTracker:
         fb = np.linalg.norm((back - p0).reshape(-1, 2), axis=1)
         px = p1.reshape(-1, 2)
         keep = (ok1.ravel() == 1) & (ok2.ravel() == 1) & (fb < self.max_fb_px) & _inside(px, frame)
-        pts = lift_pixels(px, frame.depth_m, frame.camera)
+        pts = lift_frame_pixels(frame, px)
         keep &= np.isfinite(pts[:, 2])
         n = int(keep.sum())
         if n < self.min_tracks:

@@ -13,14 +13,18 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
-from .types import CameraModel
+from .types import CameraModel, RGBDFrame
 
 __all__ = [
     "backproject_depth",
+    "deskew_points",
+    "frame_points",
     "kinect_sigma_z",
+    "lift_frame_pixels",
     "lift_pixels",
     "normalized_pixels",
     "organized_normals",
+    "organized_points",
     "pixel_rays",
     "project_points",
     "quat_xyzw_from_rotation",
@@ -203,6 +207,59 @@ def lift_pixels(
     out[ok, 1] = xy[ok, 1] * z[ok]
     out[ok, 2] = z[ok]
     return out
+
+
+def deskew_points(
+    points: NDArray[np.floating[Any]], rows: NDArray[Any], camera: CameraModel, velocity: NDArray[np.float64] | None
+) -> NDArray[np.float64]:
+    """Undo the depth camera's rolling shutter: Nx3 points read in image ``rows`` moved to where the camera saw
+    them at the frame's time (its middle row), under a constant body ``velocity`` (angular, linear; None: not
+    known, the points come back as they are, in float64).
+
+    Row r is read ``tau = ((r + 0.5) / H - 0.5) * camera.depth_readout_s`` after the frame's time; the camera
+    then is at exp(tau * velocity) from where it was, so a point p it saw is exp(tau * velocity) p in the
+    frame's camera (to second order in tau: p + tau a + tau^2 / 2 w x a, a = w x p + v).
+    """
+    p = np.asarray(points, dtype=np.float64)
+    if velocity is None or not camera.depth_readout_s or len(p) == 0:
+        return p
+    w, v = np.asarray(velocity[:3], np.float64), np.asarray(velocity[3:6], np.float64)
+    tau = ((np.asarray(rows, np.float64) + 0.5) / camera.height - 0.5) * camera.depth_readout_s
+    a = np.cross(w, p) + v
+    return p + tau[:, None] * a + (0.5 * tau**2)[:, None] * np.cross(w, a)
+
+
+def frame_points(
+    frame: RGBDFrame, stride: int = 1, min_depth: float = 0.0, max_depth: float = np.inf
+) -> tuple[NDArray[np.float32], NDArray[np.intp]]:
+    """:func:`backproject_depth` of a frame, its rolling shutter undone where its velocity is known."""
+    pts, idx = backproject_depth(frame.depth_m, frame.camera, stride, min_depth, max_depth)
+    if frame.velocity is None or not frame.camera.depth_readout_s:
+        return pts, idx
+    return deskew_points(pts, idx // frame.camera.width, frame.camera, frame.velocity).astype(np.float32), idx
+
+
+def organized_points(frame: RGBDFrame, stride: int = 1) -> NDArray[np.float32]:
+    """The frame's depth as an organized (H/stride)x(W/stride)x3 cloud in its camera frame, NaN where there is
+    no reading, its rolling shutter undone where its velocity is known (points move, the grid stays)."""
+    rays = pixel_rays(frame.camera)[::stride, ::stride]
+    z = frame.depth_m[::stride, ::stride]
+    z = np.where(z > 0, z, np.nan).astype(np.float32)
+    img = np.concatenate([rays * z[..., None], z[..., None]], axis=2)
+    if frame.velocity is None or not frame.camera.depth_readout_s:
+        return img
+    rows = np.broadcast_to(np.arange(0, frame.camera.height, stride)[:, None], z.shape)
+    flat = deskew_points(img.reshape(-1, 3), rows.ravel(), frame.camera, frame.velocity)
+    return flat.astype(np.float32).reshape(img.shape)
+
+
+def lift_frame_pixels(frame: RGBDFrame, uv: NDArray[np.float32]) -> NDArray[np.float32]:
+    """:func:`lift_pixels` with the frame's depth, its rolling shutter undone where its velocity is known."""
+    pts = lift_pixels(uv, frame.depth_m, frame.camera)
+    if frame.velocity is None or not frame.camera.depth_readout_s or len(pts) == 0:
+        return pts
+    rows = np.clip(np.rint(np.asarray(uv, np.float64).reshape(-1, 2)[:, 1]), 0, frame.camera.height - 1)
+    return deskew_points(pts, rows, frame.camera, frame.velocity).astype(np.float32)
 
 
 def kinect_sigma_z(z: NDArray[np.floating]) -> NDArray[np.float64]:

@@ -20,7 +20,7 @@ from numpy.typing import NDArray
 
 from .config import MappingSettings
 from .floorplan import find_floor, render_floorplan
-from .geometry import backproject_depth, se3_inverse, transform_points, voxel_keys
+from .geometry import frame_points, se3_inverse, transform_points, voxel_keys
 from .pipeline import FrameResult, Keyframe, Odometry, Registered, StageTimer, failure_reason
 from .stages import Backend, PlaceRecognizer
 from .trajectory import TrajectoryWriter
@@ -264,7 +264,7 @@ class Mapper:
         self.backend.update()
         # the keyframe's share of the map: one coloured point per map voxel, in the keyframe's camera frame
         # (every second pixel is still denser than the map voxels at indoor range; one 1-D voxel key per point)
-        pts, idx = backproject_depth(kf.frame.depth_m, kf.frame.camera, 2, 0.0, s.map_max_depth_m)
+        pts, idx = frame_points(kf.frame, 2, 0.0, s.map_max_depth_m)
         keep = np.unique(voxel_keys(pts, s.map_voxel_m), return_index=True)[1]
         colors = kf.frame.color.reshape(-1, 3)[idx[keep]]
         self.keyframes.append(_KeyframeRecord(kf, pts[keep], colors))

@@ -64,9 +64,10 @@ class McapRecorder:
         self.bytes_color = 0
         self.bytes_depth = 0
 
-    def _write_metadata(self, depth_scale: float) -> None:
+    def _write_metadata(self, camera: CameraModel) -> None:
         if not self._meta_written:
-            self._writer._writer.add_metadata("slamkit", {**self._meta, "depth_scale": repr(float(depth_scale))})
+            self._writer._writer.add_metadata("slamkit", {**self._meta, "depth_scale": repr(float(camera.depth_scale)),
+                                                          "depth_readout_s": repr(float(camera.depth_readout_s))})
             self._meta_written = True
 
     def write_frame(self, frame: RGBDFrame) -> None:
@@ -74,7 +75,7 @@ class McapRecorder:
         from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
         from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
 
-        self._write_metadata(frame.camera.depth_scale)
+        self._write_metadata(frame.camera)
         t = frame.timestamp
         t_color, t_depth = frame.stamps  # each image keeps its own stamp
         params = [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality] if self.color_format == "jpeg" else []
@@ -146,8 +147,9 @@ def write_mcap(
     return rec
 
 
-def camera_from_calibration(msg: Any, depth_scale: float = 1000.0) -> CameraModel:
+def camera_from_calibration(msg: Any, depth_scale: float = 1000.0, depth_readout_s: float = 0.0) -> CameraModel:
     K = list(msg.K) if hasattr(msg, "K") else list(msg.k)
     D = list(msg.D) if hasattr(msg, "D") else list(msg.d)
     dist = tuple(float(d) for d in D[:5])
-    return CameraModel(int(msg.width), int(msg.height), K[0], K[4], K[2], K[5], dist if any(dist) else (), depth_scale)
+    return CameraModel(int(msg.width), int(msg.height), K[0], K[4], K[2], K[5], dist if any(dist) else (), depth_scale,
+                       depth_readout_s)

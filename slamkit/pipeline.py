@@ -14,11 +14,12 @@ import functools
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.spatial.transform import Rotation
 
 from .config import ResolvedConfig
 from .errors import PluginError, SlamkitError
@@ -148,6 +149,8 @@ class Odometry:
         self._n_keyframes = 0
         self._T_kf_last = np.eye(4)  # pose of the last tracked frame in the keyframe
         self._velocity = np.eye(4)  # last relative motion between consecutive tracked frames
+        self._velocity_dt: float | None = None  # the seconds it took (None: no motion model)
+        self._t_last = 0.0  # time of the last tracked frame
         self._kf_since = 0.0  # when tracking started on the current keyframe
         self._T_odom_map = np.eye(4)  # raw odometry chain <- keyframe world (they part when tracking returns)
         self._lost_in_row = 0
@@ -174,6 +177,7 @@ class Odometry:
             if not rec["valid_depth"]:
                 return self._fail(frame, rec, timings, "no valid depth in the first frame")
             new = self._make_keyframe(frame, feats, prepared, np.eye(4))
+            self._t_last = frame.timestamp
             rec.update(status="ok", method="first_frame", keyframe=new.kf_id, new_keyframe=True)
             rec["timings_ms"] = timings
             return FrameResult(frame, np.eye(4), rec, kf_id=new.kf_id, T_kf_cur=np.eye(4), new_keyframe=new)
@@ -205,7 +209,7 @@ class Odometry:
             if found is not None:  # view returned to an earlier keyframe: track from there
                 kf, outcome = found
                 self._switch(kf, outcome.T, frame.timestamp)
-                self._velocity = np.eye(4)
+                self._velocity, self._velocity_dt = np.eye(4), None
                 outcome = outcome._replace(overlap=0.0)
                 rec["lost_reason"] = lost_reason
                 self._seed_flow(kf, frame, outcome)
@@ -218,6 +222,7 @@ class Odometry:
         T_kf_cur, information, overlap, _ = outcome
         T_map_cam = kf.T_world_kf @ T_kf_cur
         self._velocity = se3_inverse(self._T_kf_last) @ T_kf_cur
+        self._velocity_dt, self._t_last = frame.timestamp - self._t_last, frame.timestamp
         self._T_kf_last = T_kf_cur
         rec.update(status="ok", keyframe=kf.kf_id, segment=kf.segment)
         result = FrameResult(frame, self._T_odom_map @ T_map_cam, rec, kf_id=kf.kf_id, T_kf_cur=T_kf_cur)
@@ -257,7 +262,8 @@ class Odometry:
         new = self._make_keyframe(frame, feats, prepared, T_map, segment=self._n_segments)
         self._n_segments += 1
         new.T_prev_kf, new.ref_id = self._T_kf_last, kf.kf_id
-        self._velocity = np.eye(4)
+        self._velocity, self._velocity_dt = np.eye(4), None
+        self._t_last = frame.timestamp
         self._lost_in_row = 0
         rec.update(status="ok", method="new_segment", keyframe=new.kf_id, segment=new.segment, new_keyframe=True,
                    lost_reason=failure_reason(rec), note=f"tracking restarted after {lost} lost frames: segment "
@@ -320,6 +326,8 @@ class Odometry:
         with timed("preprocess"):
             for p in self.preprocessors:
                 frame = _call(p, "preprocessor", "apply", frame)
+        if self.settings.rolling_shutter and frame.velocity is None and frame.camera.depth_readout_s:
+            frame = replace(frame, velocity=self.velocity())  # a source's own (an IMU's) goes first
         n_valid = int(np.count_nonzero(frame.depth_m > 0))
         rec["valid_depth"] = round(n_valid / frame.depth_m.size, 4)
         feats, prepared = None, None
@@ -421,6 +429,15 @@ class Odometry:
         return None
 
     # -- helpers -----------------------------------------------------------------------------------------
+    def velocity(self) -> NDArray[np.float64] | None:
+        """The camera's body velocity (angular rad/s, linear m/s) by the motion model: the last relative motion
+        between consecutive tracked frames over the time it took; None before there is one."""
+        dt = self._velocity_dt
+        if dt is None or not dt > 0:
+            return None
+        V = self._velocity
+        return np.concatenate([Rotation.from_matrix(V[:3, :3]).as_rotvec(), V[:3, 3]]) / dt
+
     def _make_keyframe(
         self, frame: RGBDFrame, feats: Features | None, prepared: Any, T_world: NDArray[np.float64], segment: int | None = None
     ) -> Keyframe:

@@ -35,6 +35,8 @@ class CameraModel:
     """Pinhole camera with optional OpenCV (k1, k2, p1, p2, k3) distortion.
 
     ``depth_scale`` is the number of raw depth units per metre in the recording (TUM: 5000).
+    ``depth_readout_s`` is the depth image's rolling shutter: the time from reading its first row to its last
+    (0: every row at once). The frame's timestamp is the time of its middle row.
     """
 
     width: int
@@ -45,6 +47,7 @@ class CameraModel:
     cy: float
     distortion: tuple[float, ...] = ()
     depth_scale: float = 1000.0
+    depth_readout_s: float = 0.0
 
     @property
     def K(self) -> F64:
@@ -72,7 +75,10 @@ class RGBDFrame:
     """One colour image and its registered depth image, taken (nearly) at ``timestamp`` seconds.
 
     ``color_stamp`` and ``depth_stamp`` are the two images' own stamps as recorded, where the source has one per
-    image (a Kinect's colour and depth streams are not synchronized); None where it has one for both."""
+    image (a Kinect's colour and depth streams are not synchronized); None where it has one for both.
+    ``velocity`` is the camera's body velocity at ``timestamp`` where known (a 6-vector: angular rad/s, linear
+    m/s, in the camera frame; the pipeline sets it from its motion model): with the camera's ``depth_readout_s``
+    it undoes the rolling shutter (:func:`slamkit.geometry.frame_points`)."""
 
     index: int
     timestamp: float
@@ -82,6 +88,7 @@ class RGBDFrame:
     meta: dict[str, Any] = field(default_factory=dict)
     color_stamp: float | None = None
     depth_stamp: float | None = None
+    velocity: F64 | None = None
 
     def __post_init__(self) -> None:
         if self.color.shape[:2] != self.depth_m.shape[:2]:

@@ -9,7 +9,7 @@ import numpy as np
 from pydantic import Field
 
 from slamkit import FeatureExtractor, Features, PluginConfig, RGBDFrame, hookimpl
-from slamkit.geometry import lift_pixels
+from slamkit.geometry import lift_frame_pixels
 
 
 class CommonConfig(PluginConfig):
@@ -54,7 +54,7 @@ class OpenCVFeatures(FeatureExtractor):
         uv = cv2.KeyPoint_convert(kps).astype(np.float32)
         if c.image_scale < 1.0:
             uv = (uv + 0.5) / c.image_scale - 0.5
-        pts = lift_pixels(uv, frame.depth_m, frame.camera)
+        pts = lift_frame_pixels(frame, uv)
         return Features(
             keypoints_px=uv,
             descriptors=self._postprocess(desc),

@@ -18,9 +18,9 @@ from scipy.spatial import cKDTree
 
 from slamkit import PluginConfig, Registration, RegistrationResult, RGBDFrame, hookimpl
 from slamkit.geometry import (
-    backproject_depth,
+    frame_points,
     organized_normals,
-    pixel_rays,
+    organized_points,
     se3_exp,
     transform_points,
     umeyama,
@@ -142,7 +142,7 @@ class DenseIcp(Registration):
         c = self.cfg
         # normals from the organized image (every variant gets them: point-to-plane uses them, and the
         # degeneracy check of every variant needs them)
-        img = _organized(frame, self._stride(frame))
+        img = organized_points(frame, self._stride(frame))
         z = img[..., 2]
         normals_img = organized_normals(img)
         ok = np.isfinite(normals_img).all(axis=2) & (z > c.min_depth_m) & (z < c.max_depth_m)
@@ -227,13 +227,6 @@ class DenseIcp(Registration):
             if self._small_step(dT):
                 return T, it, True, ""
         return T, self.cfg.max_iterations, False, ""
-
-
-def _organized(frame: RGBDFrame, stride: int) -> NDArray[np.float32]:
-    rays = pixel_rays(frame.camera)[::stride, ::stride]
-    z = frame.depth_m[::stride, ::stride]
-    z = np.where(z > 0, z, np.nan).astype(np.float32)
-    return np.concatenate([rays * z[..., None], z[..., None]], axis=2)
 
 
 def _point_to_plane_step(p: F64, q: F64, n: F64, w: F64 | None = None) -> F64:
@@ -406,7 +399,7 @@ class SmallGicp(DenseIcp):
         import small_gicp
 
         c: GicpConfig = self.config  # type: ignore[assignment]
-        pts, _ = backproject_depth(frame.depth_m, frame.camera, self._stride(frame), c.min_depth_m, c.max_depth_m)
+        pts, _ = frame_points(frame, self._stride(frame), c.min_depth_m, c.max_depth_m)
         prepared = PreparedFrame([])
         for k, voxel in enumerate(self._voxels()):
             # the voxel grid on one thread: in parallel it orders its points differently run to run, and runs of

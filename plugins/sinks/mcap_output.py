@@ -11,7 +11,7 @@ from numpy.typing import NDArray
 from pydantic import Field
 
 from slamkit import PluginConfig, RGBDFrame, Sink, hookimpl
-from slamkit.geometry import backproject_depth, quat_xyzw_from_rotation, transform_points, voxel_downsample
+from slamkit.geometry import frame_points, quat_xyzw_from_rotation, transform_points, voxel_downsample
 
 
 class McapOutput(Sink):
@@ -49,7 +49,7 @@ class McapOutput(Sink):
         from foxglove_schemas_protobuf.PackedElementField_pb2 import PackedElementField
         from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud
 
-        pts, _ = backproject_depth(frame.depth_m, frame.camera, 2, 0.0, 4.5)
+        pts, _ = frame_points(frame, 2, 0.0, 4.5)
         pts, _ = voxel_downsample(pts, self.config.cloud_voxel_m)  # type: ignore[attr-defined]
         world = transform_points(T_world_cam, pts).astype(np.float32)
         fields = [PackedElementField(name=n, offset=4 * i, type=PackedElementField.FLOAT32) for i, n in enumerate("xyz")]

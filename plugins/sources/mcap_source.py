@@ -105,6 +105,7 @@ class McapSource(Source):
         self._gt: list[StampedPose] = []
         self.metadata = self._read_metadata()
         self.depth_scale = float(self.metadata.get("depth_scale", 1000.0))
+        self.depth_readout_s = float(self.metadata.get("depth_readout_s", 0.0))  # the recorded camera's shutter
         self.topics = self._choose_topics()
 
     def _reader(self, fh: Any, streaming: bool = True) -> Any:
@@ -227,7 +228,7 @@ class McapSource(Source):
                         depths.append((t, decoded))
                         last_depth_t = max(last_depth_t, t)
                     elif topic == self.topics["calibration"] and cam is None:
-                        cam = camera_from_calibration(decoded, self.depth_scale)
+                        cam = camera_from_calibration(decoded, self.depth_scale, self.depth_readout_s)
                     elif topic == self.topics["gt"]:
                         self._gt.append(_transform_pose(decoded))
                         continue

@@ -124,7 +124,9 @@ class OpenNI2Source(Source):
         w, h = int(mode.resolutionX), int(mode.resolutionY)
         fx = w / 2 / math.tan(depth.get_horizontal_fov() / 2)
         fy = h / 2 / math.tan(depth.get_vertical_fov() / 2)
-        return CameraModel(w, h, fx, fy, (w - 1) / 2, (h - 1) / 2, (), 1000.0)
+        # PrimeSense-class devices (Kinect v1, Xtion) read depth with a rolling shutter over the frame period
+        fps = float(getattr(mode, "fps", 0) or 0)
+        return CameraModel(w, h, fx, fy, (w - 1) / 2, (h - 1) / 2, (), 1000.0, 1.0 / fps if fps else 0.0)
 
     def frames(self) -> Iterator[RGBDFrame]:
         c: OpenNI2Source.Config = self.config  # type: ignore[assignment]

@@ -20,7 +20,7 @@ from pydantic import Field
 from scipy.spatial.transform import Rotation
 
 from slamkit import CameraModel, PluginConfig, RGBDFrame, Source, StampedPose, hookimpl
-from slamkit.geometry import kinect_sigma_z, pixel_rays, se3
+from slamkit.geometry import kinect_sigma_z, pixel_rays
 
 TEXELS_PER_M = 150.0
 ATLAS = 2048
@@ -117,6 +117,7 @@ def _box_hits(o: NDArray[np.float64], d_local: NDArray[np.float64], box: Box) ->
     """Entry distance into an oriented box (inf where missed) and the axis of the entry face.
 
     Slab test, one contiguous column per axis (row-wise reductions over Nx3 arrays are several times slower).
+    ``o`` is one origin (3,) or one per ray (Nx3).
     """
     ol = o - np.asarray(box.center)
     t_enter = np.full(len(d_local), -np.inf)
@@ -125,8 +126,8 @@ def _box_hits(o: NDArray[np.float64], d_local: NDArray[np.float64], box: Box) ->
     with np.errstate(divide="ignore", invalid="ignore"):
         for a in range(3):
             inv = 1.0 / np.ascontiguousarray(d_local[:, a])
-            t1 = (-box.half[a] - ol[a]) * inv
-            t2 = (box.half[a] - ol[a]) * inv
+            t1 = (-box.half[a] - ol[..., a]) * inv
+            t2 = (box.half[a] - ol[..., a]) * inv
             near = np.minimum(t1, t2)
             np.minimum(t_exit, np.maximum(t1, t2), out=t_exit)
             later = near > t_enter
@@ -152,10 +153,17 @@ class Renderer:
         self._light = np.array([0.3, 0.5, 0.8]) / np.linalg.norm([0.3, 0.5, 0.8])
 
     def render(self, T_world_cam: NDArray[np.float64]) -> tuple[NDArray[np.uint8], NDArray[np.float32], NDArray[np.float64]]:
-        """Colour (BGR), clean depth (metres along the optical axis) and |cos| of the incidence angle."""
+        """Colour (BGR), clean depth (metres along the optical axis) and |cos| of the incidence angle.
+
+        ``T_world_cam``: one pose (4x4), or one per image row (Hx4x4: a rolling shutter)."""
         cam = self.camera
-        R, o = T_world_cam[:3, :3], T_world_cam[:3, 3]
-        d = self._rays_cam @ R.T
+        if T_world_cam.ndim == 3:
+            rays = self._rays_cam.reshape(cam.height, cam.width, 3)
+            d = np.einsum("hij,hwj->hwi", T_world_cam[:, :3, :3], rays).reshape(-1, 3)
+            o = np.repeat(T_world_cam[:, :3, 3], cam.width, axis=0)
+        else:
+            R, o = T_world_cam[:3, :3], T_world_cam[:3, 3]
+            d = self._rays_cam @ R.T
         n = len(d)
         t, axis = _room_hits(o, d, np.asarray(self.scene.size))
         owner = np.full(n, -1)  # -1 room, else box index
@@ -228,12 +236,12 @@ def kinect_depth(
 
 def camera_path(
     kind: str, n: int, fps: float, scene: Scene, translation_m: float, rotation_deg: float, speed: float,
-    turns: float = 1.0, time_shift_s: float = 0.0,
+    turns: float = 1.0, time_shift_s: float = 0.0, at: NDArray[np.float64] | None = None,
 ) -> NDArray[np.float64]:
-    """n camera-to-world poses along a smooth path inside the scene's free middle, at frame times shifted by
-    ``time_shift_s``."""
+    """Camera-to-world poses along a smooth path inside the scene's free middle for a recording of n frames:
+    at its frame times shifted by ``time_shift_s``, or at the (fractional) frame numbers ``at``."""
     sx, sy, _ = scene.size
-    frame = np.arange(n) + time_shift_s * fps
+    frame = np.arange(n) + time_shift_s * fps if at is None else np.asarray(at, np.float64)
     t = frame / fps * speed
     center = np.array([sx / 2, sy / 2, 1.3])
     if kind == "loop":
@@ -254,14 +262,14 @@ def camera_path(
         yaw = -np.pi / 2 + r * np.sin(2 * np.pi * 0.09 * t)
         pitch = -0.3 + 0.5 * r * np.sin(2 * np.pi * 0.12 * t + 0.5)  # looking down: floor, wall and furniture
         roll = 0.4 * r * np.sin(2 * np.pi * 0.1 * t + 2.0)
-    out = np.empty((n, 4, 4))
-    for i in range(n):  # one 3x3 product per frame, not per pixel
-        fwd = np.array([np.cos(yaw[i]), np.sin(yaw[i]), 0.0])
-        right = np.array([np.sin(yaw[i]), -np.cos(yaw[i]), 0.0])
-        down = np.array([0.0, 0.0, -1.0])
-        R0 = np.stack([right, down, fwd], axis=1)
-        R = R0 @ Rotation.from_euler("xz", [pitch[i], roll[i]]).as_matrix()
-        out[i] = se3(R, pos[i])
+    zero = np.zeros_like(yaw)
+    right = np.stack([np.sin(yaw), -np.cos(yaw), zero], 1)
+    down = np.broadcast_to([0.0, 0.0, -1.0], right.shape)
+    fwd = np.stack([np.cos(yaw), np.sin(yaw), zero], 1)
+    R0 = np.stack([right, down, fwd], axis=2)  # columns: the camera's axes in the world
+    out = np.tile(np.eye(4), (len(frame), 1, 1))
+    out[:, :3, :3] = R0 @ Rotation.from_euler("xz", np.stack([pitch, roll], 1)).as_matrix()
+    out[:, :3, 3] = pos
     return out
 
 
@@ -291,29 +299,44 @@ class SyntheticSource(Source):
             0.0, ge=-0.1, le=0.1, description="render each depth image this long before its colour image, with the "
             "same stamp (a Kinect's unsynchronized streams)"
         )
+        depth_readout_s: float = Field(
+            0.0, ge=0, le=0.1, description="render depth with a rolling shutter read top to bottom over this time, "
+            "centred on the frame's time (a Kinect's: about 1/30 s); the camera reports it, for the pipeline to undo"
+        )
 
     def __init__(self, config: PluginConfig | None = None) -> None:
         super().__init__(config)
         c: SyntheticSource.Config = self.config  # type: ignore[assignment]
         self.camera = CameraModel(c.width, c.height, c.fx * c.width / 640, c.fy * c.height / 480,
-                                  (c.width - 1) / 2, (c.height - 1) / 2, (), 5000.0)
+                                  (c.width - 1) / 2, (c.height - 1) / 2, (), 5000.0, c.depth_readout_s)
         self.scene = Scene.room(c.seed)
-        self.poses = camera_path(c.path, c.n_frames, c.fps, self.scene, c.translation_m, c.rotation_deg, c.speed, c.turns)
-        self._depth_poses = self.poses if not c.depth_latency_s else camera_path(
-            c.path, c.n_frames, c.fps, self.scene, c.translation_m, c.rotation_deg, c.speed, c.turns, -c.depth_latency_s
-        )
+        self.poses = self._path()
+        self._depth_poses = self.poses if not c.depth_latency_s else self._path(-c.depth_latency_s)
         self.stamps = c.start_time + np.arange(c.n_frames) / c.fps
         self._renderer: Renderer | None = None
 
     def __len__(self) -> int:
         return len(self.poses)
 
+    def _path(self, time_shift_s: float = 0.0, at: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
+        c: SyntheticSource.Config = self.config  # type: ignore[assignment]
+        return camera_path(c.path, c.n_frames, c.fps, self.scene, c.translation_m, c.rotation_deg, c.speed, c.turns,
+                           time_shift_s, at)
+
+    def _depth_rows(self, index: int) -> NDArray[np.float64]:
+        """The camera pose at which each depth row is read (Hx4x4)."""
+        c: SyntheticSource.Config = self.config  # type: ignore[assignment]
+        tau = ((np.arange(c.height) + 0.5) / c.height - 0.5) * c.depth_readout_s - c.depth_latency_s
+        return self._path(at=index + tau * c.fps)
+
     def render(self, index: int) -> RGBDFrame:
         c: SyntheticSource.Config = self.config  # type: ignore[assignment]
         if self._renderer is None:
             self._renderer = Renderer(self.scene, self.camera)
         color, depth, cos = self._renderer.render(self.poses[index])
-        if self._depth_poses is not self.poses:
+        if c.depth_readout_s:
+            _, depth, cos = self._renderer.render(self._depth_rows(index))
+        elif self._depth_poses is not self.poses:
             _, depth, cos = self._renderer.render(self._depth_poses[index])
         rng = np.random.default_rng([c.seed, index])
         depth = kinect_depth(depth, cos, rng, c.min_range_m, c.max_range_m, c.noise)

@@ -1,0 +1,69 @@
+"""The depth camera's rolling shutter: the synthetic source renders one, the pipeline undoes it."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from slamkit.cli import main
+from slamkit.errors import ConfigError
+from slamkit.geometry import backproject_depth, deskew_points, se3_inverse
+from slamkit.testing import SMALL_SYNTHETIC, make_tum_folder, resolve, run_synthetic
+
+#: a fast hand-held sweep (about 45 deg/s and 0.8 m/s at its fastest), depth read top to bottom over 33 ms
+FAST_ROLLING = ("source.speed=4", "source.rotation_deg=25", "source.depth_readout_s=0.033")
+
+
+def test_deskew_moves_each_row_to_the_frame_time():
+    src = resolve([*SMALL_SYNTHETIC, *FAST_ROLLING, "source.n_frames=60", "source.noise=false"]).build_source()
+    i = 30
+    frame = src.render(i)
+    pts, idx = backproject_depth(frame.depth_m, frame.camera)
+    rows = idx // frame.camera.width
+    # where each point was in the camera at the frame's time: through the pose its row was read at
+    T = se3_inverse(src.poses[i])[None] @ src._depth_rows(i)[rows]
+    truth = np.einsum("nij,nj->ni", T[:, :3, :3], pts) + T[:, :3, 3]
+    h = 1e-3  # the body velocity at the frame's time, by central difference of the path
+    Ta, Tb = src._path(at=np.array([i - h * 30, i + h * 30]))
+    D = se3_inverse(Ta) @ Tb
+    velocity = np.concatenate([Rotation.from_matrix(D[:3, :3]).as_rotvec(), D[:3, 3]]) / (2 * h)
+    raw = np.abs(pts - truth).max()
+    assert raw > 0.01  # the shutter bends this frame by centimetres
+    assert np.abs(deskew_points(pts, rows, frame.camera, velocity) - truth).max() < 0.05 * raw
+    # no velocity, or a global shutter: the points stay where they are
+    np.testing.assert_array_equal(deskew_points(pts, rows, frame.camera, None), pts)
+    still = frame.camera.__class__(**{**frame.camera.__dict__, "depth_readout_s": 0.0})
+    np.testing.assert_array_equal(deskew_points(pts, rows, still, velocity), pts)
+
+
+def test_pipeline_undoes_the_rolling_shutter(tmp_path):
+    overrides = [*FAST_ROLLING, "source.n_frames=40"]
+    undone = run_synthetic(tmp_path / "on", overrides)
+    kept = run_synthetic(tmp_path / "off", [*overrides, "pipeline.rolling_shutter=false"])
+    assert undone.lost == kept.lost == 0
+    # measured: 0.95 against 2.01 cm
+    on, off = (s.evaluation["ate"]["rmse_m"] for s in (undone, kept))
+    assert on < 0.65 * off, (on, off)
+
+
+def test_readout_travels_with_the_camera_through_tum_and_mcap(tmp_path):
+    rec = make_tum_folder(tmp_path / "tum", [*FAST_ROLLING, "source.n_frames=3"])
+    tum = resolve(["source.type=tum", f"source.path={rec}"]).build_source()
+    assert tum.camera.depth_readout_s == pytest.approx(0.033)
+    out = tmp_path / "rec.mcap"
+    assert main(["record", str(rec), "--out", str(out), "-q"]) == 0
+    mcap = resolve(["source.type=mcap", f"source.path={out}"]).build_source()
+    assert next(iter(mcap.frames())).camera.depth_readout_s == pytest.approx(0.033)
+    # the TUM presets are Kinect v1s; a camera without the key has a global shutter
+    assert resolve(["source.type=tum", f"source.path={rec}", "source.camera=freiburg1"]).build_source().camera.depth_readout_s > 0
+    assert resolve(["source.type=tum", f"source.path={rec}", "source.camera=ros_default"]).build_source().camera.depth_readout_s == 0
+
+
+def test_bad_readout_in_a_camera_file_is_named(tmp_path):
+    from slamkit.camera import load_camera_file
+
+    path = tmp_path / "camera.yaml"
+    path.write_text("{width: 640, height: 480, fx: 525, fy: 525, cx: 320, cy: 240, depth_readout_s: 3}\n")
+    with pytest.raises(ConfigError, match="depth_readout_s"):
+        load_camera_file(path)
