@@ -67,3 +67,21 @@ def test_bad_readout_in_a_camera_file_is_named(tmp_path):
     path.write_text("{width: 640, height: 480, fx: 525, fy: 525, cx: 320, cy: 240, depth_readout_s: 3}\n")
     with pytest.raises(ConfigError, match="depth_readout_s"):
         load_camera_file(path)
+
+
+def test_a_sources_own_velocity_is_kept_and_none_before_any_motion():
+    from dataclasses import replace
+
+    from slamkit.pipeline import Odometry
+
+    cfg = resolve([*SMALL_SYNTHETIC, *FAST_ROLLING, "source.n_frames=3"])
+    odo = Odometry(cfg)
+    frames = list(cfg.build_source().frames())
+    seen, _, _ = odo.observe(frames[0], {})
+    assert seen.velocity is None  # no motion model yet: the depth stays as read
+    imu = np.array([0.5, 0.0, 0.0, 0.0, 0.1, 0.0])
+    seen, _, _ = odo.observe(replace(frames[1], velocity=imu), {})
+    np.testing.assert_array_equal(seen.velocity, imu)
+    for f in frames:
+        odo.process(f)
+    assert odo.velocity() is not None and np.linalg.norm(odo.velocity()[:3]) > 0.1  # rad/s: the sweep turns
