@@ -229,12 +229,17 @@ def deskew_points(
     return p + tau[:, None] * a + (0.5 * tau**2)[:, None] * np.cross(w, a)
 
 
+def _skewed(frame: RGBDFrame) -> bool:
+    """Whether the frame's depth has a rolling shutter to undo (a readout time and a known velocity)."""
+    return frame.velocity is not None and bool(frame.camera.depth_readout_s)
+
+
 def frame_points(
     frame: RGBDFrame, stride: int = 1, min_depth: float = 0.0, max_depth: float = np.inf
 ) -> tuple[NDArray[np.float32], NDArray[np.intp]]:
     """:func:`backproject_depth` of a frame, its rolling shutter undone where its velocity is known."""
     pts, idx = backproject_depth(frame.depth_m, frame.camera, stride, min_depth, max_depth)
-    if frame.velocity is None or not frame.camera.depth_readout_s:
+    if not _skewed(frame):
         return pts, idx
     return deskew_points(pts, idx // frame.camera.width, frame.camera, frame.velocity).astype(np.float32), idx
 
@@ -246,7 +251,7 @@ def organized_points(frame: RGBDFrame, stride: int = 1) -> NDArray[np.float32]:
     z = frame.depth_m[::stride, ::stride]
     z = np.where(z > 0, z, np.nan).astype(np.float32)
     img = np.concatenate([rays * z[..., None], z[..., None]], axis=2)
-    if frame.velocity is None or not frame.camera.depth_readout_s:
+    if not _skewed(frame):
         return img
     rows = np.broadcast_to(np.arange(0, frame.camera.height, stride)[:, None], z.shape)
     flat = deskew_points(img.reshape(-1, 3), rows.ravel(), frame.camera, frame.velocity)
@@ -256,7 +261,7 @@ def organized_points(frame: RGBDFrame, stride: int = 1) -> NDArray[np.float32]:
 def lift_frame_pixels(frame: RGBDFrame, uv: NDArray[np.float32]) -> NDArray[np.float32]:
     """:func:`lift_pixels` with the frame's depth, its rolling shutter undone where its velocity is known."""
     pts = lift_pixels(uv, frame.depth_m, frame.camera)
-    if frame.velocity is None or not frame.camera.depth_readout_s or len(pts) == 0:
+    if not _skewed(frame) or len(pts) == 0:
         return pts
     rows = np.clip(np.rint(np.asarray(uv, np.float64).reshape(-1, 2)[:, 1]), 0, frame.camera.height - 1)
     return deskew_points(pts, rows, frame.camera, frame.velocity).astype(np.float32)
