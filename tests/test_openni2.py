@@ -122,6 +122,7 @@ def test_live_device_path_through_the_bindings_frame_api(monkeypatch, tmp_path):
     assert device.registration == openni2.IMAGE_REGISTRATION_DEPTH_TO_COLOR and device.sync
     cam = frames[0].camera
     assert cam.width == 64 and cam.fx == pytest.approx(32 / np.tan(1.0227 / 2))
+    assert cam.depth_readout_s == pytest.approx(1 / 30)  # a PrimeSense rolling shutter over the 30 Hz frame
     assert frames[1].timestamp - frames[0].timestamp == pytest.approx(0.033333, abs=1e-6)
 
 
