@@ -328,6 +328,9 @@ class Odometry:
                 frame = _call(p, "preprocessor", "apply", frame)
         if self.settings.rolling_shutter and frame.velocity is None and frame.camera.depth_readout_s:
             frame = replace(frame, velocity=self.velocity())  # a source's own (an IMU's) goes first
+        if frame.velocity is not None and frame.camera.depth_readout_s:  # the motion the depth was deskewed by
+            rec["deskew_deg_s"] = round(float(np.degrees(np.linalg.norm(frame.velocity[:3]))), 1)
+            rec["deskew_m_s"] = round(float(np.linalg.norm(frame.velocity[3:6])), 3)
         n_valid = int(np.count_nonzero(frame.depth_m > 0))
         rec["valid_depth"] = round(n_valid / frame.depth_m.size, 4)
         feats, prepared = None, None

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -45,6 +47,10 @@ def test_pipeline_undoes_the_rolling_shutter(tmp_path):
     # measured: 0.95 against 2.01 cm
     on, off = (s.evaluation["ate"]["rmse_m"] for s in (undone, kept))
     assert on < 0.65 * off, (on, off)
+    # each frame records the motion its depth was deskewed by (none for the first two: no motion model yet)
+    records = json.loads((tmp_path / "on" / "stats.json").read_text())["per_frame"]
+    assert not any("deskew_deg_s" in r for r in records[:2]) and max(r["deskew_deg_s"] for r in records[2:]) > 20
+    assert "deskew_deg_s" not in json.loads((tmp_path / "off" / "stats.json").read_text())["per_frame"][5]
 
 
 def test_readout_travels_with_the_camera_through_tum_and_mcap(tmp_path):
