@@ -2,10 +2,10 @@
 
 For frame pairs of a recording with ground truth, registers the later frame to the earlier one twice with the
 default pipeline's stages (features -> RANSAC on the frames as recorded -> ICP): ICP on the depth images as
-they are, and on depth images deskewed with the ground-truth motion, as if every row had been read at the frame's capture time (row r of H
-read at (r / H - 1/2) * READOUT after it; each point is moved by the body twist over that time and the image
-re-rendered, nearest point first). Prints each result's error against the ground-truth relative pose taken at
-the depth's capture time (stamps + OFFSET).
+they are, and on depth images deskewed with the ground-truth motion, as if every row had been read at the frame's
+capture time (``slamkit.geometry.deskew_points`` with the ground-truth body velocity and a READOUT top-to-bottom
+readout, the image re-rendered nearest point first). Prints each result's error against the ground-truth relative
+pose taken at the depth's capture time (stamps + OFFSET).
 
     python benchmarks/rolling_shutter.py ../shared/data/tum_fr1_rpy_head150 43,50 40,46 46,53 20,24 90,94
 """
@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from slamkit.geometry import backproject_depth, project_points, rotation_angle_deg, se3_inverse
+from slamkit.geometry import backproject_depth, deskew_points, render_depth, rotation_angle_deg, se3_inverse
 from slamkit.testing import resolve
 from slamkit.trajectory import interpolate_poses
 
@@ -58,25 +58,16 @@ def main() -> int:
 
 
 def _deskew(frame, pose, t0: float, readout: float):  # type: ignore[no-untyped-def]
-    """The frame with its depth re-rendered as if every row had been read at ``t0``."""
+    """The frame with its depth re-rendered as if every row had been read at ``t0`` (the pipeline's deskew, with
+    the ground-truth body velocity)."""
     if not readout:
         return frame
-    cam = frame.camera
     h = 0.01
     D = se3_inverse(pose(t0 - h)) @ pose(t0 + h)
-    w, v = Rotation.from_matrix(D[:3, :3]).as_rotvec() / (2 * h), D[:3, 3] / (2 * h)  # body twist
+    velocity = np.concatenate([Rotation.from_matrix(D[:3, :3]).as_rotvec(), D[:3, 3]]) / (2 * h)
+    cam = dataclasses.replace(frame.camera, depth_readout_s=readout)
     pts, idx = backproject_depth(frame.depth_m, cam)
-    dt = ((idx // cam.width) / cam.height - 0.5) * readout
-    p = np.einsum("nij,nj->ni", Rotation.from_rotvec(dt[:, None] * w).as_matrix(), pts) + dt[:, None] * v
-    uv = np.rint(project_points(p, cam)).astype(np.intp)
-    ok = (p[:, 2] > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < cam.width) & (uv[:, 1] >= 0) & (uv[:, 1] < cam.height)
-    flat, z = uv[ok, 1] * cam.width + uv[ok, 0], p[ok, 2]
-    order = np.lexsort((z, flat))
-    first = np.ones(len(order), bool)
-    first[1:] = flat[order][1:] != flat[order][:-1]
-    depth = np.zeros(cam.width * cam.height, np.float32)
-    depth[flat[order][first]] = z[order][first]
-    return dataclasses.replace(frame, depth_m=depth.reshape(cam.height, cam.width))
+    return dataclasses.replace(frame, depth_m=render_depth(deskew_points(pts, idx // cam.width, cam, velocity), cam))
 
 
 def _register(a, b, cloud_a, cloud_b, stages) -> np.ndarray:  # type: ignore[no-untyped-def]

@@ -145,21 +145,10 @@ class DepthToColor:
     T_color_depth: NDArray[np.float64]
 
     def apply(self, depth_m: NDArray[np.float32]) -> NDArray[np.float32]:
-        from .geometry import backproject_depth, project_points, transform_points
+        from .geometry import backproject_depth, render_depth, transform_points
 
         pts, _ = backproject_depth(depth_m, self.depth_camera)
-        p = transform_points(self.T_color_depth, pts)
-        p = p[p[:, 2] > 1e-6]
-        c = self.color_camera
-        uv = np.rint(project_points(p, c)).astype(np.intp)
-        ok = (uv[:, 0] >= 0) & (uv[:, 0] < c.width) & (uv[:, 1] >= 0) & (uv[:, 1] < c.height)
-        flat, z = uv[ok, 1] * c.width + uv[ok, 0], p[ok, 2]
-        order = np.lexsort((z, flat))  # by pixel, nearest first
-        first = np.ones(len(order), bool)
-        first[1:] = flat[order][1:] != flat[order][:-1]
-        out = np.zeros(c.width * c.height, np.float32)
-        out[flat[order][first]] = z[order][first]
-        return out.reshape(c.height, c.width)
+        return render_depth(transform_points(self.T_color_depth, pts), self.color_camera)
 
 
 def camera_file_of(spec: str | dict[str, Any], folder: Path | None = None) -> Path | None:

@@ -72,8 +72,8 @@ class PipelineSettings(BaseModel):
         "the next frame with depth and features, placed where tracking was lost until an edge joins it (0: never)"
     )
     rolling_shutter: bool = Field(
-        True, description="undo the depth camera's rolling shutter (camera depth_readout_s) with the motion model's "
-        "velocity"
+        True, description="undo the depth camera's rolling shutter (camera depth_readout_s) with the source's velocity "
+        "or else the motion model's (false: no deskew at all)"
     )
     preload: bool = Field(
         False, description="decode the whole recording before processing (benchmarks: no reader thread sharing the cores)"

@@ -28,6 +28,7 @@ __all__ = [
     "pixel_rays",
     "project_points",
     "quat_xyzw_from_rotation",
+    "render_depth",
     "rotation_angle_deg",
     "rotation_from_quat_xyzw",
     "se3",
@@ -176,6 +177,22 @@ def project_points(points_cam: NDArray[np.floating[Any]], camera: CameraModel) -
     dist = np.asarray(camera.distortion, np.float64) if camera.has_distortion else None
     uv, _ = cv2.projectPoints(p, np.zeros(3), np.zeros(3), camera.K, dist)
     return np.asarray(uv.reshape(-1, 2))
+
+
+def render_depth(points_cam: NDArray[np.floating[Any]], camera: CameraModel) -> NDArray[np.float32]:
+    """The HxW depth image (metres, 0 = none) of Nx3 camera points: each projected to its nearest pixel, the
+    nearest point first where several land on one (z-buffer)."""
+    p = np.asarray(points_cam, np.float64).reshape(-1, 3)
+    p = p[p[:, 2] > 1e-6]
+    uv = np.rint(project_points(p, camera)).astype(np.intp)
+    ok = (uv[:, 0] >= 0) & (uv[:, 0] < camera.width) & (uv[:, 1] >= 0) & (uv[:, 1] < camera.height)
+    flat, z = uv[ok, 1] * camera.width + uv[ok, 0], p[ok, 2]
+    order = np.lexsort((z, flat))  # by pixel, nearest first
+    first = np.ones(len(order), bool)
+    first[1:] = flat[order][1:] != flat[order][:-1]
+    out = np.zeros(camera.width * camera.height, np.float32)
+    out[flat[order][first]] = z[order][first]
+    return out.reshape(camera.height, camera.width)
 
 
 def normalized_pixels(uv: NDArray[np.floating[Any]], camera: CameraModel) -> NDArray[np.float64]:

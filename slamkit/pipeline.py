@@ -326,7 +326,9 @@ class Odometry:
         with timed("preprocess"):
             for p in self.preprocessors:
                 frame = _call(p, "preprocessor", "apply", frame)
-        if self.settings.rolling_shutter and frame.velocity is None and frame.camera.depth_readout_s:
+        if not self.settings.rolling_shutter:
+            frame = replace(frame, velocity=None) if frame.velocity is not None else frame  # off means off
+        elif frame.velocity is None and frame.camera.depth_readout_s:
             frame = replace(frame, velocity=self.velocity())  # a source's own (an IMU's) goes first
         if frame.velocity is not None and frame.camera.depth_readout_s:  # the motion the depth was deskewed by
             rec["deskew_deg_s"] = round(float(np.degrees(np.linalg.norm(frame.velocity[:3]))), 1)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -24,7 +25,7 @@ def test_deskew_moves_each_row_to_the_frame_time():
     pts, idx = backproject_depth(frame.depth_m, frame.camera)
     rows = idx // frame.camera.width
     # where each point was in the camera at the frame's time: through the pose its row was read at
-    T = se3_inverse(src.poses[i])[None] @ src._depth_rows(i)[rows]
+    T = se3_inverse(src.poses[i])[None] @ src.depth_pose(i)[rows]
     truth = np.einsum("nij,nj->ni", T[:, :3, :3], pts) + T[:, :3, 3]
     h = 1e-3  # the body velocity at the frame's time, by central difference of the path
     Ta, Tb = src._path(at=np.array([i - h * 30, i + h * 30]))
@@ -35,7 +36,7 @@ def test_deskew_moves_each_row_to_the_frame_time():
     assert np.abs(deskew_points(pts, rows, frame.camera, velocity) - truth).max() < 0.05 * raw
     # no velocity, or a global shutter: the points stay where they are
     np.testing.assert_array_equal(deskew_points(pts, rows, frame.camera, None), pts)
-    still = frame.camera.__class__(**{**frame.camera.__dict__, "depth_readout_s": 0.0})
+    still = replace(frame.camera, depth_readout_s=0.0)
     np.testing.assert_array_equal(deskew_points(pts, rows, still, velocity), pts)
 
 
@@ -76,8 +77,6 @@ def test_bad_readout_in_a_camera_file_is_named(tmp_path):
 
 
 def test_a_sources_own_velocity_is_kept_and_none_before_any_motion():
-    from dataclasses import replace
-
     from slamkit.pipeline import Odometry
 
     cfg = resolve([*SMALL_SYNTHETIC, *FAST_ROLLING, "source.n_frames=3"])

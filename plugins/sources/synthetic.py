@@ -236,12 +236,12 @@ def kinect_depth(
 
 def camera_path(
     kind: str, n: int, fps: float, scene: Scene, translation_m: float, rotation_deg: float, speed: float,
-    turns: float = 1.0, time_shift_s: float = 0.0, at: NDArray[np.float64] | None = None,
+    turns: float = 1.0, at: NDArray[np.float64] | None = None,
 ) -> NDArray[np.float64]:
     """Camera-to-world poses along a smooth path inside the scene's free middle for a recording of n frames:
-    at its frame times shifted by ``time_shift_s``, or at the (fractional) frame numbers ``at``."""
+    at its frames, or at the (fractional) frame numbers ``at``."""
     sx, sy, _ = scene.size
-    frame = np.arange(n) + time_shift_s * fps if at is None else np.asarray(at, np.float64)
+    frame = np.arange(n, dtype=np.float64) if at is None else np.asarray(at, np.float64)
     t = frame / fps * speed
     center = np.array([sx / 2, sy / 2, 1.3])
     if kind == "loop":
@@ -311,21 +311,22 @@ class SyntheticSource(Source):
                                   (c.width - 1) / 2, (c.height - 1) / 2, (), 5000.0, c.depth_readout_s)
         self.scene = Scene.room(c.seed)
         self.poses = self._path()
-        self._depth_poses = self.poses if not c.depth_latency_s else self._path(-c.depth_latency_s)
         self.stamps = c.start_time + np.arange(c.n_frames) / c.fps
         self._renderer: Renderer | None = None
 
     def __len__(self) -> int:
         return len(self.poses)
 
-    def _path(self, time_shift_s: float = 0.0, at: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
+    def _path(self, at: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
         c: SyntheticSource.Config = self.config  # type: ignore[assignment]
-        return camera_path(c.path, c.n_frames, c.fps, self.scene, c.translation_m, c.rotation_deg, c.speed, c.turns,
-                           time_shift_s, at)
+        return camera_path(c.path, c.n_frames, c.fps, self.scene, c.translation_m, c.rotation_deg, c.speed, c.turns, at)
 
-    def _depth_rows(self, index: int) -> NDArray[np.float64]:
-        """The camera pose at which each depth row is read (Hx4x4)."""
+    def depth_pose(self, index: int) -> NDArray[np.float64]:
+        """Where the depth image of frame ``index`` is taken from: ``depth_latency_s`` before the frame's time,
+        one pose (4x4), or one pose per row (Hx4x4) when read with a rolling shutter."""
         c: SyntheticSource.Config = self.config  # type: ignore[assignment]
+        if not c.depth_readout_s:
+            return self._path(at=np.array([index - c.depth_latency_s * c.fps]))[0]
         tau = ((np.arange(c.height) + 0.5) / c.height - 0.5) * c.depth_readout_s - c.depth_latency_s
         return self._path(at=index + tau * c.fps)
 
@@ -334,10 +335,8 @@ class SyntheticSource(Source):
         if self._renderer is None:
             self._renderer = Renderer(self.scene, self.camera)
         color, depth, cos = self._renderer.render(self.poses[index])
-        if c.depth_readout_s:
-            _, depth, cos = self._renderer.render(self._depth_rows(index))
-        elif self._depth_poses is not self.poses:
-            _, depth, cos = self._renderer.render(self._depth_poses[index])
+        if c.depth_readout_s or c.depth_latency_s:
+            _, depth, cos = self._renderer.render(self.depth_pose(index))
         rng = np.random.default_rng([c.seed, index])
         depth = kinect_depth(depth, cos, rng, c.min_range_m, c.max_range_m, c.noise)
         if c.noise:
