@@ -145,6 +145,30 @@ def test_every_irls_kernel_beats_least_squares(kernel):
         assert t_rob < 0.01, (kernel, t_rob)
 
 
+@pytest.mark.parametrize("planes", [False, True])
+def test_information_is_in_gtsam_coordinates(planes):
+    """The information matrix is the Gauss-Newton Hessian for T_target_source perturbed on the right (in the
+    source frame), the tangent space GTSAM's BetweenFactorPose3 whitens in; checked against a numerical
+    Jacobian of the residuals (point-to-plane where the target has normals, point-to-point where it has none)
+    at a large rotation and offset, where the target frame's Hessian differs."""
+    import gtsam
+
+    rng = np.random.default_rng(5)
+    tgt, n_t = _box_room(rng, 2000)
+    T = se3(Rotation.from_rotvec([0.3, -0.5, 0.2]).as_matrix(), [0.4, -0.3, 0.5])
+    src = transform_points(se3_inverse(T), tgt)
+    res = _build("registration", "point_to_plane", max_correspondence_m=0.01).evaluate(
+        _prepared(src, n_t @ T[:3, :3] if planes else None), _prepared(tgt, n_t if planes else None), T)
+
+    def residuals(xi):
+        moved = transform_points(T @ gtsam.Pose3.Expmap(xi).matrix(), src) - tgt
+        return np.einsum("ij,ij->i", moved, n_t) if planes else moved.ravel()
+
+    J = np.stack([(residuals(h) - residuals(-h)) / 2e-6 for h in np.eye(6) * 1e-6], axis=1)
+    H = J.T @ J
+    assert np.allclose(res.information / np.abs(res.information).max(), H / np.abs(H).max(), atol=1e-6)
+
+
 # -- bad input ---------------------------------------------------------------------------------------------
 def _frame(depth, color=None, index=0):
     cam = CameraModel(depth.shape[1], depth.shape[0], 262.5, 262.5, depth.shape[1] / 2, depth.shape[0] / 2)

@@ -94,15 +94,18 @@ class PreparedFrame:
         return self.levels[-1]
 
 
-def _information(src: F64, dst: F64, normals: F64 | None, sigma: float) -> F64:
-    """Gauss-Newton information (rotation, translation order) of the final correspondences."""
+def _information(src: F64, normals: F64 | None, sigma: float) -> F64:
+    """Gauss-Newton information (rotation, translation order) of the final correspondences, for a perturbation
+    of T_target_source on the right (in the source frame, as GTSAM's Pose3 and its BetweenFactor take it):
+    ``src`` are the source points in the source frame, ``normals`` the target normals rotated into it."""
     if len(src) == 0:
         return np.zeros((6, 6))
     if normals is not None:
+        # r = n . (T exp(xi) p - q): dr/dw = p x (R^T n), dr/dv = R^T n
         A = np.concatenate([np.cross(src, normals), normals], axis=1)
         H = A.T @ A
     else:
-        # r = R p + t - q, left perturbation: dr/dw = -[p]x, dr/dv = I
+        # r = T exp(xi) p - q: dr/dw = -R [p]x, dr/dv = R, and R drops out of J^T J
         sx = np.zeros((len(src), 3, 3))
         sx[:, 0, 1], sx[:, 0, 2], sx[:, 1, 2] = -src[:, 2], src[:, 1], -src[:, 0]
         sx[:, 1, 0], sx[:, 2, 0], sx[:, 2, 1] = src[:, 2], -src[:, 1], src[:, 0]
@@ -194,7 +197,7 @@ class DenseIcp(Registration):
                                       f"only {int(m.sum())} points overlap within {max_d} m")
         rmse = float(np.sqrt(np.mean(d[m] ** 2)))
         normals = tgt.normals[j[m]] if tgt.normals is not None else None
-        info = _information(p[m], tgt.points[j[m]], normals, rmse)
+        info = _information(src.points[m], None if normals is None else normals @ T[:3, :3], rmse)
         if normals is not None:
             # translation along a direction no surface normal faces is unobservable (a plane, a corridor)
             ev = np.linalg.eigvalsh(normals.T @ normals / len(normals))
