@@ -335,3 +335,38 @@ def test_with_icp_tracking_returns_to_the_first_keyframes_by_icp_alone(tmp_path)
     assert all("n_keypoints" not in f for f in back)  # no feature extraction on those frames
     ate, ate_odo = stats["evaluation"]["ate"]["rmse_m"], stats["evaluation"]["ate_odometry"]["rmse_m"]
     assert ate < 0.85 * ate_odo, (ate, ate_odo)
+
+
+def _palindrome(src, dst):
+    """A TUM folder that plays ``src`` forward and then backward (stamps mirrored after the last frame, ground
+    truth with them): the camera comes back along its own path, on real images."""
+    dst.mkdir()
+    for d in ("rgb", "depth"):
+        (dst / d).symlink_to(src / d)
+    lists = {n: [ln.split() for ln in (src / n).read_text().splitlines() if ln.strip() and not ln.startswith("#")]
+             for n in ("rgb.txt", "depth.txt", "groundtruth.txt")}
+    turn = max(float(lists[n][-1][0]) for n in ("rgb.txt", "depth.txt")) + 0.0167
+    for name, rows in lists.items():
+        rows = [r for r in rows if float(r[0]) < turn]
+        back = [[f"{2 * turn - float(r[0]):.6f}", *r[1:]] for r in reversed(rows)]
+        (dst / name).write_text("".join(" ".join(r) + "\n" for r in rows + back))
+
+
+def test_real_sequence_played_back_and_forth_reuses_its_keyframes(tmp_path):
+    """On fr1_xyz played forward and then backward, the way back returns to the keyframes of the way out (no
+    new keyframes, no frame lost) and the trajectory stays as accurate as the way out alone (1.36 cm here)."""
+    from conftest import real_sequence
+
+    from slamkit.cli import main
+
+    folder = tmp_path / "rgbd_dataset_freiburg1_xyz_palindrome"
+    _palindrome(real_sequence("tum_fr1_xyz_head150"), folder)
+    # played backward, the depth's rolling shutter runs against the motion, and its deskew would double it
+    assert main(["run", str(folder), "-o", str(tmp_path / "run"), "-q", "--set", "pipeline.rolling_shutter=false"]) == 0
+    stats = json.loads((tmp_path / "run" / "stats.json").read_text())
+    frames = stats["per_frame"]
+    half = len(frames) // 2
+    assert all(r["status"] == "ok" for r in frames)
+    assert sum(1 for r in frames[half:] if r.get("new_keyframe")) <= 1
+    assert sum(1 for r in frames[half:] if "revisited" in r) >= 5
+    assert stats["evaluation"]["ate"]["rmse_m"] < 0.02
