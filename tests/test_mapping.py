@@ -370,3 +370,35 @@ def test_real_sequence_played_back_and_forth_reuses_its_keyframes(tmp_path):
     assert sum(1 for r in frames[half:] if r.get("new_keyframe")) <= 1
     assert sum(1 for r in frames[half:] if "revisited" in r) >= 5
     assert stats["evaluation"]["ate"]["rmse_m"] < 0.02
+
+
+def test_real_sequence_with_a_covered_lens_relocalizes(tmp_path):
+    """fr1_rpy with frames 60-79 black and without depth (a covered lens, 0.67 s while the camera turns): those
+    frames are lost with their reason, and the first frame after is re-localized against an earlier keyframe
+    (no new segment, no invented pose)."""
+    import cv2
+    from conftest import real_sequence
+
+    from slamkit.cli import main
+
+    src = real_sequence("tum_fr1_rpy_head150")
+    folder = tmp_path / "rgbd_dataset_freiburg1_rpy_covered"
+    for name, blank in (("rgb", np.zeros((480, 640, 3), np.uint8)), ("depth", np.zeros((480, 640), np.uint16))):
+        (folder / name).mkdir(parents=True)
+        rows = [ln for ln in (src / f"{name}.txt").read_text().splitlines() if ln.strip() and not ln.startswith("#")]
+        for i, row in enumerate(rows):
+            path = row.split()[1]
+            if 60 <= i < 80:
+                cv2.imwrite(str(folder / path), blank)
+            else:
+                (folder / path).symlink_to(src / path)
+        (folder / f"{name}.txt").write_text("\n".join(rows) + "\n")
+    (folder / "groundtruth.txt").symlink_to(src / "groundtruth.txt")
+    assert main(["run", str(folder), "-o", str(tmp_path / "run"), "-q"]) == 0
+    frames = json.loads((tmp_path / "run" / "stats.json").read_text())["per_frame"]
+    lost = [r["index"] for r in frames if r["status"] == "lost"]
+    assert lost == list(range(60, 80)) and all(frames[i]["reason"] == "no valid depth" for i in lost)
+    assert "relocalized_to" in frames[80] and frames[80]["status"] == "ok"
+    assert all(r.get("segment", 0) == 0 for r in frames)
+    T = read_tum(tmp_path / "run" / "trajectory.txt")[0]
+    assert len(T) == 130
