@@ -194,7 +194,8 @@ class RegistrationResult:
     ``fitness`` is the fraction of source points with a correspondence within the maximum distance;
     ``rmse`` the root mean square distance of those correspondences (metres); ``information`` the 6x6
     information matrix of the estimate in the order (rotation x, y, z, translation x, y, z), the order GTSAM
-    uses for Pose3.
+    uses for Pose3, for a perturbation on the right (``T_target_source @ exp(xi)``, in the source frame), the
+    tangent space GTSAM's BetweenFactorPose3 whitens in.
     """
 
     T_target_source: F64
