@@ -1,0 +1,94 @@
+"""Where does a run's error come from: its keyframe graph or its frames' registrations to their keyframes?
+(a diagnostic, needs ground truth)
+
+Reads a run folder (``stats.json``, ``keyframes.g2o``, ``trajectory.txt``) and the recording's ground truth, and
+prints:
+- every graph edge (odometry, local, revisit, loop) against the ground-truth relative pose between its two
+  keyframes (at their stamps + OFFSET): translation and rotation error;
+- the run's ATE, and its ATE with every keyframe moved to its ground-truth pose while each frame keeps its pose
+  relative to its keyframe: what is left is the frames' share; the drop is the keyframe graph's.
+
+    python benchmarks/keyframe_edges.py RUN_DIR ../shared/data/tum_fr1_rpy_head150 [--offset -0.02]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from slamkit.evaluation import absolute_trajectory_error
+from slamkit.geometry import rotation_angle_deg, se3, se3_inverse
+from slamkit.trajectory import interpolate_poses, read_tum
+
+
+def read_g2o(path: Path) -> tuple[dict[int, np.ndarray], list[tuple[int, int, np.ndarray]]]:
+    """Vertices (id -> 4x4) and edges (a, b, T_a_b) of a g2o SE3:QUAT file."""
+    vertices, edges = {}, []
+    for line in path.read_text().splitlines():
+        p = line.split()
+        if p and p[0] == "VERTEX_SE3:QUAT":
+            v = np.array(p[2:9], float)
+            vertices[int(p[1])] = se3(Rotation.from_quat(v[3:]).as_matrix(), v[:3])
+        elif p and p[0] == "EDGE_SE3:QUAT":
+            v = np.array(p[3:10], float)
+            edges.append((int(p[1]), int(p[2]), se3(Rotation.from_quat(v[3:]).as_matrix(), v[:3])))
+    return vertices, edges
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("run", type=Path, help="a run folder written by `slamkit run`")
+    ap.add_argument("recording", type=Path, help="the TUM folder it ran on (with groundtruth.txt)")
+    ap.add_argument("--offset", type=float, default=0.0, help="ground truth taken at stamp + OFFSET (s)")
+    args = ap.parse_args()
+    stats = json.loads((args.run / "stats.json").read_text())
+    vertices, edges = read_g2o(args.run / "keyframes.g2o")
+    t_gt, T_gt = read_tum(args.recording / "groundtruth.txt")
+    t, T = read_tum(args.run / "trajectory.txt")
+
+    # keyframe ids are given in order to the frames flagged new_keyframe; other tracked frames name theirs
+    tracked = [r for r in stats["per_frame"] if r["status"] == "ok"]
+    kf_stamp: dict[int, float] = {}
+    kf_of = []
+    for r in tracked:
+        if r.get("new_keyframe"):
+            kf_stamp[len(kf_stamp)] = r["timestamp"]
+            kf_of.append(len(kf_stamp) - 1)
+        else:
+            kf_of.append(r["keyframe"])
+    if len(tracked) != len(t):
+        raise SystemExit(f"{args.run}: {len(t)} poses in trajectory.txt but {len(tracked)} tracked frames in stats.json")
+
+    def truth(stamps: list[float]) -> np.ndarray:
+        return interpolate_poses(t_gt, T_gt, np.asarray(stamps) + args.offset)
+
+    kinds = {(e["a"], e["b"]): e["kind"] for e in (stats.get("mapping") or {}).get("edges", [])}
+    t0 = kf_stamp[0]
+    print("| edge | keyframe times s | kind | true motion cm / deg | error cm | error deg |")
+    print("|---|---|---|---|---|---|")
+    errors = []
+    for a, b, T_ab in edges:
+        Ga, Gb = truth([kf_stamp[a], kf_stamp[b]])
+        G = se3_inverse(Ga) @ Gb
+        D = se3_inverse(G) @ T_ab
+        errors.append((np.linalg.norm(D[:3, 3]), rotation_angle_deg(D[:3, :3])))
+        print(f"| {a}->{b} | {kf_stamp[a] - t0:.2f}->{kf_stamp[b] - t0:.2f} | {kinds.get((a, b), '?')} | "
+              f"{np.linalg.norm(G[:3, 3]) * 100:.1f} / {rotation_angle_deg(G[:3, :3]):.1f} | "
+              f"{errors[-1][0] * 100:.2f} | {errors[-1][1]:.2f} |")
+    e = np.array(errors)
+    print(f"\n{len(edges)} edges: mean error {e[:, 0].mean() * 100:.2f} cm, {e[:, 1].mean():.2f} deg")
+
+    G_kf = dict(zip(kf_stamp, truth(list(kf_stamp.values()))))
+    moved = np.array([G_kf[k] @ se3_inverse(vertices[k]) @ Ti for Ti, k in zip(T, kf_of)])
+    ate = absolute_trajectory_error(t, T, t_gt, T_gt).rmse_m
+    ate_kf = absolute_trajectory_error(t, moved, t_gt, T_gt).rmse_m
+    print(f"ATE {ate * 100:.2f} cm; with ground-truth keyframes {ate_kf * 100:.2f} cm")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
