@@ -68,7 +68,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     summary = run_pipeline(config, out, progress=False if args.quiet else None)
     for line in summary.lines():
         print(line)
-    return EXIT_INTERRUPT if summary.interrupted else 0
+    if summary.interrupted:
+        return EXIT_INTERRUPT
+    return 1 if summary.mapping and "error" in summary.mapping else 0  # the odometry is kept; the map is not there
 
 
 def cmd_record(args: argparse.Namespace) -> int:

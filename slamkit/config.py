@@ -100,6 +100,10 @@ class MappingSettings(BaseModel):
     map_max_depth_m: float = Field(3.5, gt=0, description="depth beyond which points are left out of the map")
     floorplan_cell_m: float = Field(0.02, gt=0, description="cell size of floorplan.png")
     background: bool = Field(True, description="process keyframes (graph, loop closure) in a worker thread")
+    hot_keyframes: int | None = Field(
+        10, ge=1, description="keyframes whose registration structures stay in memory: one unused for this many "
+        "new keyframes gives them back (the registration rebuilds them if it is used again); null keeps all"
+    )
 
 
 #: the core's own settings sections

@@ -113,6 +113,10 @@ class Mapper:
     joins: list[dict[str, Any]] = field(default_factory=list)
     odometry_writer: TrajectoryWriter | None = None
     keyframe_ms: list[float] = field(default_factory=list)
+    #: keyframe id -> the newest keyframe id when it was last registered against (mapping.hot_keyframes)
+    _last_used: dict[int, int] = field(default_factory=dict)
+    _newest: int = 0
+    released: int = 0
     _worker: ThreadPoolExecutor | None = None
     _pending: list[Future[None]] = field(default_factory=list)
     _lock: threading.Lock = field(default_factory=threading.Lock)
@@ -128,6 +132,25 @@ class Mapper:
             self._submit(self._add_revisit, result.revisit, timings)
         assert result.kf_id is not None and result.T_kf_cur is not None
         self.anchors.append((result.frame.timestamp, result.kf_id, result.T_kf_cur))
+        self._touch(result.kf_id)
+
+    def _touch(self, kf_id: int) -> None:
+        """``kf_id`` is being registered against: keep its registration structures (mapping.hot_keyframes)."""
+        self._newest = max(self._newest, kf_id)
+        self._last_used[kf_id] = self._newest
+
+    def _release_unused(self) -> None:
+        """Give back the registration structures of the inserted keyframes unused while mapping.hot_keyframes newer
+        ones came (the tracker touches its current keyframe every frame, and any it tries)."""
+        hot, registration = self.settings.hot_keyframes, self.verifier.registration
+        if hot is None or registration is None:
+            return
+        inserted = len(self.keyframes)
+        for kf_id, used in list(self._last_used.items()):
+            if used <= self._newest - hot and kf_id < inserted:
+                del self._last_used[kf_id]
+                registration.release(self.keyframes[kf_id].kf.prepared)
+                self.released += 1
 
     def _submit(self, work: Any, item: Any, timings: dict[str, float]) -> None:
         """Run graph work in the worker thread (in order), or here when not in the background."""
@@ -163,6 +186,8 @@ class Mapper:
         dt = np.linalg.norm(T[:, :3, 3] - T_world_cam[:3, 3], axis=1)
         cos = (np.einsum("nij,ij->n", T[:, :3, :3], T_world_cam[:3, :3]) - 1) / 2
         order = np.argsort(dt + np.arccos(np.clip(cos, -1, 1)))[:n]
+        for i in order:
+            self._touch(records[i].kf.kf_id)  # the tracker registers against them next
         return [records[i].kf for i in order]
 
     def wait(self) -> None:
@@ -197,6 +222,7 @@ class Mapper:
             if score < self.settings.loop_min_similarity:
                 continue
             other = records[kf_id].kf
+            self._touch(kf_id)
             r: dict[str, Any] = {}
             out = registrar.register(frame, features, prepared, other, np.eye(4), r)
             tried.append(kf_id)
@@ -234,6 +260,7 @@ class Mapper:
         estimate = self.backend.poses()
         # edges to a few earlier keyframes (RGBDSLAMv2-style), seeded with the current estimate
         for other in self.keyframes[-(s.local_edges + 1):-1][::-1]:
+            self._touch(other.kf.kf_id)
             guess = se3_inverse(estimate[other.kf.kf_id]) @ kf.T_world_kf
             apart = self._group(other.kf.segment) != self._group(kf.segment)  # a join needs a loop's evidence
             edge = self._verify(kf, other.kf, guess, min_inliers=s.loop_min_inliers if apart else 0)
@@ -252,6 +279,7 @@ class Mapper:
                     entry.update(accepted=False, reason=f"similarity {score:.2f} < mapping.loop_min_similarity")
                 else:
                     guess = se3_inverse(estimate[cand]) @ kf.T_world_kf
+                    self._touch(cand)
                     info: dict[str, Any] = {}
                     edge = self._verify(kf, self.keyframes[cand].kf, guess, s.loop_min_inliers, info)
                     entry.update(info)
@@ -268,6 +296,8 @@ class Mapper:
         keep = np.unique(voxel_keys(pts, s.map_voxel_m), return_index=True)[1]
         colors = kf.frame.color.reshape(-1, 3)[idx[keep]]
         self.keyframes.append(_KeyframeRecord(kf, pts[keep], colors))
+        self._touch(kf.kf_id)
+        self._release_unused()
         if len(self.keyframes) >= 2:
             # the previous keyframe is no longer anybody's reference: later verifications use only its features
             # and prepared cloud, so its images go (about 2 MB a keyframe at 640x480)
@@ -342,6 +372,7 @@ class Mapper:
             "loop_candidates": self.loops,
             "loops_accepted": sum(1 for lp in self.loops if lp.get("accepted")),
             "revisits": self.revisits,
+            "released": self.released,
             "segments": self._segments_summary(main),
             "joins": self.joins,
             "graph_file": saved.name if saved else None,

@@ -145,6 +145,9 @@ class RunSummary:
         if self.stage_ms:
             parts = [f"{k} {v['median']:.1f}" for k, v in self.stage_ms.items() if k != "total"]
             out.append("median ms/frame: " + ", ".join(parts) + f"; total {self.stage_ms['total']['median']:.1f}")
+        if self.mapping and "error" in self.mapping:
+            out.append(f"mapping failed ({self.mapping['error']}): trajectory.txt holds the odometry chain, and no map "
+                       "or graph was written")
         if self.mapping and "keyframes" in self.mapping:
             m = self.mapping
             out.append(f"{m['keyframes']} keyframes, {m['loops_accepted']} loop closures, map {m['map_points']} points")

@@ -146,6 +146,12 @@ class Registration(Plugin):
         variant cannot. The pipeline uses it to arbitrate when ICP and the feature estimate disagree."""
         return None
 
+    def release(self, prepared: Any) -> None:
+        """A keyframe's ``prepared`` has not been used for a while: free what :meth:`register` and
+        :meth:`evaluate` can rebuild from it (search structures, caches), to bound memory on long runs. It
+        must stay usable: a later call rebuilds what it needs, with the same result as before. Another
+        thread may be registering against it. The default keeps everything."""
+
 
 class KeyframePolicy(Plugin):
     """Decides when the current frame becomes the new keyframe (the reference later frames register to)."""

@@ -136,6 +136,23 @@ def test_plugin_that_raises_is_named(tmp_path, capsys, monkeypatch):
     assert (tmp_path / "r" / "stats.json").exists()
 
 
+def test_mapping_failure_is_said_and_the_odometry_kept(tmp_path, capsys, monkeypatch):
+    """A bug in the mapper (worker thread) does not pass silently: the run says so and exits 1, and
+    trajectory.txt still holds every tracked frame's odometry pose."""
+    from slamkit.mapping import Mapper
+
+    def boom(self, kf):
+        raise RuntimeError("kaboom")
+
+    monkeypatch.setattr(Mapper, "_insert_keyframe", boom)
+    code = main(["run", "--set", "source.type=synthetic", "--set", "source.n_frames=4", "--set", "source.width=160",
+                 "--set", "source.height=120", "-o", str(tmp_path / "r"), "-q"])
+    assert code == 1
+    assert "mapping failed (RuntimeError: kaboom): trajectory.txt holds the odometry chain" in capsys.readouterr().out
+    assert len(read_tum(tmp_path / "r" / "trajectory.txt")[0]) == 4
+    assert json.loads((tmp_path / "r" / "stats.json").read_text())["mapping"] == {"error": "RuntimeError: kaboom"}
+
+
 def test_console_script_entry_point_runs():
     out = subprocess.run([sys.executable, "-m", "slamkit.cli", "--version"], capture_output=True, text=True)
     assert out.returncode == 0 and out.stdout.startswith("slamkit ")

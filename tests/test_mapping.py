@@ -402,3 +402,17 @@ def test_real_sequence_with_a_covered_lens_relocalizes(tmp_path):
     assert all(r.get("segment", 0) == 0 for r in frames)
     T = read_tum(tmp_path / "run" / "trajectory.txt")[0]
     assert len(T) == 130
+
+
+def test_released_keyframes_are_rebuilt_when_the_camera_returns(tmp_path):
+    """With mapping.hot_keyframes=2 the first keyframes give back their registration structures long before the
+    camera comes back to them; the returns rebuild them, and the trajectory is the same (to a micrometre)."""
+    common = [*LOOP[:4], "mapping.background=false"]
+    run_synthetic(tmp_path / "all", [*common, "mapping.hot_keyframes=null"])
+    run_synthetic(tmp_path / "two", [*common, "mapping.hot_keyframes=2"])
+    stats = json.loads((tmp_path / "two" / "stats.json").read_text())
+    assert stats["mapping"]["released"] >= 5
+    assert any("revisited" in f for f in stats["per_frame"])
+    np.testing.assert_allclose(read_tum(tmp_path / "two" / "trajectory.txt")[1],
+                               read_tum(tmp_path / "all" / "trajectory.txt")[1], rtol=0, atol=1e-6)
+    assert json.loads((tmp_path / "all" / "stats.json").read_text())["mapping"]["released"] == 0

@@ -336,3 +336,23 @@ def test_pixel_stride_samples_the_scene_alike_at_any_resolution():
         icp = _build("registration", "point_to_plane", voxel_m=0, pixel_stride=4)
         counts[w] = len(icp.prepare(frame).finest.points)
     assert counts[640] > 5000 and abs(counts[320] / counts[640] - 1) < 0.1, counts  # unscaled: a quarter
+
+
+def test_gicp_release_keeps_results_identical(frame_pair):
+    """A released keyframe gives back its small-gicp cloud, tree and voxel map, and the next registration
+    against it rebuilds them from the same points: the same covariances to the last bit, and the same result
+    (to 1e-12: two small-gicp threads sum in a varying order, so even a repeated call differs by 1e-16)."""
+    f0, f1, T_true = frame_pair
+    icp = _build("registration", "gicp", method="VGICP")
+    src, tgt = icp.prepare(f1), icp.prepare(f0)
+    covs = np.asarray(tgt.extra["level0"]["cloud"].covs())
+    before = icp.register(src, tgt, T_true)
+    icp.release(tgt)
+    assert tgt.extra["level0"] == {} and tgt.levels[0].native_tree is None
+    after = icp.register(src, tgt, T_true)
+    assert np.array_equal(np.asarray(tgt.extra["level0"]["cloud"].covs()), covs)
+    np.testing.assert_allclose(after.T_target_source, before.T_target_source, rtol=0, atol=1e-12)
+    assert after.fitness == before.fitness and abs(after.rmse - before.rmse) < 1e-12
+    np.testing.assert_allclose(after.information, before.information, rtol=1e-9)
+    icp.release(tgt)
+    assert abs(icp.evaluate(src, tgt, before.T_target_source).rmse - before.rmse) < 1e-12

@@ -408,12 +408,46 @@ class SmallGicp(DenseIcp):
             # the voxel grid on one thread: in parallel it orders its points differently run to run, and runs of
             # the same input then differ by tens of micrometres; the per-point covariances are parallel-safe
             cloud = small_gicp.voxelgrid_sampling(pts.astype(np.float64), voxel, 1)
-            tree = small_gicp.KdTree(cloud, c.threads)
-            small_gicp.estimate_normals_covariances(cloud, tree, c.num_neighbors, c.threads)
+            native = self._native(cloud)
             prepared.levels.append(Level(voxel, np.asarray(cloud.points())[:, :3], np.asarray(cloud.normals())[:, :3],
-                                         native_tree=tree))
-            prepared.extra[f"level{k}"] = {"cloud": cloud, "tree": tree}
+                                         native_tree=native["tree"]))
+            prepared.extra[f"level{k}"] = native
         return prepared
+
+    def _native(self, cloud: Any) -> dict[str, Any]:
+        """small-gicp's k-d tree, normals and covariances of a cloud."""
+        import small_gicp
+
+        c: GicpConfig = self.config  # type: ignore[assignment]
+        tree = small_gicp.KdTree(cloud, c.threads)
+        small_gicp.estimate_normals_covariances(cloud, tree, c.num_neighbors, c.threads)
+        return {"cloud": cloud, "tree": tree}
+
+    def _level(self, prepared: PreparedFrame, k: int) -> dict[str, Any]:
+        """Level ``k``'s small-gicp structures, rebuilt if :meth:`release` gave them back: from the same points in
+        the same order, so the same tree, covariances and results. A whole new entry is put in place, so a thread
+        that holds the old one is not disturbed."""
+        native: dict[str, Any] = prepared.extra.get(f"level{k}") or {}
+        if "cloud" not in native:
+            import small_gicp
+
+            native = self._native(small_gicp.PointCloud(prepared.levels[k].points))
+            prepared.levels[k].native_tree = native["tree"]
+            prepared.extra[f"level{k}"] = native
+        return native
+
+    def release(self, prepared: Any) -> None:
+        """Keep the points and normals (about 50 bytes a point); the cloud with its covariances, its k-d tree and the
+        VGICP voxel map (about 400 bytes a point) are rebuilt when the keyframe is used again."""
+        if not isinstance(prepared, PreparedFrame):
+            return
+        for k, level in enumerate(prepared.levels):
+            prepared.extra[f"level{k}"] = {}
+            level.native_tree = None  # a thread evaluating meanwhile searches a SciPy tree: the same neighbours
+
+    def evaluate(self, source: PreparedFrame, target: PreparedFrame, T_target_source: F64) -> RegistrationResult:
+        self._level(target, len(target.levels) - 1)  # the evaluation searches the target's finest tree
+        return super().evaluate(source, target, T_target_source)
 
     def register(self, source, target, T_init, correspondences=None):  # type: ignore[no-untyped-def, override]
         import small_gicp
@@ -424,7 +458,7 @@ class SmallGicp(DenseIcp):
             return too_few
         iterations, converged = 0, False
         for k, level in enumerate(source.levels):
-            s, t = source.extra[f"level{k}"], target.extra[f"level{k}"]
+            s, t = self._level(source, k), self._level(target, k)
             kwargs = dict(
                 init_T_target_source=T,
                 registration_type=c.method,
