@@ -6,6 +6,7 @@ peak RSS, and the fused map's size; flat map bytes with growing frame counts sho
 scene, and the keyframe count shows what still grows.
 
     python benchmarks/scaling.py --frames 300 1000 5000 [--config configs/fast.yaml]   # default pipeline if none
+    python benchmarks/scaling.py --frames 150 450 --set keyframes.type=every_frame    # keyframe memory growth
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ def main() -> int:
     ap.add_argument("--frames", type=int, nargs="+", default=[300, 1000])
     ap.add_argument("--config", help="pipeline YAML (default: the default pipeline)")
     ap.add_argument("--frames-per-turn", type=int, default=150)
+    ap.add_argument("--set", action="append", default=[], help="KEY=VALUE override for every run")
     args = ap.parse_args()
     print("| frames | keyframes | ms/frame first 10% | ms/frame last 10% | peak RSS MB | map points | map MB | ATE cm |")
     print("| --- | --- | --- | --- | --- | --- | --- | --- |")
@@ -33,7 +35,7 @@ def main() -> int:
         for n in args.frames:
             out = Path(tmp) / f"run{n}"
             overrides = ["source.type=synthetic", "source.path=loop", f"source.n_frames={n}",
-                         f"source.turns={n / args.frames_per_turn}", "source.width=320", "source.height=240"]
+                         f"source.turns={n / args.frames_per_turn}", "source.width=320", "source.height=240", *args.set]
             stats, rss = _run(out, args.config, overrides)  # the synthetic source renders on the fly
             totals = np.array([r["timings_ms"]["total"] for r in stats["per_frame"]])
             k = max(1, n // 10)
