@@ -18,24 +18,24 @@ import json
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from slamkit.evaluation import absolute_trajectory_error
-from slamkit.geometry import rotation_angle_deg, se3, se3_inverse
+from slamkit.geometry import rotation_angle_deg, se3_inverse
 from slamkit.trajectory import interpolate_poses, read_tum
 
 
 def read_g2o(path: Path) -> tuple[dict[int, np.ndarray], list[tuple[int, int, np.ndarray]]]:
-    """Vertices (id -> 4x4) and edges (a, b, T_a_b) of a g2o SE3:QUAT file."""
-    vertices, edges = {}, []
-    for line in path.read_text().splitlines():
-        p = line.split()
-        if p and p[0] == "VERTEX_SE3:QUAT":
-            v = np.array(p[2:9], float)
-            vertices[int(p[1])] = se3(Rotation.from_quat(v[3:]).as_matrix(), v[:3])
-        elif p and p[0] == "EDGE_SE3:QUAT":
-            v = np.array(p[3:10], float)
-            edges.append((int(p[1]), int(p[2]), se3(Rotation.from_quat(v[3:]).as_matrix(), v[:3])))
+    """Vertices (id -> 4x4) and edges (a, b, T_a_b) of a 3D g2o file, read by GTSAM."""
+    import gtsam
+
+    graph, values = gtsam.readG2o(str(path), True)
+    vertices = {int(k): values.atPose3(k).matrix() for k in values.keys()}
+    edges = []
+    for i in range(graph.size()):
+        f = graph.at(i)
+        if isinstance(f, gtsam.BetweenFactorPose3):
+            a, b = f.keys()
+            edges.append((int(a), int(b), f.measured().matrix()))
     return vertices, edges
 
 

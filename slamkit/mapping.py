@@ -296,8 +296,7 @@ class Mapper:
         keep = np.unique(voxel_keys(pts, s.map_voxel_m), return_index=True)[1]
         colors = kf.frame.color.reshape(-1, 3)[idx[keep]]
         self.keyframes.append(_KeyframeRecord(kf, pts[keep], colors))
-        self._touch(kf.kf_id)
-        self._release_unused()
+        self._release_unused()  # (on_frame touched the new keyframe)
         if len(self.keyframes) >= 2:
             # the previous keyframe is no longer anybody's reference: later verifications use only its features
             # and prepared cloud, so its images go (about 2 MB a keyframe at 640x480)
