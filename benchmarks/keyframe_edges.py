@@ -39,6 +39,13 @@ def read_g2o(path: Path) -> tuple[dict[int, np.ndarray], list[tuple[int, int, np
     return vertices, edges
 
 
+def keyframe_records(stats: dict) -> dict[int, dict]:
+    """Keyframe id -> the per-frame record of the frame that became it (ids are given in order to the frames
+    flagged new_keyframe)."""
+    records = [r for r in stats["per_frame"] if r["status"] == "ok" and r.get("new_keyframe")]
+    return dict(enumerate(records))
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("run", type=Path, help="a run folder written by `slamkit run`")
@@ -50,16 +57,13 @@ def main() -> int:
     t_gt, T_gt = read_tum(args.recording / "groundtruth.txt")
     t, T = read_tum(args.run / "trajectory.txt")
 
-    # keyframe ids are given in order to the frames flagged new_keyframe; other tracked frames name theirs
     tracked = [r for r in stats["per_frame"] if r["status"] == "ok"]
-    kf_stamp: dict[int, float] = {}
-    kf_of = []
+    kf_records = keyframe_records(stats)
+    kf_stamp = {k: r["timestamp"] for k, r in kf_records.items()}
+    kf_of, newest = [], -1  # each tracked frame's keyframe
     for r in tracked:
-        if r.get("new_keyframe"):
-            kf_stamp[len(kf_stamp)] = r["timestamp"]
-            kf_of.append(len(kf_stamp) - 1)
-        else:
-            kf_of.append(r["keyframe"])
+        newest += bool(r.get("new_keyframe"))
+        kf_of.append(newest if r.get("new_keyframe") else r["keyframe"])
     if len(tracked) != len(t):
         raise SystemExit(f"{args.run}: {len(t)} poses in trajectory.txt but {len(tracked)} tracked frames in stats.json")
 
