@@ -39,8 +39,11 @@ KINECT_DEPTH_READOUT_S = 1.0 / 30.0
 #: TUM RGB-D benchmark calibrations (640x480, depth PNG value / 5000 = metres; all taken with Kinect v1-class
 #: sensors) and the ROS default (which assumes nothing about the shutter).
 KNOWN_CAMERAS: dict[str, CameraModel] = {
+    # freiburg1's disparity gradient is slamkit's own measurement (`slamkit calibrate disparity`, no ground truth):
+    # the mean of its estimates on the fr1_rpy and fr1_xyz excerpts, gx 0.0260 and 0.0383, gy 0 (undetermined)
+    # and -0.0073; the benchmark gives the other two cameras none
     "freiburg1": CameraModel(640, 480, 517.3, 516.5, 318.6, 255.3, (0.2624, -0.9531, -0.0054, 0.0026, 1.1633), 5000.0,
-                             KINECT_DEPTH_READOUT_S),
+                             KINECT_DEPTH_READOUT_S, (0.0322, -0.0037)),
     "freiburg2": CameraModel(640, 480, 520.9, 521.0, 325.1, 249.7, (0.2312, -0.7849, -0.0033, -0.0001, 0.9172), 5000.0,
                              KINECT_DEPTH_READOUT_S),
     "freiburg3": CameraModel(640, 480, 535.4, 539.2, 320.1, 247.6, (), 5000.0, KINECT_DEPTH_READOUT_S),
@@ -55,7 +58,7 @@ def camera_from_dict(data: dict[str, Any], where: str) -> CameraModel:
     if missing:
         raise ConfigError(f"{where}: camera is missing {', '.join(missing)}")
     unknown = set(data) - {*_FIELDS, "distortion", "depth_scale", "depth_correction", "depth_camera", "T_color_depth",
-                           "depth_latency_s", "depth_readout_s"}
+                           "depth_latency_s", "depth_readout_s", "disparity_gradient"}
     if unknown:
         raise ConfigError(f"{where}: unknown camera key(s) {', '.join(sorted(unknown))}")
     try:
@@ -69,6 +72,7 @@ def camera_from_dict(data: dict[str, Any], where: str) -> CameraModel:
             distortion=tuple(float(d) for d in (data.get("distortion") or ())),
             depth_scale=float(data.get("depth_scale", 5000.0)),
             depth_readout_s=float(data.get("depth_readout_s") or 0.0),
+            disparity_gradient=_gradient(data.get("disparity_gradient"), where),
         )
     except (TypeError, ValueError) as exc:
         raise ConfigError(f"{where}: camera values must be numbers ({exc})") from None
@@ -79,8 +83,21 @@ def camera_from_dict(data: dict[str, Any], where: str) -> CameraModel:
     return cam
 
 
+def _gradient(value: Any, where: str) -> tuple[float, float]:
+    if value is None:
+        return (0.0, 0.0)
+    try:
+        gx, gy = (float(v) for v in value)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{where}: disparity_gradient must be two numbers [gx, gy] (1/m), got {value!r}") from None
+    if not (abs(gx) < 0.5 and abs(gy) < 0.5):
+        raise ConfigError(f"{where}: disparity_gradient {value!r} is beyond +-0.5 1/m: not a calibration of a depth sensor")
+    return (gx, gy)
+
+
 def camera_to_dict(cam: CameraModel) -> dict[str, Any]:
-    """The camera-file mapping of a camera (``depth_readout_s`` only for a rolling shutter)."""
+    """The camera-file mapping of a camera (``depth_readout_s`` only for a rolling shutter,
+    ``disparity_gradient`` only where calibrated)."""
     data = {
         "width": cam.width,
         "height": cam.height,
@@ -93,6 +110,8 @@ def camera_to_dict(cam: CameraModel) -> dict[str, Any]:
     }
     if cam.depth_readout_s:
         data["depth_readout_s"] = cam.depth_readout_s
+    if any(cam.disparity_gradient):
+        data["disparity_gradient"] = list(cam.disparity_gradient)
     return data
 
 

@@ -185,12 +185,14 @@ def _recording_config(recording: Path, overrides: Sequence[str], config: str | N
 
 
 def _frames_by_index(recording: Path, indices: list[int], overrides: list[str]) -> list[Any]:
+    from .geometry import apply_depth_model
+
     source = _recording_config(recording, overrides).build_source()
     found: dict[int, Any] = {}
     try:
         for f in source.frames():
             if f.index in indices:
-                found[f.index] = f
+                found[f.index] = apply_depth_model(f)
             if len(found) == len(set(indices)) or f.index > max(indices):
                 break
     finally:
@@ -294,6 +296,8 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         return 0
     if args.what == "latency":
         return _calibrate_latency(args)
+    if args.what == "disparity":
+        return _calibrate_disparity(args)
     # registration check
     frames = _frames_by_index(Path(args.recording), list(range(args.frames)), list(args.set or []))
     vals = [cal.edge_alignment_px(f.gray, f.depth_m) for f in frames]
@@ -355,17 +359,75 @@ def _calibrate_latency(args: argparse.Namespace) -> int:
     return 0
 
 
+def _calibrate_disparity(args: argparse.Namespace) -> int:
+    """The depth sensor's disparity gradient, from the first frames of a recording (ICP against the colour's PnP)."""
+    from itertools import islice
+
+    from .disparity import estimate_disparity_gradient
+    from .geometry import apply_depth_model
+    from .pipeline import Odometry
+
+    cfg = _recording_config(Path(args.recording), args.set or [], args.config)
+    odo = Odometry(cfg)
+    if odo.features is None or odo.matcher is None or odo.estimator is None or odo.registration is None:
+        raise SlamkitError("calibrate disparity needs features, a matcher, an estimator and a registration stage")
+    source = cfg.build_source()
+    cameras = []  # the recording's camera (with the gradient it already has)
+
+    def frames() -> Any:
+        for f in islice(source.frames(), args.frames):
+            if not cameras:
+                cameras.append(f.camera)
+            f = apply_depth_model(f)
+            for p in odo.preprocessors:
+                f = p.apply(f)
+            yield f
+
+    try:
+        est = estimate_disparity_gradient(frames(), odo.features, odo.matcher, odo.estimator, odo.registration,
+                                          gap=args.gap)
+    finally:
+        source.close()
+    had = cameras[0].disparity_gradient
+    total = (had[0] + est.gradient[0], had[1] + est.gradient[1])
+    for axis, costs, determined in (("gx", est.cost_x, est.determined[0]), ("gy", est.cost_y, est.determined[1])):
+        curve = "  ".join(f"{g:+.2f}:{c * 1e4:.1f}" for g, c in zip(est.grid, costs))
+        print(f"{axis} (1/m): truncated squared ICP-colour translation difference (cm^2) {curve}"
+              f"{'' if determined else '  (not determined: left at 0)'}")
+    print(f"disparity gradient gx {est.gradient[0]:+.4f}, gy {est.gradient[1]:+.4f} 1/m from {est.n_pairs} frame pairs "
+          f"{args.gap} apart" + (f", on top of the camera's {had[0]:+.4f}, {had[1]:+.4f}" if any(had) else ""))
+    if not any(est.determined):
+        print("not determined: ICP and the colour agree about equally well over the whole range (too little "
+              "rotation, or too few frames); record a turning motion or use more --frames")
+        return 1
+    if args.camera_file:
+        import yaml
+
+        from .camera import camera_to_dict
+
+        path = Path(args.camera_file)
+        data = yaml.safe_load(path.read_text()) if path.exists() else camera_to_dict(cameras[0])
+        data["disparity_gradient"] = [round(total[0], 4), round(total[1], 4)]
+        path.write_text(yaml.safe_dump(data, sort_keys=False))
+        print(f"wrote disparity_gradient into {path}: every source applies it when it is their camera file")
+    else:
+        print(f"use it with a camera file holding disparity_gradient: [{total[0]:.4f}, {total[1]:.4f}] (--camera-file)")
+    return 0
+
+
 def _board_depth_pairs(recording: Path, args: argparse.Namespace, cal: Any) -> tuple[Any, Any]:
     """(measured, true) depth at the board's inner corners, true from the board pose (solvePnP)."""
     import cv2
     import numpy as np
+
+    from .geometry import apply_depth_model
 
     cols, rows = (int(v) for v in args.board.lower().split("x"))
     obj = cal.board_points(cols, rows, args.square)
     measured, true = [], []
     source = _recording_config(recording, args.set or []).build_source()
     try:
-        for f in source.frames():
+        for f in map(apply_depth_model, source.frames()):
             corners = cal.detect_board(f.gray, cols, rows)
             if corners is None:
                 continue
@@ -423,6 +485,19 @@ def cmd_plugins(args: argparse.Namespace) -> int:
     return 0
 
 
+
+def _motion_calibration(casub: Any, name: str, help: str, frames: int, key: str) -> argparse.ArgumentParser:
+    """A `calibrate` subcommand measuring a sensor property from a moving recording's own frames."""
+    p: argparse.ArgumentParser = casub.add_parser(name, help=help)
+    p.add_argument("recording")
+    p.add_argument("--frames", type=int, default=frames, help="first frames to use")
+    p.add_argument("--camera-file", help=f"write {key} into this camera file (RECORDING/camera.yaml is the TUM "
+                   "folder's own)")
+    p.add_argument("--config", "-c", help="pipeline YAML for the feature, matcher, estimator and registration stages")
+    p.add_argument("--set", "-s", action="append", metavar="KEY=VALUE", help="config overrides")
+    p.set_defaults(func=cmd_calibrate)
+    return p
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="slamkit", description="RGB-D mapping without odometry.")
     p.add_argument("--version", action="store_true", help="print versions (and check native libraries load)")
@@ -476,7 +551,8 @@ def build_parser() -> argparse.ArgumentParser:
     be.add_argument("--set", "-s", action="append", metavar="KEY=VALUE", help="override for every row")
     be.set_defaults(func=cmd_bench)
 
-    ca = sub.add_parser("calibrate", help="camera intrinsics, depth correction, colour-depth registration check, depth latency")
+    ca = sub.add_parser("calibrate", help="camera intrinsics, depth correction, colour-depth registration check, depth latency, "
+                         "disparity gradient")
     casub = ca.add_subparsers(dest="what", required=True)
     ci = casub.add_parser("intrinsics", help="intrinsics and distortion from checkerboard or ChArUco images (colour or IR)")
     ci.add_argument("images", nargs="+")
@@ -503,15 +579,12 @@ def build_parser() -> argparse.ArgumentParser:
     cr.add_argument("--frames", type=int, default=5, help="frames to measure")
     cr.add_argument("--set", "-s", action="append", metavar="KEY=VALUE", help="source options (e.g. source.camera=FILE)")
     cr.set_defaults(func=cmd_calibrate)
-    cl = casub.add_parser("latency", help="the depth stream's latency relative to colour, from a moving recording")
-    cl.add_argument("recording")
-    cl.add_argument("--frames", type=int, default=150, help="first frames to use")
+    cl = _motion_calibration(casub, "latency", "the depth stream's latency relative to colour, from a moving recording",
+                             150, "depth_latency_s")
     cl.add_argument("--step", type=int, default=2, help="colour rotations between frames this far apart")
-    cl.add_argument("--camera-file", help="write depth_latency_s into this camera file (RECORDING/camera.yaml is "
-                    "the TUM folder's own)")
-    cl.add_argument("--config", "-c", help="pipeline YAML for the feature, matcher and registration stages")
-    cl.add_argument("--set", "-s", action="append", metavar="KEY=VALUE", help="config overrides")
-    cl.set_defaults(func=cmd_calibrate)
+    cdp = _motion_calibration(casub, "disparity", "a structured-light depth sensor's disparity gradient across the "
+                              "image, from a turning recording (no ground truth)", 300, "disparity_gradient")
+    cdp.add_argument("--gap", type=int, default=6, help="compare the motions between frames this far apart")
 
     rp = sub.add_parser("relpose", help="rotation angle, axis and translation between two frames of a recording")
     rp.add_argument("recording")

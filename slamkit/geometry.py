@@ -5,6 +5,7 @@ Every function is vectorized; shapes are stated in the docstrings.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from functools import lru_cache
 from typing import Any
 
@@ -16,7 +17,9 @@ from scipy.spatial.transform import Rotation
 from .types import CameraModel, RGBDFrame
 
 __all__ = [
+    "apply_depth_model",
     "backproject_depth",
+    "correct_disparity",
     "deskew_points",
     "frame_points",
     "kinect_sigma_z",
@@ -244,6 +247,29 @@ def deskew_points(
     tau = ((np.asarray(rows, np.float64) + 0.5) / camera.height - 0.5) * camera.depth_readout_s
     a = np.cross(w, p) + v
     return p + tau[:, None] * a + (0.5 * tau**2)[:, None] * np.cross(w, a)
+
+
+def correct_disparity(depth_m: NDArray[np.float32], camera: CameraModel, gradient: tuple[float, float]) -> NDArray[np.float32]:
+    """Depth with a disparity error ``gx x + gy y`` (1/m, at normalized image coordinates x, y) taken out:
+    ``1 / (1 / z - gx x - gy y)``; 0 stays 0, and a reading the correction would send beyond infinity too."""
+    gx, gy = gradient
+    if not (gx or gy):
+        return depth_m
+    rays = pixel_rays(camera)
+    z = depth_m.astype(np.float64)
+    inv = np.divide(1.0, z, out=np.zeros_like(z), where=z > 0) - gx * rays[..., 0] - gy * rays[..., 1]
+    out = np.divide(1.0, inv, out=np.zeros_like(z), where=(z > 0) & (inv > 0))
+    return out.astype(np.float32)
+
+
+def apply_depth_model(frame: RGBDFrame) -> RGBDFrame:
+    """The frame with its camera's ``disparity_gradient`` applied to the depth, and its camera's set to zero (the
+    depth it now holds needs no more): idempotent, so every consumer of frames can call it."""
+    cam = frame.camera
+    if not any(cam.disparity_gradient):
+        return frame
+    depth = correct_disparity(frame.depth_m, cam, cam.disparity_gradient)
+    return replace(frame, depth_m=depth, camera=replace(cam, disparity_gradient=(0.0, 0.0)))
 
 
 def _skewed(frame: RGBDFrame) -> bool:

@@ -29,8 +29,9 @@ from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation, Slerp
 
 from .errors import DataError
+from .geometry import se3
 from .stages import Matcher, Registration
-from .types import Features, RGBDFrame
+from .types import CameraModel, Features, Matches, RGBDFrame
 
 __all__ = ["LatencyEstimate", "estimate_depth_latency"]
 
@@ -118,19 +119,25 @@ def _colour_rotation(a: Features, b: Features, matcher: Matcher, frame: RGBDFram
     """Rotation of the colour camera at ``b`` in the colour camera at ``a``: PnP of ``b``'s keypoints on ``a``'s
     keypoints lifted along their colour rays (the depth gives only their range, which a few milliseconds
     hardly change; unlike an essential matrix, the known structure keeps sideways motion out of the rotation)."""
-    m = matcher.match(b, a)
+    T = colour_motion(a, b, matcher.match(b, a), frame.camera)
+    return None if T is None else T[:3, :3]
+
+
+def colour_motion(a: Features, b: Features, m: Matches, camera: CameraModel, min_inliers: int = MIN_INLIERS) -> F64 | None:
+    """Pose of the colour camera at ``b`` in the one at ``a`` (T_a_b) by PnP RANSAC of ``b``'s keypoints on
+    ``a``'s lifted points, matched by ``m`` (query ``b``, train ``a``); None with fewer than ``min_inliers``."""
     ok = np.isfinite(a.points_cam[m.train_idx, 2])
-    if ok.sum() < MIN_INLIERS:
+    if ok.sum() < min_inliers:
         return None
-    cam = frame.camera
     obj = a.points_cam[m.train_idx[ok]].astype(np.float64)
     img = b.keypoints_px[m.query_idx[ok]].astype(np.float64)
-    dist = np.asarray(cam.distortion, np.float64) if cam.has_distortion else None
-    found, rvec, _, inliers = cv2.solvePnPRansac(obj, img, cam.K, dist, iterationsCount=200, reprojectionError=2.0,
-                                                 flags=cv2.SOLVEPNP_SQPNP)
-    if not found or inliers is None or len(inliers) < MIN_INLIERS:
+    dist = np.asarray(camera.distortion, np.float64) if camera.has_distortion else None
+    found, rvec, tvec, inliers = cv2.solvePnPRansac(obj, img, camera.K, dist, iterationsCount=200, reprojectionError=2.0,
+                                                    flags=cv2.SOLVEPNP_SQPNP)
+    if not found or inliers is None or len(inliers) < min_inliers:
         return None
-    return np.asarray(cv2.Rodrigues(rvec)[0].T)
+    R = cv2.Rodrigues(rvec)[0]  # T_b_a
+    return se3(R.T, -R.T @ tvec.ravel())
 
 
 def _rotation_differences(

@@ -67,7 +67,8 @@ class McapRecorder:
     def _write_metadata(self, camera: CameraModel) -> None:
         if not self._meta_written:
             self._writer._writer.add_metadata("slamkit", {**self._meta, "depth_scale": repr(float(camera.depth_scale)),
-                                                          "depth_readout_s": repr(float(camera.depth_readout_s))})
+                                                          "depth_readout_s": repr(float(camera.depth_readout_s)),
+                                                          "disparity_gradient": " ".join(map(repr, camera.disparity_gradient))})
             self._meta_written = True
 
     def write_frame(self, frame: RGBDFrame) -> None:
@@ -147,9 +148,11 @@ def write_mcap(
     return rec
 
 
-def camera_from_calibration(msg: Any, depth_scale: float = 1000.0, depth_readout_s: float = 0.0) -> CameraModel:
+def camera_from_calibration(
+    msg: Any, depth_scale: float = 1000.0, depth_readout_s: float = 0.0, disparity_gradient: tuple[float, float] = (0.0, 0.0)
+) -> CameraModel:
     K = list(msg.K) if hasattr(msg, "K") else list(msg.k)
     D = list(msg.D) if hasattr(msg, "D") else list(msg.d)
     dist = tuple(float(d) for d in D[:5])
     return CameraModel(int(msg.width), int(msg.height), K[0], K[4], K[2], K[5], dist if any(dist) else (), depth_scale,
-                       depth_readout_s)
+                       depth_readout_s, disparity_gradient)

@@ -11,7 +11,7 @@ import yaml
 
 from .errors import DataError
 from .floorplan import polygon_area_m2
-from .geometry import lift_pixels, transform_points
+from .geometry import apply_depth_model, lift_pixels, transform_points
 from .trajectory import read_tum
 
 __all__ = ["accuracy_study", "measure", "parse_point", "world_points"]
@@ -43,7 +43,7 @@ def world_points(run: Path, refs: list[tuple[int, tuple[float, float]]]) -> np.n
     try:
         for f in source.frames():
             if f.index in wanted:
-                frames[f.index] = f
+                frames[f.index] = apply_depth_model(f)  # the depth the run mapped with
             if len(frames) == len(wanted) or f.index > max(wanted):
                 break
     finally:

@@ -24,7 +24,7 @@ from scipy.spatial.transform import Rotation
 from .config import ResolvedConfig
 from .errors import PluginError, SlamkitError
 from .flow import FlowTracker
-from .geometry import se3_inverse
+from .geometry import apply_depth_model, se3_inverse
 from .stages import FeatureExtractor, KeyframePolicy, Matcher, MotionEstimator, Preprocessor, Registration
 from .types import Features, Matches, MotionEstimate, RegistrationResult, RGBDFrame
 
@@ -324,6 +324,7 @@ class Odometry:
         """Preprocess a frame, extract its features (unless ``features`` is False) and prepare it for ICP."""
         timed = timed or StageTimer()
         with timed("preprocess"):
+            frame = apply_depth_model(frame)  # the sensor's own depth calibration, before any preprocessor
             for p in self.preprocessors:
                 frame = _call(p, "preprocessor", "apply", frame)
         if not self.settings.rolling_shutter:

@@ -37,6 +37,9 @@ class CameraModel:
     ``depth_scale`` is the number of raw depth units per metre in the recording (TUM: 5000).
     ``depth_readout_s`` is the depth image's rolling shutter: the time from reading its first row to its last
     (0: every row at once). The frame's timestamp is the time of its middle row.
+    ``disparity_gradient`` (gx, gy), in 1/m, is a structured-light sensor's disparity error across the image: the
+    true depth is ``1 / (1 / z - gx x - gy y)`` for a reading ``z`` at normalized image coordinates (x, y)
+    (``slamkit calibrate disparity`` measures it; :func:`slamkit.geometry.apply_depth_model` applies it).
     """
 
     width: int
@@ -48,6 +51,7 @@ class CameraModel:
     distortion: tuple[float, ...] = ()
     depth_scale: float = 1000.0
     depth_readout_s: float = 0.0
+    disparity_gradient: tuple[float, float] = (0.0, 0.0)
 
     @property
     def K(self) -> F64:

@@ -306,3 +306,102 @@ def test_depth_latency_of_a_real_kinect(capsys):
     # theirs; slamkit measures 16.5 ms (bootstrap 16-17 ms) from the images alone
     assert main(["calibrate", "latency", str(real_sequence("tum_fr1_xyz_head150"))]) == 0
     assert 0.010 < _latency_printed(capsys.readouterr().out) < 0.025
+
+
+#: a turning sweep (rotation is what makes a disparity gradient observable: the scene crosses the image)
+TURNING = ("source.n_frames=60", "source.rotation_deg=25", "source.translation_m=0.05", "source.speed=2")
+
+
+def _skewed_disparity(frames, gradient):
+    """The frames as a sensor with ``gradient`` would read them: 1 / z_read = 1 / z + gx x + gy y."""
+    from slamkit.geometry import correct_disparity
+
+    return [f.with_depth(correct_disparity(f.depth_m, f.camera, (-gradient[0], -gradient[1]))) for f in frames]
+
+
+def _disparity_estimate(frames):
+    from slamkit.disparity import estimate_disparity_gradient
+    from slamkit.pipeline import Odometry
+    from slamkit.testing import SMALL_SYNTHETIC
+
+    odo = Odometry(resolve([*SMALL_SYNTHETIC, *TURNING]))
+    return estimate_disparity_gradient(frames, odo.features, odo.matcher, odo.estimator, odo.registration, gap=4)
+
+
+def test_disparity_gradient_recovered_and_none_found_where_there_is_none():
+    from slamkit.testing import SMALL_SYNTHETIC
+
+    frames = list(resolve([*SMALL_SYNTHETIC, *TURNING]).build_source().frames())
+    skewed = _disparity_estimate(_skewed_disparity(frames, (0.03, 0.0)))
+    assert skewed.determined[0] and skewed.gradient[0] == pytest.approx(0.03, abs=0.008), skewed
+    assert abs(skewed.gradient[1]) < 0.01
+    clean = _disparity_estimate(frames)
+    assert abs(clean.gradient[0]) < 0.008 and abs(clean.gradient[1]) < 0.01, clean
+
+
+def test_disparity_model_inverts_and_applies_once():
+    from dataclasses import replace
+
+    from slamkit.geometry import apply_depth_model, correct_disparity, pixel_rays
+    from slamkit.testing import SMALL_SYNTHETIC
+
+    frame = next(iter(resolve(SMALL_SYNTHETIC).build_source().frames()))
+    g = (0.03, -0.01)
+    read = correct_disparity(frame.depth_m, frame.camera, (-g[0], -g[1]))
+    valid = frame.depth_m > 0
+    rays = pixel_rays(frame.camera)
+    # the reading is the true depth's disparity plus the gradient
+    assert np.allclose(1 / read[valid], 1 / frame.depth_m[valid] + g[0] * rays[..., 0][valid] + g[1] * rays[..., 1][valid],
+                       rtol=1e-5)
+    assert np.array_equal(read > 0, valid)  # holes stay holes
+    sensed = replace(frame, depth_m=read, camera=replace(frame.camera, disparity_gradient=g))
+    once = apply_depth_model(sensed)
+    assert np.allclose(once.depth_m[valid], frame.depth_m[valid], rtol=1e-5)
+    assert once.camera.disparity_gradient == (0.0, 0.0)
+    assert apply_depth_model(once) is once  # nothing left to apply
+
+
+def test_calibrate_disparity_cli_writes_the_camera_file_the_source_reads(tmp_path, capsys):
+    from slamkit.recording import write_tum_folder
+    from slamkit.testing import SMALL_SYNTHETIC
+
+    source = resolve([*SMALL_SYNTHETIC, *TURNING]).build_source()
+    rec = tmp_path / "skewed"
+    write_tum_folder(_skewed_disparity(list(source.frames()), (0.03, 0.0)), rec, source.ground_truth())
+    assert main(["calibrate", "disparity", str(rec), "--gap", "4", "--camera-file", str(rec / "camera.yaml")]) == 0
+    out = capsys.readouterr().out
+    assert "wrote disparity_gradient into" in out
+    cam = resolve(["source.type=tum", f"source.path={rec}"]).build_source().camera
+    assert cam.disparity_gradient[0] == pytest.approx(0.03, abs=0.008), out
+    assert cam.fx > 0  # the rest of the camera file is as it was
+
+
+def test_disparity_gradient_needs_a_turning_recording(small_tum, capsys):
+    assert main(["calibrate", "disparity", str(small_tum), "--frames", "12"]) == 2
+    assert "needs a longer recording" in capsys.readouterr().err
+
+
+def test_camera_file_rejects_a_bad_disparity_gradient(tmp_path):
+    from slamkit.camera import load_camera_file
+    from slamkit.errors import ConfigError
+
+    base = "width: 640\nheight: 480\nfx: 525\nfy: 525\ncx: 319.5\ncy: 239.5\n"
+    for bad, says in (("[0.03]", "two numbers"), ("[a, b]", "two numbers"), ("[2.0, 0]", "beyond")):
+        path = tmp_path / "cam.yaml"
+        path.write_text(base + f"disparity_gradient: {bad}\n")
+        with pytest.raises(ConfigError, match=says):
+            load_camera_file(path)
+
+
+def test_disparity_gradient_of_a_real_kinect(capsys):
+    import re
+
+    from conftest import real_sequence
+
+    # fr1_rpy turns, so its gradient is determined without ground truth: 0.026 1/m (fr1_xyz: 0.038). The
+    # freiburg1 camera holds their mean, so on top of it little is left
+    assert main(["calibrate", "disparity", str(real_sequence("tum_fr1_rpy_head150"))]) in (0, 1)
+    out = capsys.readouterr().out
+    gx = float(re.search(r"disparity gradient gx ([+-][0-9.]+)", out).group(1))
+    assert abs(gx) < 0.012, out
+    assert "on top of the camera's +0.0322" in out

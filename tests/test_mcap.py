@@ -54,6 +54,23 @@ def test_frames_round_trip(small_tum, recorded):
     assert len(src.ground_truth()) == 12
 
 
+def test_the_depth_sensor_calibration_travels_with_the_recording(small_tum, tmp_path):
+    import shutil
+
+    import yaml
+
+    calibrated = tmp_path / "calibrated"
+    shutil.copytree(small_tum, calibrated)
+    cam = yaml.safe_load((calibrated / "camera.yaml").read_text())
+    (calibrated / "camera.yaml").write_text(yaml.safe_dump({**cam, "disparity_gradient": [0.03, -0.01]}))
+    out = tmp_path / "calibrated.mcap"
+    assert main(["record", str(calibrated), "--out", str(out), "--color-format", "png", "-q"]) == 0
+    tum = next(iter(resolve(["source.type=tum", f"source.path={calibrated}"]).build_source().frames()))
+    mc = next(iter(_source(out).frames()))
+    assert mc.camera.disparity_gradient == tum.camera.disparity_gradient == (0.03, -0.01)
+    assert np.array_equal(mc.depth_m, tum.depth_m)  # recorded as read; the pipeline applies the calibration once
+
+
 def test_each_image_keeps_its_stamp_and_the_depth_latency_pairs_by_capture_time(small_tum, tmp_path):
     import shutil
 

@@ -106,6 +106,12 @@ class McapSource(Source):
         self.metadata = self._read_metadata()
         self.depth_scale = float(self.metadata.get("depth_scale", 1000.0))
         self.depth_readout_s = float(self.metadata.get("depth_readout_s", 0.0))  # the recorded camera's shutter
+        try:  # and its depth calibration
+            gx, gy = (float(v) for v in self.metadata.get("disparity_gradient", "0 0").split())
+        except ValueError:
+            raise SourceError(f"{self.path}: metadata disparity_gradient {self.metadata['disparity_gradient']!r} is "
+                              "not two numbers; re-record it") from None
+        self.disparity_gradient = (gx, gy)
         self.topics = self._choose_topics()
 
     def _reader(self, fh: Any, streaming: bool = True) -> Any:
@@ -228,7 +234,7 @@ class McapSource(Source):
                         depths.append((t, decoded))
                         last_depth_t = max(last_depth_t, t)
                     elif topic == self.topics["calibration"] and cam is None:
-                        cam = camera_from_calibration(decoded, self.depth_scale, self.depth_readout_s)
+                        cam = camera_from_calibration(decoded, self.depth_scale, self.depth_readout_s, self.disparity_gradient)
                     elif topic == self.topics["gt"]:
                         self._gt.append(_transform_pose(decoded))
                         continue
