@@ -252,14 +252,21 @@ def deskew_points(
 def correct_disparity(depth_m: NDArray[np.float32], camera: CameraModel, gradient: tuple[float, float]) -> NDArray[np.float32]:
     """Depth with a disparity error ``gx x + gy y`` (1/m, at normalized image coordinates x, y) taken out:
     ``1 / (1 / z - gx x - gy y)``; 0 stays 0, and a reading the correction would send beyond infinity too."""
-    gx, gy = gradient
-    if not (gx or gy):
+    if not any(gradient):
         return depth_m
+    z = np.asarray(depth_m, np.float32)
+    valid = z > 0
+    inv = np.divide(np.float32(1.0), z, out=np.zeros_like(z), where=valid)
+    inv -= _disparity_plane(camera, *gradient)
+    return np.divide(np.float32(1.0), inv, out=np.zeros_like(z), where=valid & (inv > 0))
+
+
+@lru_cache(maxsize=16)
+def _disparity_plane(camera: CameraModel, gx: float, gy: float) -> NDArray[np.float32]:
     rays = pixel_rays(camera)
-    z = depth_m.astype(np.float64)
-    inv = np.divide(1.0, z, out=np.zeros_like(z), where=z > 0) - gx * rays[..., 0] - gy * rays[..., 1]
-    out = np.divide(1.0, inv, out=np.zeros_like(z), where=(z > 0) & (inv > 0))
-    return out.astype(np.float32)
+    plane = (gx * rays[..., 0] + gy * rays[..., 1]).astype(np.float32)
+    plane.setflags(write=False)
+    return plane
 
 
 def apply_depth_model(frame: RGBDFrame) -> RGBDFrame:
