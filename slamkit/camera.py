@@ -40,10 +40,10 @@ KINECT_DEPTH_READOUT_S = 1.0 / 30.0
 #: sensors) and the ROS default (which assumes nothing about the shutter).
 KNOWN_CAMERAS: dict[str, CameraModel] = {
     # freiburg1's disparity gradient is slamkit's own measurement (`slamkit calibrate disparity`, no ground truth):
-    # the mean of its estimates on the fr1_rpy and fr1_xyz excerpts, gx 0.0260 and 0.0383, gy 0 (undetermined)
-    # and -0.0073; the benchmark gives the other two cameras none
+    # the mean of its estimates on the fr1_rpy and fr1_xyz excerpts, gx 0.0260 and 0.0338, gy 0 (undetermined)
+    # and -0.0033; the benchmark gives the other two cameras none
     "freiburg1": CameraModel(640, 480, 517.3, 516.5, 318.6, 255.3, (0.2624, -0.9531, -0.0054, 0.0026, 1.1633), 5000.0,
-                             KINECT_DEPTH_READOUT_S, (0.0322, -0.0037)),
+                             KINECT_DEPTH_READOUT_S, (0.0299, -0.0017)),
     "freiburg2": CameraModel(640, 480, 520.9, 521.0, 325.1, 249.7, (0.2312, -0.7849, -0.0033, -0.0001, 0.9172), 5000.0,
                              KINECT_DEPTH_READOUT_S),
     "freiburg3": CameraModel(640, 480, 535.4, 539.2, 320.1, 247.6, (), 5000.0, KINECT_DEPTH_READOUT_S),

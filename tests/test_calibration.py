@@ -398,10 +398,10 @@ def test_disparity_gradient_of_a_real_kinect(capsys):
 
     from conftest import real_sequence
 
-    # fr1_rpy turns, so its gradient is determined without ground truth: 0.026 1/m (fr1_xyz: 0.038). The
+    # fr1_rpy turns, so its gradient is determined without ground truth: 0.026 1/m (fr1_xyz: 0.034). The
     # freiburg1 camera holds their mean, so on top of it little is left
     assert main(["calibrate", "disparity", str(real_sequence("tum_fr1_rpy_head150"))]) in (0, 1)
     out = capsys.readouterr().out
     gx = float(re.search(r"disparity gradient gx ([+-][0-9.]+)", out).group(1))
     assert abs(gx) < 0.012, out
-    assert "on top of the camera's +0.0322" in out
+    assert "on top of the camera's +0.0299" in out
