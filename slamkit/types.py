@@ -127,7 +127,7 @@ class Features:
     """
 
     keypoints_px: F32
-    descriptors: NDArray[Any]  # NxD, float32 (SIFT) or uint8 (binary)
+    descriptors: NDArray[Any]  # NxD: float32, or uint8 (SIFT's whole-number values, or binary: see ``binary``)
     points_cam: F32
     binary: bool = False
     sizes: F32 | None = None

@@ -289,6 +289,19 @@ def test_root_sift_descriptors_are_unit_length(frame_pair):
     np.testing.assert_allclose(np.linalg.norm(feats.descriptors, axis=1), 1.0, atol=1e-5)
 
 
+def test_sift_descriptors_are_kept_as_bytes_without_loss(frame_pair):
+    import cv2
+
+    sift = _build("features", "sift", image_scale="1.0", mask_invalid_depth="false")
+    feats = sift.extract(frame_pair[0])
+    assert feats.descriptors.dtype == np.uint8 and not feats.binary
+    # OpenCV's own float32 descriptors of the same keypoints hold exactly those values
+    kps = [cv2.KeyPoint(float(x), float(y), float(s)) for (x, y), s in zip(feats.keypoints_px, feats.sizes)]
+    _, ref = cv2.SIFT_create().compute(frame_pair[0].gray, kps)
+    assert ref.dtype == np.float32 and np.all(ref == np.round(ref)) and ref.max() <= 255
+    assert len(ref) == len(feats.descriptors)
+
+
 def test_textureless_frame_gives_no_features_and_no_crash():
     flat = _frame(np.ones((120, 160)), np.full((120, 160, 3), 128, np.uint8))
     for name in ("sift", "orb"):

@@ -100,7 +100,9 @@ class Sift(OpenCVFeatures):
 
     def _postprocess(self, desc: np.ndarray) -> np.ndarray:
         if not self.config.root_sift:  # type: ignore[attr-defined]
-            return desc
+            # OpenCV's SIFT values are whole numbers 0-255 in float32: as uint8 they take a quarter of the memory
+            # (a keyframe's 1000 descriptors: 0.5 -> 0.13 MB), and the matchers read them back exactly
+            return desc.astype(np.uint8)
         desc = desc / np.maximum(np.abs(desc).sum(axis=1, keepdims=True), 1e-12)
         return np.sqrt(desc).astype(np.float32)
 
