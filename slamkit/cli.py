@@ -347,16 +347,21 @@ def _calibrate_latency(args: argparse.Namespace) -> int:
     print(f"depth images were taken {est.latency_s * 1000:.1f} ms before their stamps, relative to the colour images; "
           f"use it with --set source.depth_latency_s={est.latency_s:.4f}")
     if args.camera_file:
-        import yaml
-
-        from .camera import camera_to_dict
-
-        path = Path(args.camera_file)
-        data = yaml.safe_load(path.read_text()) if path.exists() else camera_to_dict(cameras[0])
-        data["depth_latency_s"] = round(est.latency_s, 4)
-        path.write_text(yaml.safe_dump(data, sort_keys=False))
+        path = _write_camera_key(Path(args.camera_file), "depth_latency_s", round(est.latency_s, 4), cameras[0])
         print(f"wrote depth_latency_s into {path}: the TUM and MCAP sources use it when it is their camera file")
     return 0
+
+
+def _write_camera_key(path: Path, key: str, value: Any, camera: Any) -> Path:
+    """Set ``key`` in the camera file ``path``, creating it from ``camera`` (the recording's) if it is not there."""
+    import yaml
+
+    from .camera import camera_to_dict
+
+    data = yaml.safe_load(path.read_text()) if path.exists() else camera_to_dict(camera)
+    data[key] = value
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
 
 
 def _calibrate_disparity(args: argparse.Namespace) -> int:
@@ -364,7 +369,6 @@ def _calibrate_disparity(args: argparse.Namespace) -> int:
     from itertools import islice
 
     from .disparity import estimate_disparity_gradient
-    from .geometry import apply_depth_model
     from .pipeline import Odometry
 
     cfg = _recording_config(Path(args.recording), args.set or [], args.config)
@@ -378,10 +382,7 @@ def _calibrate_disparity(args: argparse.Namespace) -> int:
         for f in islice(source.frames(), args.frames):
             if not cameras:
                 cameras.append(f.camera)
-            f = apply_depth_model(f)
-            for p in odo.preprocessors:
-                f = p.apply(f)
-            yield f
+            yield odo.preprocess(f)
 
     try:
         est = estimate_disparity_gradient(frames(), odo.features, odo.matcher, odo.estimator, odo.registration,
@@ -401,14 +402,8 @@ def _calibrate_disparity(args: argparse.Namespace) -> int:
               "rotation, or too few frames); record a turning motion or use more --frames")
         return 1
     if args.camera_file:
-        import yaml
-
-        from .camera import camera_to_dict
-
-        path = Path(args.camera_file)
-        data = yaml.safe_load(path.read_text()) if path.exists() else camera_to_dict(cameras[0])
-        data["disparity_gradient"] = [round(total[0], 4), round(total[1], 4)]
-        path.write_text(yaml.safe_dump(data, sort_keys=False))
+        path = _write_camera_key(Path(args.camera_file), "disparity_gradient", [round(total[0], 4), round(total[1], 4)],
+                                 cameras[0])
         print(f"wrote disparity_gradient into {path}: every source applies it when it is their camera file")
     else:
         print(f"use it with a camera file holding disparity_gradient: [{total[0]:.4f}, {total[1]:.4f}] (--camera-file)")
@@ -497,6 +492,7 @@ def _motion_calibration(casub: Any, name: str, help: str, frames: int, key: str)
     p.add_argument("--set", "-s", action="append", metavar="KEY=VALUE", help="config overrides")
     p.set_defaults(func=cmd_calibrate)
     return p
+
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="slamkit", description="RGB-D mapping without odometry.")

@@ -318,15 +318,20 @@ class Odometry:
                 return other, out
         return None
 
+    def preprocess(self, frame: RGBDFrame) -> RGBDFrame:
+        """The sensor's own depth calibration (the camera's), then the configured preprocessors."""
+        frame = apply_depth_model(frame)
+        for p in self.preprocessors:
+            frame = _call(p, "preprocessor", "apply", frame)
+        return frame
+
     def observe(
         self, frame: RGBDFrame, rec: dict[str, Any], timed: StageTimer | None = None, features: bool = True
     ) -> tuple[RGBDFrame, Features | None, Any]:
         """Preprocess a frame, extract its features (unless ``features`` is False) and prepare it for ICP."""
         timed = timed or StageTimer()
         with timed("preprocess"):
-            frame = apply_depth_model(frame)  # the sensor's own depth calibration, before any preprocessor
-            for p in self.preprocessors:
-                frame = _call(p, "preprocessor", "apply", frame)
+            frame = self.preprocess(frame)
         if not self.settings.rolling_shutter:
             frame = replace(frame, velocity=None) if frame.velocity is not None else frame  # off means off
         elif frame.velocity is None and frame.camera.depth_readout_s:
