@@ -1,13 +1,20 @@
 """slamkit: a plugin-based RGB-D SLAM frontend.
 
-The public surface for plugin authors: :data:`hookimpl`, the stage base classes in :mod:`slamkit.stages`,
-the value types in :mod:`slamkit.types` and the errors in :mod:`slamkit.errors`.
+Run a pipeline from Python::
+
+    import slamkit
+
+    result = slamkit.run(slamkit.open_recording("path/to/tum_folder"), overrides=["registration.type=irls"])
+    result.poses[-1].T_world_cam, result.stats["evaluation"]
+
+Write a plugin: derive from a stage base (:class:`Source`, :class:`Registration`, ...) with its own
+:class:`PluginConfig`, and add it in a ``slamkit_register_plugins`` hook (:data:`hookimpl`); :mod:`slamkit.plugin`
+has everything a plugin may use.
 """
 
 from ._version import __version__
-from .errors import ConfigError, DataError, PluginError, RegistrationError, SlamkitError, SourceError
-from .registry import hookimpl
-from .stages import (
+from .contract.registry import PluginRegistry, hookimpl
+from .contract.stages import (
     Backend,
     FeatureExtractor,
     KeyframePolicy,
@@ -20,7 +27,8 @@ from .stages import (
     Sink,
     Source,
 )
-from .types import (
+from .core.errors import ConfigError, DataError, PluginError, RegistrationError, SlamkitError, SourceError
+from .core.types import (
     CameraModel,
     Features,
     Matches,
@@ -30,6 +38,9 @@ from .types import (
     RGBDFrame,
     StampedPose,
 )
+from .session.recording import Recording, open_recording
+from .session.result import RunResult
+from .session.session import Session, run
 
 __all__ = [
     "Backend",
@@ -46,12 +57,16 @@ __all__ = [
     "PlaceRecognizer",
     "PluginConfig",
     "PluginError",
+    "PluginRegistry",
     "PointCloud",
     "Preprocessor",
     "RGBDFrame",
+    "Recording",
     "Registration",
     "RegistrationError",
     "RegistrationResult",
+    "RunResult",
+    "Session",
     "Sink",
     "SlamkitError",
     "Source",
@@ -59,4 +74,6 @@ __all__ = [
     "StampedPose",
     "__version__",
     "hookimpl",
+    "open_recording",
+    "run",
 ]

@@ -2,11 +2,14 @@
 
 Example, in a plugin package's tests::
 
-    from slamkit.testing import make_catalog, run_synthetic
+    import acme_slam
+    from slamkit.testing import run_synthetic
 
     def test_my_icp_tracks(tmp_path):
-        summary = run_synthetic(tmp_path, ["registration.type=my_icp"], plugins=[my_plugin_module])
-        assert summary.lost == 0
+        result = run_synthetic(tmp_path, ["registration.type=my_icp"], plugins=[acme_slam])
+        assert result.lost == 0
+
+``plugins`` are added to the installed ones; a plugin that is installed already is not added twice.
 """
 
 from __future__ import annotations
@@ -15,12 +18,13 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
-from .config import ResolvedConfig, load_config
-from .recording import write_tum_folder
-from .registry import PluginCatalog
-from .run import RunSummary, run_pipeline
+from .contract.config import ResolvedConfig, load_config
+from .contract.registry import PluginCatalog
+from .io.tum_folder import write_tum_folder
+from .session.result import RunResult
+from .session.session import Session
 
-__all__ = ["SMALL_SYNTHETIC", "make_catalog", "make_tum_folder", "resolve", "run_synthetic"]
+__all__ = ["SMALL_SYNTHETIC", "make_catalog", "make_tum_folder", "resolve", "run_synthetic", "session"]
 
 #: a short, small synthetic recording that registers in well under a second per frame
 SMALL_SYNTHETIC = (
@@ -37,20 +41,27 @@ def make_catalog(plugins: Iterable[Any] = ()) -> PluginCatalog:
 
 
 def resolve(overrides: Sequence[str] = (), config: Path | None = None, plugins: Iterable[Any] = ()) -> ResolvedConfig:
+    """A resolved pipeline configuration: defaults <- ``config`` <- ``overrides``."""
     return load_config(config, list(overrides), make_catalog(plugins))
+
+
+def session(overrides: Sequence[str] = (), config: Path | None = None, plugins: Iterable[Any] = ()) -> Session:
+    """A session on :data:`SMALL_SYNTHETIC` plus ``overrides``."""
+    return Session(resolve([*SMALL_SYNTHETIC, *overrides], config, plugins))
 
 
 def run_synthetic(
     out: Path, overrides: Sequence[str] = (), plugins: Iterable[Any] = (), config: Path | None = None
-) -> RunSummary:
+) -> RunResult:
     """Run the pipeline on :data:`SMALL_SYNTHETIC` (plus ``overrides``) into ``out``."""
-    resolved = resolve([*SMALL_SYNTHETIC, *overrides, "pipeline.progress=false"], config, plugins)
-    return run_pipeline(resolved, Path(out), progress=False)
+    return session([*overrides, "pipeline.progress=false"], config, plugins).run(Path(out), progress=False)
 
 
 def make_tum_folder(out: Path, overrides: Sequence[str] = ()) -> Path:
     """Render the synthetic scene into a TUM-layout folder at ``out`` (with camera.yaml and ground truth)."""
-    resolved = resolve([*SMALL_SYNTHETIC, *overrides])
-    source = resolved.build_source()
-    write_tum_folder(source.frames(), Path(out), source.ground_truth())
+    source = resolve([*SMALL_SYNTHETIC, *overrides]).build_source()
+    try:
+        write_tum_folder(source.frames(), Path(out), source.ground_truth())
+    finally:
+        source.close()
     return Path(out)

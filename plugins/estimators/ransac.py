@@ -10,8 +10,20 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import Field
 
-from slamkit import Features, Matches, MotionEstimate, MotionEstimator, PluginConfig, RGBDFrame, hookimpl
-from slamkit.geometry import kinect_sigma_z, se3, se3_inverse, umeyama
+from slamkit.plugin import (
+    Features,
+    Matches,
+    MotionEstimate,
+    MotionEstimator,
+    PluginConfig,
+    PluginRegistry,
+    RGBDFrame,
+    hookimpl,
+    kinect_sigma_z,
+    se3,
+    se3_inverse,
+    umeyama,
+)
 
 F64 = NDArray[np.float64]
 
@@ -50,14 +62,13 @@ class Ransac3dConfig(PluginConfig):
     seed: int = 0
 
 
-class Ransac3d(MotionEstimator):
+class Ransac3d(MotionEstimator[Ransac3dConfig]):
     """3D-3D RANSAC on depth-lifted matches with a closed-form rigid fit (Umeyama), depth-aware threshold."""
 
     name = "ransac_3d"
-    Config = Ransac3dConfig
 
     def estimate(self, query: Features, train: Features, matches: Matches, frame: RGBDFrame) -> MotionEstimate:
-        c: Ransac3dConfig = self.config  # type: ignore[assignment]
+        c = self.config
         n = len(matches)
         q, t, ok = _lifted_pairs(query, train, matches)
         idx = np.flatnonzero(ok)
@@ -115,14 +126,13 @@ class HomographyConfig(PluginConfig):
     min_inliers: int = Field(10, ge=3)
 
 
-class HomographyRansac(MotionEstimator):
+class HomographyRansac(MotionEstimator[HomographyConfig]):
     """The thesis's 2D route: homography RANSAC (OpenCV, USAC variants) rejects matches, then a rigid fit."""
 
     name = "homography_ransac"
-    Config = HomographyConfig
 
     def estimate(self, query: Features, train: Features, matches: Matches, frame: RGBDFrame) -> MotionEstimate:
-        c: HomographyConfig = self.config  # type: ignore[assignment]
+        c = self.config
         n = len(matches)
         if n < max(c.min_inliers, 4):
             return MotionEstimate.failed(f"{n} matches (< {max(c.min_inliers, 4)})", n)
@@ -156,15 +166,14 @@ class PnpConfig(PluginConfig):
     min_inliers: int = Field(10, ge=4)
 
 
-class PnpRansac(MotionEstimator):
+class PnpRansac(MotionEstimator[PnpConfig]):
     """3D-2D PnP RANSAC: reference-frame 3D points against current-frame keypoints."""
 
     name = "pnp_ransac"
-    Config = PnpConfig
     _FLAGS = {"iterative": cv2.SOLVEPNP_ITERATIVE, "sqpnp": cv2.SOLVEPNP_SQPNP, "epnp": cv2.SOLVEPNP_EPNP, "ap3p": cv2.SOLVEPNP_AP3P}
 
     def estimate(self, query: Features, train: Features, matches: Matches, frame: RGBDFrame) -> MotionEstimate:
-        c: PnpConfig = self.config  # type: ignore[assignment]
+        c = self.config
         n = len(matches)
         obj = train.points_cam[matches.train_idx].astype(np.float64)
         img = query.keypoints_px[matches.query_idx].astype(np.float64)
@@ -192,7 +201,7 @@ class PnpRansac(MotionEstimator):
 
 
 @hookimpl
-def slamkit_register_estimators(registry: Any) -> None:
+def slamkit_register_plugins(registry: PluginRegistry) -> None:
     registry.add(Ransac3d)
     registry.add(HomographyRansac)
     registry.add(PnpRansac)

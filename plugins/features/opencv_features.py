@@ -2,40 +2,35 @@
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from typing import Any, ClassVar, TypeVar
 
 import cv2
 import numpy as np
+from numpy.typing import NDArray
 from pydantic import Field
 
-from slamkit import FeatureExtractor, Features, PluginConfig, RGBDFrame, hookimpl
-from slamkit.geometry import lift_frame_pixels
+from slamkit.plugin import FeatureExtractor, Features, FeatureSettings, PluginRegistry, RGBDFrame, hookimpl, lift_frame_pixels
+
+FC = TypeVar("FC", bound=FeatureSettings)
 
 
-class CommonConfig(PluginConfig):
-    mask_invalid_depth: bool = Field(True, description="detect only where depth is valid")
-    max_features: int = Field(1000, ge=0, description="keep the strongest N keypoints (0: all)")
-    image_scale: float = Field(1.0, gt=0, le=1.0, description="detect on an image downscaled by this factor")
-
-
-class OpenCVFeatures(FeatureExtractor):
+class OpenCVFeatures(FeatureExtractor[FC]):
     """Base: detect and describe on the grey image, lift keypoints to 3D with the depth."""
 
-    Config: ClassVar[type[PluginConfig]] = CommonConfig
     binary: ClassVar[bool] = False
 
-    def __init__(self, config: PluginConfig | None = None) -> None:
+    def __init__(self, config: FC | None = None) -> None:
         super().__init__(config)
         self._detector = self._create()
 
     def _create(self) -> Any:
         raise NotImplementedError
 
-    def _postprocess(self, desc: np.ndarray) -> np.ndarray:
+    def _postprocess(self, desc: NDArray[Any]) -> NDArray[Any]:
         return desc
 
     def extract(self, frame: RGBDFrame) -> Features:
-        c: CommonConfig = self.config  # type: ignore[assignment]
+        c = self.config
         gray = frame.gray
         mask = None
         if c.mask_invalid_depth:
@@ -74,7 +69,7 @@ def _empty(binary: bool) -> Features:
     )
 
 
-class SiftConfig(CommonConfig):
+class SiftConfig(FeatureSettings):
     contrast_threshold: float = Field(0.04, gt=0)
     edge_threshold: float = Field(10.0, gt=0)
     sigma: float = Field(1.6, gt=0)
@@ -82,14 +77,13 @@ class SiftConfig(CommonConfig):
     root_sift: bool = Field(False, description="RootSIFT descriptor (Arandjelovic & Zisserman 2012)")
 
 
-class Sift(OpenCVFeatures):
+class Sift(OpenCVFeatures[SiftConfig]):
     """SIFT keypoints and descriptors (the thesis's feature), optional RootSIFT."""
 
     name = "sift"
-    Config = SiftConfig
 
     def _create(self) -> Any:
-        c: SiftConfig = self.config  # type: ignore[assignment]
+        c = self.config
         return cv2.SIFT_create(
             nfeatures=c.max_features,
             nOctaveLayers=c.n_octave_layers,
@@ -98,8 +92,8 @@ class Sift(OpenCVFeatures):
             sigma=c.sigma,
         )
 
-    def _postprocess(self, desc: np.ndarray) -> np.ndarray:
-        if not self.config.root_sift:  # type: ignore[attr-defined]
+    def _postprocess(self, desc: NDArray[Any]) -> NDArray[Any]:
+        if not self.config.root_sift:
             # OpenCV's SIFT values are whole numbers 0-255 in float32: as uint8 they take a quarter of the memory
             # (a keyframe's 1000 descriptors: 0.5 -> 0.13 MB), and the matchers read them back exactly
             return desc.astype(np.uint8)
@@ -107,22 +101,21 @@ class Sift(OpenCVFeatures):
         return np.sqrt(desc).astype(np.float32)
 
 
-class OrbConfig(CommonConfig):
+class OrbConfig(FeatureSettings):
     scale_factor: float = Field(1.2, gt=1.0)
     n_levels: int = Field(8, ge=1)
     fast_threshold: int = Field(20, ge=1)
     edge_threshold: int = Field(31, ge=1)
 
 
-class Orb(OpenCVFeatures):
+class Orb(OpenCVFeatures[OrbConfig]):
     """ORB (oriented FAST + rotated BRIEF), binary descriptors; fast."""
 
     name = "orb"
-    Config = OrbConfig
     binary = True
 
     def _create(self) -> Any:
-        c: OrbConfig = self.config  # type: ignore[assignment]
+        c = self.config
         return cv2.ORB_create(
             nfeatures=c.max_features or 100000,
             scaleFactor=c.scale_factor,
@@ -132,7 +125,7 @@ class Orb(OpenCVFeatures):
         )
 
 
-class Brisk(OpenCVFeatures):
+class Brisk(OpenCVFeatures[FeatureSettings]):
     """BRISK keypoints with binary descriptors."""
 
     name = "brisk"
@@ -142,7 +135,7 @@ class Brisk(OpenCVFeatures):
         return cv2.BRISK_create()
 
 
-class Kaze(OpenCVFeatures):
+class Kaze(OpenCVFeatures[FeatureSettings]):
     """KAZE nonlinear-scale-space keypoints with float descriptors (slow, accurate)."""
 
     name = "kaze"
@@ -151,7 +144,7 @@ class Kaze(OpenCVFeatures):
         return cv2.KAZE_create()
 
 
-class Akaze(OpenCVFeatures):
+class Akaze(OpenCVFeatures[FeatureSettings]):
     """AKAZE keypoints with binary MLDB descriptors."""
 
     name = "akaze"
@@ -166,7 +159,7 @@ OPTIONAL = {Brisk: "BRISK_create", Kaze: "KAZE_create", Akaze: "AKAZE_create"}
 
 
 @hookimpl
-def slamkit_register_features(registry: Any) -> None:
+def slamkit_register_plugins(registry: PluginRegistry) -> None:
     registry.add(Sift)
     registry.add(Orb)
     for cls, factory in OPTIONAL.items():

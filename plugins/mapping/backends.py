@@ -9,12 +9,12 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import Field
 
-from slamkit import Backend, PluginConfig, hookimpl
+from slamkit.plugin import Backend, PluginConfig, PluginRegistry, hookimpl
 
 F64 = NDArray[np.float64]
 
 
-class RawChain(Backend):
+class RawChain(Backend[PluginConfig]):
     """No optimization: keyframe poses stay as the odometry chained them (for comparison)."""
 
     name = "none"
@@ -49,33 +49,28 @@ class GtsamConfig(PluginConfig):
     max_iterations: int = Field(100, ge=1)
 
 
-class GtsamGraph(Backend):
+class GtsamGraph(Backend[GtsamConfig]):
     """GTSAM pose graph: registration edges with their information, robust kernels, iSAM2 and batch LM."""
 
     name = "gtsam"
-    Config = GtsamConfig
 
-    def __init__(self, config: PluginConfig | None = None) -> None:
+    def __init__(self, config: GtsamConfig | None = None) -> None:
         super().__init__(config)
         import gtsam
 
         self.gtsam = gtsam
         self.graph = gtsam.NonlinearFactorGraph()
         self.initial = gtsam.Values()
-        self._isam = gtsam.ISAM2(gtsam.ISAM2Params()) if self.cfg.incremental else None
+        self._isam = gtsam.ISAM2(gtsam.ISAM2Params()) if self.config.incremental else None
         self._pending_graph = gtsam.NonlinearFactorGraph()
         self._pending_values = gtsam.Values()
         self._estimate: dict[int, F64] = {}
         self._edges: list[tuple[int, int, F64, F64, str]] = []
 
-    @property
-    def cfg(self) -> GtsamConfig:
-        return self.config  # type: ignore[return-value]
-
     def _gaussian(self, information: F64) -> Any:
         """Edge covariance: the registration's, symmetrized, plus a floor (registration is overconfident)."""
         cov = np.linalg.pinv(information) if np.all(np.isfinite(information)) and np.any(information) else np.eye(6)
-        floor = np.array([self.cfg.min_sigma_rot_rad] * 3 + [self.cfg.min_sigma_trans_m] * 3) ** 2
+        floor = np.array([self.config.min_sigma_rot_rad] * 3 + [self.config.min_sigma_trans_m] * 3) ** 2
         return self.gtsam.noiseModel.Gaussian.Covariance(0.5 * (cov + cov.T) + np.diag(floor))
 
     def _noise(self, information: F64, kind: str) -> Any:
@@ -83,10 +78,10 @@ class GtsamGraph(Backend):
         if kind == "segment":  # no measurement: a weak prior on the placement, outweighed by any join
             return gtsam.noiseModel.Diagonal.Sigmas(np.array([SEGMENT_SIGMA_RAD] * 3 + [SEGMENT_SIGMA_M] * 3))
         base = self._gaussian(information)
-        robust = self.cfg.loop_robust if kind == "loop" else self.cfg.robust
+        robust = self.config.loop_robust if kind == "loop" else self.config.robust
         if robust == "none" or kind == "join":
             return base
-        k = self.cfg.robust_k
+        k = self.config.robust_k
         m = gtsam.noiseModel.mEstimator.Huber.Create(k) if robust == "huber" else gtsam.noiseModel.mEstimator.Cauchy.Create(k)
         return gtsam.noiseModel.Robust.Create(m, base)
 
@@ -127,12 +122,12 @@ class GtsamGraph(Backend):
         gtsam = self.gtsam
         if self._isam is not None and self._pending_graph.size():
             self.update()
-        if self.cfg.final_batch and self._estimate:
+        if self.config.final_batch and self._estimate:
             start = gtsam.Values()
             for k, T in self._estimate.items():
                 start.insert(k, gtsam.Pose3(T))
             params = gtsam.LevenbergMarquardtParams()
-            params.setMaxIterations(self.cfg.max_iterations)
+            params.setMaxIterations(self.config.max_iterations)
             self._read(gtsam.LevenbergMarquardtOptimizer(self.graph, start, params).optimize())
         return self.poses()
 
@@ -157,6 +152,6 @@ class GtsamGraph(Backend):
 
 
 @hookimpl
-def slamkit_register_backends(registry: Any) -> None:
+def slamkit_register_plugins(registry: PluginRegistry) -> None:
     registry.add(GtsamGraph)
     registry.add(RawChain)

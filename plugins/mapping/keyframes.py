@@ -8,23 +8,23 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import Field
 
-from slamkit import KeyframePolicy, PluginConfig, hookimpl
-from slamkit.geometry import rotation_angle_deg
+from slamkit.plugin import KeyframePolicy, PluginConfig, PluginRegistry, hookimpl, rotation_angle_deg
 
 
-class MotionKeyframes(KeyframePolicy):
+class MotionConfig(PluginConfig):
+    translation_m: float = Field(0.10, ge=0, description="new keyframe after this much translation")
+    rotation_deg: float = Field(8.0, ge=0, description="... or this much rotation")
+    min_overlap: float = Field(0.6, ge=0, le=1, description="... or when overlap drops below this")
+    max_interval_s: float | None = Field(None, gt=0, description="... or after this many seconds")
+
+
+class MotionKeyframes(KeyframePolicy[MotionConfig]):
     """New keyframe after enough motion, too little overlap, or too much time since the last one."""
 
     name = "motion"
 
-    class Config(PluginConfig):
-        translation_m: float = Field(0.10, ge=0, description="new keyframe after this much translation")
-        rotation_deg: float = Field(8.0, ge=0, description="... or this much rotation")
-        min_overlap: float = Field(0.6, ge=0, le=1, description="... or when overlap drops below this")
-        max_interval_s: float | None = Field(None, gt=0, description="... or after this many seconds")
-
     def is_keyframe(self, T_kf_cur: NDArray[np.float64], dt: float, overlap: float) -> bool:
-        c: MotionKeyframes.Config = self.config  # type: ignore[assignment]
+        c = self.config
         if np.linalg.norm(T_kf_cur[:3, 3]) >= c.translation_m:
             return True
         if rotation_angle_deg(T_kf_cur[:3, :3]) >= c.rotation_deg:
@@ -34,7 +34,7 @@ class MotionKeyframes(KeyframePolicy):
         return c.max_interval_s is not None and dt >= c.max_interval_s
 
 
-class EveryFrame(KeyframePolicy):
+class EveryFrame(KeyframePolicy[PluginConfig]):
     """Every tracked frame becomes the keyframe: plain frame-to-frame odometry (the thesis's chaining)."""
 
     name = "every_frame"
@@ -44,6 +44,6 @@ class EveryFrame(KeyframePolicy):
 
 
 @hookimpl
-def slamkit_register_keyframe_policies(registry: Any) -> None:
+def slamkit_register_plugins(registry: PluginRegistry) -> None:
     registry.add(MotionKeyframes)
     registry.add(EveryFrame)

@@ -9,10 +9,16 @@ import numpy as np
 from pydantic import Field
 from scipy.spatial import cKDTree
 
-from slamkit import Features, PlaceRecognizer, PluginConfig, RGBDFrame, hookimpl
+from slamkit.plugin import Features, PlaceRecognizer, PluginConfig, PluginRegistry, RGBDFrame, hookimpl
 
 
-class Thumbnail(PlaceRecognizer):
+class ThumbnailConfig(PluginConfig):
+    width: int = Field(32, ge=8)
+    height: int = Field(24, ge=6)
+    rebuild_fraction: float = Field(0.25, gt=0, description="rebuild the index when the tail exceeds this share")
+
+
+class Thumbnail(PlaceRecognizer[ThumbnailConfig]):
     """Global descriptor: a small blurred, normalized grey thumbnail; k-d tree index (cost O(log N) a query).
 
     The index is rebuilt only when the keyframes added since the last build exceed a fraction of it, so
@@ -21,12 +27,7 @@ class Thumbnail(PlaceRecognizer):
 
     name = "thumbnail"
 
-    class Config(PluginConfig):
-        width: int = Field(32, ge=8)
-        height: int = Field(24, ge=6)
-        rebuild_fraction: float = Field(0.25, gt=0, description="rebuild the index when the tail exceeds this share")
-
-    def __init__(self, config: PluginConfig | None = None) -> None:
+    def __init__(self, config: ThumbnailConfig | None = None) -> None:
         super().__init__(config)
         self._desc: list[np.ndarray] = []
         self._ids: list[int] = []
@@ -35,7 +36,7 @@ class Thumbnail(PlaceRecognizer):
 
     def describe(self, frame: RGBDFrame) -> np.ndarray:
         c = self.config
-        g = cv2.resize(frame.gray, (c.width, c.height), interpolation=cv2.INTER_AREA).astype(np.float32)  # type: ignore[attr-defined]
+        g = cv2.resize(frame.gray, (c.width, c.height), interpolation=cv2.INTER_AREA).astype(np.float32)
         g = cv2.GaussianBlur(g, (0, 0), 1.0).ravel()
         g -= g.mean()
         return g / max(float(np.linalg.norm(g)), 1e-6)
@@ -44,7 +45,7 @@ class Thumbnail(PlaceRecognizer):
         self._desc.append(self.describe(frame))
         self._ids.append(kf_id)
         tail = len(self._desc) - self._indexed
-        if tail > max(8, self.config.rebuild_fraction * self._indexed):  # type: ignore[attr-defined]
+        if tail > max(8, self.config.rebuild_fraction * self._indexed):
             self._tree = cKDTree(np.stack(self._desc))
             self._indexed = len(self._desc)
 
@@ -66,5 +67,5 @@ class Thumbnail(PlaceRecognizer):
 
 
 @hookimpl
-def slamkit_register_place_recognizers(registry: Any) -> None:
+def slamkit_register_plugins(registry: PluginRegistry) -> None:
     registry.add(Thumbnail)

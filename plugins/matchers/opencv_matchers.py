@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from typing import Any, TypeVar
 
 import cv2
 import numpy as np
+from numpy.typing import NDArray
 from pydantic import Field
 
-from slamkit import Features, Matcher, Matches, PluginConfig, hookimpl
+from slamkit.plugin import Features, Matcher, Matches, PluginConfig, PluginRegistry, hookimpl
 
 
 class MatchConfig(PluginConfig):
@@ -21,16 +22,17 @@ def _empty() -> Matches:
     return Matches(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.float32))
 
 
-class KnnMatcher(Matcher):
-    """Base: 2-NN search with ratio test, mutual check and gating; subclasses supply the matcher."""
+MC = TypeVar("MC", bound=MatchConfig)
 
-    Config: ClassVar[type[PluginConfig]] = MatchConfig
+
+class KnnMatcher(Matcher[MC]):
+    """Base: 2-NN search with ratio test, mutual check and gating; subclasses supply the matcher."""
 
     def _matcher(self, binary: bool) -> Any:
         raise NotImplementedError
 
     def match(self, query: Features, train: Features) -> Matches:
-        c: MatchConfig = self.config  # type: ignore[assignment]
+        c = self.config
         if len(query) < 2 or len(train) < 2:
             return _empty()
         m = self._matcher(query.binary)
@@ -60,11 +62,11 @@ class KnnMatcher(Matcher):
         return Matches(qi[sel], ti[sel], d1[sel])
 
 
-def _prepare(f: Features) -> np.ndarray:
+def _prepare(f: Features) -> NDArray[Any]:
     return np.ascontiguousarray(f.descriptors, dtype=np.uint8 if f.binary else np.float32)
 
 
-class BruteForce(KnnMatcher):
+class BruteForce(KnnMatcher[MatchConfig]):
     """Brute-force matching (L2 for float, Hamming for binary descriptors) with Lowe's ratio test."""
 
     name = "bf_ratio"
@@ -80,14 +82,13 @@ class FlannConfig(MatchConfig):
     lsh_key_size: int = Field(12, ge=1)
 
 
-class Flann(KnnMatcher):
+class Flann(KnnMatcher[FlannConfig]):
     """FLANN approximate matching: randomized k-d trees for float, LSH for binary descriptors."""
 
     name = "flann"
-    Config = FlannConfig
 
     def _matcher(self, binary: bool) -> Any:
-        c: FlannConfig = self.config  # type: ignore[assignment]
+        c = self.config
         if binary:
             index = {"algorithm": 6, "table_number": c.lsh_tables, "key_size": c.lsh_key_size, "multi_probe_level": 1}
         else:
@@ -96,6 +97,6 @@ class Flann(KnnMatcher):
 
 
 @hookimpl
-def slamkit_register_matchers(registry: Any) -> None:
+def slamkit_register_plugins(registry: PluginRegistry) -> None:
     registry.add(BruteForce)
     registry.add(Flann)

@@ -9,27 +9,28 @@ import numpy as np
 import yaml
 from pydantic import Field, model_validator
 
-from slamkit import ConfigError, PluginConfig, Preprocessor, RGBDFrame, hookimpl
+from slamkit.plugin import ConfigError, PluginConfig, PluginRegistry, Preprocessor, RGBDFrame, hookimpl
 
 
-class DepthCorrection(Preprocessor):
+class DepthCorrectionConfig(PluginConfig):
+    coefficients: list[float] | None = Field(None, description="c0, c1, c2... lowest order first")
+    camera_file: Path | None = Field(None, description="a camera file holding depth_correction.coefficients")
+
+    @model_validator(mode="after")
+    def _one_source(self) -> DepthCorrectionConfig:
+        if (self.coefficients is None) == (self.camera_file is None):
+            raise ValueError("give exactly one of coefficients or camera_file")
+        return self
+
+
+class DepthCorrection(Preprocessor[DepthCorrectionConfig]):
     """Polynomial depth correction from calibration (coefficients inline, or a camera file's depth_correction)."""
 
     name = "depth_correction"
 
-    class Config(PluginConfig):
-        coefficients: list[float] | None = Field(None, description="c0, c1, c2... lowest order first")
-        camera_file: Path | None = Field(None, description="a camera file holding depth_correction.coefficients")
-
-        @model_validator(mode="after")
-        def _one_source(self) -> DepthCorrection.Config:
-            if (self.coefficients is None) == (self.camera_file is None):
-                raise ValueError("give exactly one of coefficients or camera_file")
-            return self
-
-    def __init__(self, config: PluginConfig | None = None) -> None:
+    def __init__(self, config: DepthCorrectionConfig | None = None) -> None:
         super().__init__(config)
-        c: DepthCorrection.Config = self.config  # type: ignore[assignment]
+        c = self.config
         coeffs = c.coefficients
         if coeffs is None:
             assert c.camera_file is not None
@@ -51,5 +52,5 @@ class DepthCorrection(Preprocessor):
 
 
 @hookimpl
-def slamkit_register_preprocessors(registry: Any) -> None:
+def slamkit_register_plugins(registry: PluginRegistry) -> None:
     registry.add(DepthCorrection)

@@ -8,46 +8,48 @@ import cv2
 import numpy as np
 from pydantic import Field
 
-from slamkit import PluginConfig, Preprocessor, RGBDFrame, hookimpl
+from slamkit.plugin import PluginConfig, PluginRegistry, Preprocessor, RGBDFrame, hookimpl
 
 
-class DepthRange(Preprocessor):
+class DepthRangeConfig(PluginConfig):
+    min_m: float = Field(0.3, ge=0)
+    max_m: float = Field(4.5, gt=0)
+
+
+class DepthRange(Preprocessor[DepthRangeConfig]):
     """Invalidate depth outside [min_m, max_m] (the Kinect's reliable range)."""
 
     name = "depth_range"
 
-    class Config(PluginConfig):
-        min_m: float = Field(0.3, ge=0)
-        max_m: float = Field(4.5, gt=0)
-
     def apply(self, frame: RGBDFrame) -> RGBDFrame:
         c = self.config
         d = frame.depth_m
-        bad = ~np.isfinite(d) | (d < c.min_m) | (d > c.max_m)  # type: ignore[attr-defined]
+        bad = ~np.isfinite(d) | (d < c.min_m) | (d > c.max_m)
         if not bad.any():
             return frame
         return frame.with_depth(np.where(bad, np.float32(0), d))
 
 
-class BilateralDepth(Preprocessor):
+class BilateralConfig(PluginConfig):
+    diameter: int = Field(5, ge=3)
+    sigma_depth_m: float = Field(0.03, gt=0)
+    sigma_space_px: float = Field(3.0, gt=0)
+
+
+class BilateralDepth(Preprocessor[BilateralConfig]):
     """Edge-preserving bilateral smoothing of depth; missing readings stay missing."""
 
     name = "bilateral"
 
-    class Config(PluginConfig):
-        diameter: int = Field(5, ge=3)
-        sigma_depth_m: float = Field(0.03, gt=0)
-        sigma_space_px: float = Field(3.0, gt=0)
-
     def apply(self, frame: RGBDFrame) -> RGBDFrame:
         c = self.config
         d = frame.depth_m
-        out = cv2.bilateralFilter(d, c.diameter, c.sigma_depth_m, c.sigma_space_px)  # type: ignore[attr-defined]
+        out = cv2.bilateralFilter(d, c.diameter, c.sigma_depth_m, c.sigma_space_px)
         out[d <= 0] = 0
         return frame.with_depth(out.astype(np.float32))
 
 
 @hookimpl
-def slamkit_register_preprocessors(registry: Any) -> None:
+def slamkit_register_plugins(registry: PluginRegistry) -> None:
     registry.add(DepthRange)
     registry.add(BilateralDepth)

@@ -10,24 +10,24 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import Field
 
-from slamkit import PluginConfig, RGBDFrame, Sink, hookimpl
-from slamkit.geometry import frame_points, quat_xyzw_from_rotation, transform_points, voxel_downsample
+from slamkit.plugin import PluginConfig, PluginRegistry, RGBDFrame, Sink, frame_points, hookimpl, quat_xyzw_from_rotation, transform_points
 
 
-class McapOutput(Sink):
+class McapOutputConfig(PluginConfig):
+    file: str = Field("run.mcap", description="file name inside the run folder")
+    cloud_voxel_m: float = Field(0.03, gt=0, description="voxel size of the keyframe clouds")
+    clouds: bool = Field(True, description="write a PointCloud per keyframe")
+
+
+class McapOutput(Sink[McapOutputConfig]):
     """Writes run.mcap in the run folder: /slamkit/pose (FrameTransform world->camera), /slamkit/keyframe_cloud."""
 
     name = "mcap_output"
 
-    class Config(PluginConfig):
-        file: str = Field("run.mcap", description="file name inside the run folder")
-        cloud_voxel_m: float = Field(0.03, gt=0, description="voxel size of the keyframe clouds")
-        clouds: bool = Field(True, description="write a PointCloud per keyframe")
-
     def open(self, run_dir: Path) -> None:
         from mcap_protobuf.writer import Writer
 
-        self._fh = open(Path(run_dir) / self.config.file, "wb")  # type: ignore[attr-defined]
+        self._fh = open(Path(run_dir) / self.config.file, "wb")
         self._writer = Writer(self._fh)
 
     def write(self, frame: RGBDFrame, T_world_cam: NDArray[np.float64] | None, record: dict[str, Any]) -> None:
@@ -42,16 +42,18 @@ class McapOutput(Sink):
         msg.translation.x, msg.translation.y, msg.translation.z = (float(v) for v in t)
         msg.rotation.x, msg.rotation.y, msg.rotation.z, msg.rotation.w = (float(v) for v in q)
         self._writer.write_message("/slamkit/pose", msg, log_time=ns, publish_time=ns)
-        if record.get("new_keyframe") and self.config.clouds:  # type: ignore[attr-defined]
+        if record.get("new_keyframe") and self.config.clouds:
             self._write_cloud(frame, T_world_cam, ns)
 
     def _write_cloud(self, frame: RGBDFrame, T_world_cam: NDArray[np.float64], ns: int) -> None:
         from foxglove_schemas_protobuf.PackedElementField_pb2 import PackedElementField
         from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud
 
+        import small_gicp
+
         pts, _ = frame_points(frame, 2, 0.0, 4.5)
-        pts, _ = voxel_downsample(pts, self.config.cloud_voxel_m)  # type: ignore[attr-defined]
-        world = transform_points(T_world_cam, pts).astype(np.float32)
+        cloud = small_gicp.voxelgrid_sampling(pts.astype(np.float64), self.config.cloud_voxel_m, 1)
+        world = transform_points(T_world_cam, np.asarray(cloud.points())[:, :3]).astype(np.float32)
         fields = [PackedElementField(name=n, offset=4 * i, type=PackedElementField.FLOAT32) for i, n in enumerate("xyz")]
         cloud = PointCloud(frame_id="world", point_stride=12, fields=fields, data=world.tobytes())
         cloud.timestamp.seconds, cloud.timestamp.nanos = ns // 10**9, ns % 10**9
@@ -66,5 +68,5 @@ class McapOutput(Sink):
 
 
 @hookimpl
-def slamkit_register_sinks(registry: Any) -> None:
+def slamkit_register_plugins(registry: PluginRegistry) -> None:
     registry.add(McapOutput)

@@ -11,10 +11,28 @@ import cv2
 import numpy as np
 from pydantic import Field
 
-from slamkit import PluginConfig, RGBDFrame, Source, SourceError, StampedPose, hookimpl
-from slamkit.camera import resolve_camera, resolve_depth_latency, resolve_depth_registration
-from slamkit.geometry import rotation_from_quat_xyzw, se3
-from slamkit.mcap_format import CALIBRATION_TOPIC, COLOR_TOPIC, DEPTH_TOPIC, GT_TOPIC, camera_from_calibration
+from scipy.spatial.transform import Rotation
+
+from slamkit.plugin import (
+    CALIBRATION_TOPIC,
+    COLOR_TOPIC,
+    DEPTH_TOPIC,
+    GT_TOPIC,
+    CameraModel,
+    CameraSpec,
+    PluginConfig,
+    PluginRegistry,
+    RGBDFrame,
+    Source,
+    SourceError,
+    StampedPose,
+    camera_from_calibration,
+    hookimpl,
+    resolve_camera,
+    resolve_depth_latency,
+    resolve_depth_registration,
+    se3,
+)
 
 
 def _stamp_s(msg: Any, log_time_ns: int) -> float:
@@ -68,32 +86,33 @@ def decode_depth_m(msg: Any, units_per_m: float = 1000.0) -> np.ndarray:
     raise ValueError(f"depth encoding {msg.encoding!r} is not supported (16UC1, mono16, 32FC1, 16-bit PNG)")
 
 
-class McapSource(Source):
+class McapConfig(PluginConfig):
+    path: Path | None = Field(None, description="the .mcap file (set from RECORDING)")
+    color_topic: str | None = Field(None, description=f"default: {COLOR_TOPIC} or the first colour image topic")
+    depth_topic: str | None = Field(None, description=f"default: {DEPTH_TOPIC} or the first depth image topic")
+    calibration_topic: str | None = Field(None, description=f"default: {CALIBRATION_TOPIC} or a CameraInfo topic")
+    ground_truth_topic: str = Field(GT_TOPIC)
+    camera: CameraSpec | None = Field(None, description="override the recorded calibration")
+    max_dt: float = Field(0.02, gt=0, description="max colour/depth timestamp difference (s)")
+    depth_latency_s: float | None = Field(
+        None, ge=-0.1, le=0.1, description="depth images were taken this long before their stamps, on the colour "
+        "stamps' clock (`slamkit calibrate latency` measures it); colour and depth are paired by capture time "
+        "(default: the camera file's depth_latency_s, else 0)"
+    )
+
+
+class McapSource(Source[McapConfig]):
     """MCAP replay: slamkit recordings (foxglove schemas) and ROS 2 sensor_msgs Image/CompressedImage/CameraInfo."""
 
     name = "mcap"
-
-    class Config(PluginConfig):
-        path: Path | None = Field(None, description="the .mcap file (set from RECORDING)")
-        color_topic: str | None = Field(None, description=f"default: {COLOR_TOPIC} or the first colour image topic")
-        depth_topic: str | None = Field(None, description=f"default: {DEPTH_TOPIC} or the first depth image topic")
-        calibration_topic: str | None = Field(None, description=f"default: {CALIBRATION_TOPIC} or a CameraInfo topic")
-        ground_truth_topic: str = Field(GT_TOPIC)
-        camera: str | dict[str, Any] | None = Field(None, description="override the recorded calibration")
-        max_dt: float = Field(0.02, gt=0, description="max colour/depth timestamp difference (s)")
-        depth_latency_s: float | None = Field(
-            None, ge=-0.1, le=0.1, description="depth images were taken this long before their stamps, on the colour "
-            "stamps' clock (`slamkit calibrate latency` measures it); colour and depth are paired by capture time "
-            "(default: the camera file's depth_latency_s, else 0)"
-        )
 
     @classmethod
     def probe(cls, path: Path) -> bool:
         return path.is_file() and path.suffix.lower() == ".mcap"
 
-    def __init__(self, config: PluginConfig | None = None) -> None:
+    def __init__(self, config: McapConfig | None = None) -> None:
         super().__init__(config)
-        c: McapSource.Config = self.config  # type: ignore[assignment]
+        c = self.config
         if c.path is None:
             raise SourceError("mcap source: no file given (pass RECORDING or --set source.path=FILE.mcap)")
         self.path = Path(c.path)
@@ -141,7 +160,7 @@ class McapSource(Source):
 
     def _choose_topics(self) -> dict[str, str | None]:
         """Topics from config, else slamkit's defaults, else the first matching ROS 2 topics."""
-        c: McapSource.Config = self.config  # type: ignore[assignment]
+        c = self.config
         channels: dict[str, str] = {}
         try:
             with open(self.path, "rb") as fh:
@@ -181,7 +200,7 @@ class McapSource(Source):
         return {"color": color, "depth": depth, "calibration": calib, "gt": c.ground_truth_topic}
 
     def frames(self) -> Iterator[RGBDFrame]:
-        c: McapSource.Config = self.config  # type: ignore[assignment]
+        c = self.config
         cam = resolve_camera(c.camera) if c.camera is not None else None
         # a camera file with depth_camera + T_color_depth: depth comes from its own camera (7-Scenes style)
         reg = resolve_depth_registration(c.camera, cam) if c.camera is not None and cam is not None else None
@@ -261,9 +280,9 @@ class McapSource(Source):
 def _transform_pose(msg: Any) -> StampedPose:
     q = np.array([msg.rotation.x, msg.rotation.y, msg.rotation.z, msg.rotation.w])
     t = np.array([msg.translation.x, msg.translation.y, msg.translation.z])
-    return StampedPose(msg.timestamp.seconds + msg.timestamp.nanos * 1e-9, se3(rotation_from_quat_xyzw(q), t))
+    return StampedPose(msg.timestamp.seconds + msg.timestamp.nanos * 1e-9, se3(Rotation.from_quat(q).as_matrix(), t))
 
 
 @hookimpl
-def slamkit_register_sources(registry: Any) -> None:
+def slamkit_register_plugins(registry: PluginRegistry) -> None:
     registry.add(McapSource)

@@ -17,8 +17,17 @@ from typing import Any
 import numpy as np
 from pydantic import Field
 
-from slamkit import CameraModel, PluginConfig, RGBDFrame, Source, SourceError, hookimpl
-from slamkit.camera import resolve_camera
+from slamkit.plugin import (
+    CameraModel,
+    CameraSpec,
+    PluginConfig,
+    PluginRegistry,
+    RGBDFrame,
+    Source,
+    SourceError,
+    hookimpl,
+    resolve_camera,
+)
 
 INSTALL_HINT = ("install the OpenNI2 runtime (Debian: apt-get install libopenni2-0 libopenni2-dev; a Kinect v1 also "
                 "needs the libfreenect OpenNI2 driver) and the bindings (pip install openni)")
@@ -48,28 +57,29 @@ def frame_from_openni(depth_frame: Any, color_frame: Any, camera: CameraModel, i
     return RGBDFrame(index, stamp, bgr, depth_m, camera, {"openni_frame": int(getattr(depth_frame, "frameIndex", index))})
 
 
-class OpenNI2Source(Source):
+class OpenNI2Config(PluginConfig):
+    path: Path | None = Field(None, description=".oni recording; none: the first connected device")
+    uri: str | None = Field(None, description="device URI (see OpenNI2's device list); default: any")
+    library_dir: str = Field(default_factory=default_library_dir, description="folder holding libOpenNI2.so")
+    width: int = Field(640, ge=1)
+    height: int = Field(480, ge=1)
+    fps: int = Field(30, ge=1)
+    camera: CameraSpec = Field("auto", description="intrinsics; auto: from the device's field of view")
+    drop_stale: bool = Field(True, description="live: skip frames that queued up while the last one was processed")
+
+
+class OpenNI2Source(Source[OpenNI2Config]):
     """OpenNI2 device (depth registered to colour, synchronized) or .oni recording."""
 
     name = "openni2"
-
-    class Config(PluginConfig):
-        path: Path | None = Field(None, description=".oni recording; none: the first connected device")
-        uri: str | None = Field(None, description="device URI (see OpenNI2's device list); default: any")
-        library_dir: str = Field(default_factory=default_library_dir, description="folder holding libOpenNI2.so")
-        width: int = Field(640, ge=1)
-        height: int = Field(480, ge=1)
-        fps: int = Field(30, ge=1)
-        camera: str | dict[str, Any] = Field("auto", description="intrinsics; auto: from the device's field of view")
-        drop_stale: bool = Field(True, description="live: skip frames that queued up while the last one was processed")
 
     @classmethod
     def probe(cls, path: Path) -> bool:
         return path.is_file() and path.suffix.lower() == ".oni"
 
-    def __init__(self, config: PluginConfig | None = None) -> None:
+    def __init__(self, config: OpenNI2Config | None = None) -> None:
         super().__init__(config)
-        c: OpenNI2Source.Config = self.config  # type: ignore[assignment]
+        c = self.config
         try:
             from openni import openni2
         except ImportError:
@@ -102,7 +112,7 @@ class OpenNI2Source(Source):
         self.dropped = 0
 
     def _streams(self) -> tuple[Any, Any]:
-        c: OpenNI2Source.Config = self.config  # type: ignore[assignment]
+        c = self.config
         o = self.openni2
         depth = self.device.create_depth_stream()
         color = self.device.create_color_stream()
@@ -117,7 +127,7 @@ class OpenNI2Source(Source):
         return depth, color
 
     def _camera(self, depth: Any) -> CameraModel:
-        c: OpenNI2Source.Config = self.config  # type: ignore[assignment]
+        c = self.config
         if c.camera != "auto":
             return resolve_camera(c.camera)
         mode = depth.get_video_mode()
@@ -129,7 +139,7 @@ class OpenNI2Source(Source):
         return CameraModel(w, h, fx, fy, (w - 1) / 2, (h - 1) / 2, (), 1000.0, 1.0 / fps if fps else 0.0)
 
     def frames(self) -> Iterator[RGBDFrame]:
-        c: OpenNI2Source.Config = self.config  # type: ignore[assignment]
+        c = self.config
         o = self.openni2
         depth, color = self._streams()
         camera = self._camera(depth)
@@ -173,5 +183,5 @@ def _status(exc: Exception) -> str:
 
 
 @hookimpl
-def slamkit_register_sources(registry: Any) -> None:
+def slamkit_register_plugins(registry: PluginRegistry) -> None:
     registry.add(OpenNI2Source)

@@ -19,8 +19,17 @@ from numpy.typing import NDArray
 from pydantic import Field
 from scipy.spatial.transform import Rotation
 
-from slamkit import CameraModel, PluginConfig, RGBDFrame, Source, StampedPose, hookimpl
-from slamkit.geometry import kinect_sigma_z, pixel_rays
+from slamkit.plugin import (
+    CameraModel,
+    PluginConfig,
+    PluginRegistry,
+    RGBDFrame,
+    Source,
+    StampedPose,
+    hookimpl,
+    kinect_sigma_z,
+    pixel_rays,
+)
 
 TEXELS_PER_M = 150.0
 ATLAS = 2048
@@ -273,40 +282,41 @@ def camera_path(
     return out
 
 
-class SyntheticSource(Source):
+class SyntheticConfig(PluginConfig):
+    n_frames: int = Field(60, ge=1, description="number of frames")
+    fps: float = Field(30.0, gt=0, description="frame rate of the recording (s between stamps)")
+    width: int = Field(640, ge=32)
+    height: int = Field(480, ge=24)
+    fx: float = Field(525.0, gt=0)
+    fy: float = Field(525.0, gt=0)
+    path: Literal["sweep", "loop"] = Field("sweep", description="camera path: hand-held sweep or closed loop")
+    translation_m: float = Field(0.4, ge=0, description="translation amplitude (sweep) or loop radius")
+    rotation_deg: float = Field(15.0, ge=0, description="rotation amplitude")
+    turns: float = Field(1.0, gt=0, description="loop path: number of turns (above 1 revisits the start)")
+    speed: float = Field(1.0, gt=0, description="time scale of the sweep motion")
+    noise: bool = Field(True, description="Kinect depth noise, dropouts and colour noise")
+    min_range_m: float = Field(0.5, ge=0)
+    max_range_m: float = Field(4.5, gt=0)
+    seed: int = Field(0, description="scene layout, textures and noise")
+    start_time: float = Field(1000.0, description="timestamp of the first frame (s)")
+    depth_latency_s: float = Field(
+        0.0, ge=-0.1, le=0.1, description="render each depth image this long before its colour image, with the "
+        "same stamp (a Kinect's unsynchronized streams)"
+    )
+    depth_readout_s: float = Field(
+        0.0, ge=0, le=0.1, description="render depth with a rolling shutter read top to bottom over this time, "
+        "centred on the frame's time (a Kinect's: about 1/30 s); the camera reports it, for the pipeline to undo"
+    )
+
+
+class SyntheticSource(Source[SyntheticConfig]):
     """Procedural textured room rendered by ray casting, Kinect-like depth noise, exact ground truth."""
 
     name = "synthetic"
 
-    class Config(PluginConfig):
-        n_frames: int = Field(60, ge=1, description="number of frames")
-        fps: float = Field(30.0, gt=0, description="frame rate of the recording (s between stamps)")
-        width: int = Field(640, ge=32)
-        height: int = Field(480, ge=24)
-        fx: float = Field(525.0, gt=0)
-        fy: float = Field(525.0, gt=0)
-        path: Literal["sweep", "loop"] = Field("sweep", description="camera path: hand-held sweep or closed loop")
-        translation_m: float = Field(0.4, ge=0, description="translation amplitude (sweep) or loop radius")
-        rotation_deg: float = Field(15.0, ge=0, description="rotation amplitude")
-        turns: float = Field(1.0, gt=0, description="loop path: number of turns (above 1 revisits the start)")
-        speed: float = Field(1.0, gt=0, description="time scale of the sweep motion")
-        noise: bool = Field(True, description="Kinect depth noise, dropouts and colour noise")
-        min_range_m: float = Field(0.5, ge=0)
-        max_range_m: float = Field(4.5, gt=0)
-        seed: int = Field(0, description="scene layout, textures and noise")
-        start_time: float = Field(1000.0, description="timestamp of the first frame (s)")
-        depth_latency_s: float = Field(
-            0.0, ge=-0.1, le=0.1, description="render each depth image this long before its colour image, with the "
-            "same stamp (a Kinect's unsynchronized streams)"
-        )
-        depth_readout_s: float = Field(
-            0.0, ge=0, le=0.1, description="render depth with a rolling shutter read top to bottom over this time, "
-            "centred on the frame's time (a Kinect's: about 1/30 s); the camera reports it, for the pipeline to undo"
-        )
-
-    def __init__(self, config: PluginConfig | None = None) -> None:
+    def __init__(self, config: SyntheticConfig | None = None) -> None:
         super().__init__(config)
-        c: SyntheticSource.Config = self.config  # type: ignore[assignment]
+        c = self.config
         self.camera = CameraModel(c.width, c.height, c.fx * c.width / 640, c.fy * c.height / 480,
                                   (c.width - 1) / 2, (c.height - 1) / 2, (), 5000.0, c.depth_readout_s)
         self.scene = Scene.room(c.seed)
@@ -318,20 +328,20 @@ class SyntheticSource(Source):
         return len(self.poses)
 
     def _path(self, at: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
-        c: SyntheticSource.Config = self.config  # type: ignore[assignment]
+        c = self.config
         return camera_path(c.path, c.n_frames, c.fps, self.scene, c.translation_m, c.rotation_deg, c.speed, c.turns, at)
 
     def depth_pose(self, index: int) -> NDArray[np.float64]:
         """Where the depth image of frame ``index`` is taken from: ``depth_latency_s`` before the frame's time,
         one pose (4x4), or one pose per row (Hx4x4) when read with a rolling shutter."""
-        c: SyntheticSource.Config = self.config  # type: ignore[assignment]
+        c = self.config
         if not c.depth_readout_s:
             return self._path(at=np.array([index - c.depth_latency_s * c.fps]))[0]
         tau = ((np.arange(c.height) + 0.5) / c.height - 0.5) * c.depth_readout_s - c.depth_latency_s
         return self._path(at=index + tau * c.fps)
 
     def render(self, index: int) -> RGBDFrame:
-        c: SyntheticSource.Config = self.config  # type: ignore[assignment]
+        c = self.config
         if self._renderer is None:
             self._renderer = Renderer(self.scene, self.camera)
         color, depth, cos = self._renderer.render(self.poses[index])
@@ -353,5 +363,5 @@ class SyntheticSource(Source):
 
 
 @hookimpl
-def slamkit_register_sources(registry: Any) -> None:
+def slamkit_register_plugins(registry: PluginRegistry) -> None:
     registry.add(SyntheticSource)

@@ -10,10 +10,21 @@ import cv2
 import numpy as np
 from pydantic import Field
 
-from slamkit import PluginConfig, RGBDFrame, Source, SourceError, StampedPose, hookimpl
-from slamkit.camera import resolve_camera, resolve_depth_latency, resolve_depth_registration
-from slamkit.evaluation import associate
-from slamkit.trajectory import read_tum
+from slamkit.plugin import (
+    CameraSpec,
+    PluginConfig,
+    PluginRegistry,
+    RGBDFrame,
+    Source,
+    SourceError,
+    StampedPose,
+    associate,
+    hookimpl,
+    read_tum,
+    resolve_camera,
+    resolve_depth_latency,
+    resolve_depth_registration,
+)
 
 
 def read_file_list(path: Path) -> tuple[np.ndarray, list[str]]:
@@ -36,37 +47,38 @@ def read_file_list(path: Path) -> tuple[np.ndarray, list[str]]:
     return np.asarray(stamps)[order], [names[i] for i in order]
 
 
-class TumSource(Source):
+class TumConfig(PluginConfig):
+    path: Path | None = Field(None, description="the TUM folder (set from RECORDING)")
+    camera: CameraSpec = Field(
+        "auto", description="freiburg1|freiburg2|freiburg3|ros_default|auto|camera.yaml path|mapping"
+    )
+    max_dt: float = Field(0.02, gt=0, description="max colour/depth timestamp difference (s)")
+    start: int = Field(0, ge=0, description="first associated frame to use")
+    stride: int = Field(1, ge=1, description="use every n-th frame")
+    timestamp: Literal["depth", "rgb"] = Field(
+        "depth", description="stamp each frame with its depth image's capture time or its colour image's stamp "
+        "(they differ by up to max_dt)"
+    )
+    depth_latency_s: float | None = Field(
+        None, ge=-0.1, le=0.1, description="depth images were taken this long before their stamps, on the colour "
+        "stamps' clock (`slamkit calibrate latency` measures it); colour and depth are paired by capture time "
+        "(default: the camera file's depth_latency_s, else 0)"
+    )
+
+
+class TumSource(Source[TumConfig]):
     """TUM RGB-D layout folder, colour/depth associated by nearest timestamp (the depth's corrected by its latency),
     ground truth when present."""
 
     name = "tum"
 
-    class Config(PluginConfig):
-        path: Path | None = Field(None, description="the TUM folder (set from RECORDING)")
-        camera: str | dict[str, Any] = Field(
-            "auto", description="freiburg1|freiburg2|freiburg3|ros_default|auto|camera.yaml path|mapping"
-        )
-        max_dt: float = Field(0.02, gt=0, description="max colour/depth timestamp difference (s)")
-        start: int = Field(0, ge=0, description="first associated frame to use")
-        stride: int = Field(1, ge=1, description="use every n-th frame")
-        timestamp: Literal["depth", "rgb"] = Field(
-            "depth", description="stamp each frame with its depth image's capture time or its colour image's stamp "
-            "(they differ by up to max_dt)"
-        )
-        depth_latency_s: float | None = Field(
-            None, ge=-0.1, le=0.1, description="depth images were taken this long before their stamps, on the colour "
-            "stamps' clock (`slamkit calibrate latency` measures it); colour and depth are paired by capture time "
-            "(default: the camera file's depth_latency_s, else 0)"
-        )
-
     @classmethod
     def probe(cls, path: Path) -> bool:
         return path.is_dir() and (path / "rgb.txt").exists() and (path / "depth.txt").exists()
 
-    def __init__(self, config: PluginConfig | None = None) -> None:
+    def __init__(self, config: TumConfig | None = None) -> None:
         super().__init__(config)
-        cfg: TumSource.Config = self.config  # type: ignore[assignment]
+        cfg = self.config
         if cfg.path is None:
             raise SourceError("tum source: no folder given (pass RECORDING or --set source.path=DIR)")
         self.root = Path(cfg.path)
@@ -126,5 +138,5 @@ class TumSource(Source):
 
 
 @hookimpl
-def slamkit_register_sources(registry: Any) -> None:
+def slamkit_register_plugins(registry: PluginRegistry) -> None:
     registry.add(TumSource)

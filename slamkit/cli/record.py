@@ -1,0 +1,59 @@
+"""``slamkit record`` and ``slamkit synth``: any source (or the synthetic scene) written as MCAP or a TUM folder."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+from ..io.mcap_format import write_mcap
+from ..io.tum_folder import write_tum_folder
+from ._common import add_config_options, open_session, require
+
+
+def register(sub: Any) -> None:
+    rec = sub.add_parser("record", help="write a recording (or a rendered synthetic scene) as MCAP or a TUM folder")
+    rec.add_argument("recording", nargs="?", help="input recording (omit with --set source.type=synthetic)")
+    rec.add_argument("--out", required=True, help="output: FILE.mcap, or a folder (TUM layout)")
+    _formats(rec)
+    add_config_options(rec, "pipeline YAML whose source section is used")
+    rec.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
+    rec.set_defaults(func=main)
+
+    sy = sub.add_parser("synth", help="render the synthetic scene to a recording (FILE.mcap or a TUM folder)")
+    sy.add_argument("--out", required=True, help="output: FILE.mcap, or a folder (TUM layout)")
+    sy.add_argument("--set", "-s", action="append", metavar="KEY=VALUE", default=[],
+                    help="synthetic source options (n_frames, path...)")
+    _formats(sy)
+    sy.add_argument("--quiet", "-q", action="store_true")
+    sy.set_defaults(func=main, recording=None, config=None, synthetic=True)
+
+
+def _formats(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--color-format", choices=["jpeg", "png"], default="jpeg", help="MCAP colour encoding")
+    p.add_argument("--depth-format", choices=["png", "raw"], default="png", help="MCAP depth: 16-bit PNG or 16UC1")
+
+
+def main(args: argparse.Namespace) -> int:
+    if getattr(args, "synthetic", False):
+        args.set = ["source.type=synthetic", *args.set]
+    require(args.recording is not None or any(o.startswith("source.type=") for o in args.set),
+            "record needs a RECORDING or --set source.type=NAME (see `slamkit plugins --kind source`)")
+    session = open_session(args.recording, args)
+    source = session.source()
+    try:
+        from tqdm import tqdm
+
+        frames = tqdm(source.frames(), total=len(source) or None, unit="frame", file=sys.stderr, leave=False,
+                      disable=args.quiet)
+        out = Path(args.out)
+        if out.suffix.lower() == ".mcap":
+            n = write_mcap(frames, out, source.ground_truth(), color_format=args.color_format,
+                           depth_format=args.depth_format, source_name=session.source_name).frames
+        else:
+            n = write_tum_folder(frames, out, source.ground_truth())
+    finally:
+        source.close()
+    print(f"wrote {n} frames to {args.out}")
+    return 0

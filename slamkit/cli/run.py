@@ -1,0 +1,33 @@
+"""``slamkit run``: the pipeline on a recording, outputs in a run folder."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+from .._version import __version__
+from ..session.session import default_output_dir
+from ._common import EXIT_FAILED, EXIT_INTERRUPT, EXIT_OK, add_config_options, open_session
+
+
+def register(sub: Any) -> None:
+    r = sub.add_parser("run", help="run the pipeline on a recording (default: the built-in sample)")
+    r.add_argument("recording", nargs="?", help="TUM-layout folder (or another recording a source accepts)")
+    add_config_options(r)
+    r.add_argument("--output", "-o", help="output folder (default: runs/<timestamp>)")
+    r.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
+    r.set_defaults(func=main)
+
+
+def main(args: argparse.Namespace) -> int:
+    # no RECORDING: the built-in sample, unless a --config or a --set source.type= says what to read
+    session = open_session(args.recording, args, default_sample=args.config is None)
+    out = Path(args.output) if args.output else default_output_dir()
+    print(f"slamkit {__version__}: {session.source_name} source -> {out}")
+    result = session.run(out, progress=False if args.quiet else None)
+    for line in result.lines():
+        print(line)
+    if result.interrupted:
+        return EXIT_INTERRUPT
+    return EXIT_FAILED if result.mapping_failed else EXIT_OK  # the odometry is kept; the map is not there

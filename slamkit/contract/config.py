@@ -1,0 +1,261 @@
+"""Pipeline configuration: load, merge, override, validate and resolve, all in one place.
+
+A pipeline YAML has one section per stage kind (:mod:`slamkit.contract.kinds`). A stage section names its
+plugin with ``type:``; the other keys are validated against that plugin's own config model. A kind of many
+stages (``preprocess``, ``sinks``) takes a list of such sections; an optional one may be ``null`` to switch it
+off. ``pipeline`` and ``mapping`` hold the core's own settings (:mod:`slamkit.contract.settings`). The packaged
+``defaults.yaml`` fills whatever a file omits.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Sequence
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any, TypeVar
+
+import yaml
+from pydantic import ValidationError
+
+from ..core.errors import ConfigError, PluginError, SlamkitError, unknown_message
+from .kinds import KINDS, STAGE_KINDS, StageKind
+from .registry import PluginCatalog, PluginInfo
+from .settings import SETTINGS, MappingSettings, PipelineSettings
+from .stages import Plugin, PluginConfig, Source
+
+__all__ = ["ResolvedConfig", "StageSpec", "default_config", "load_config", "parse_override"]
+
+S = TypeVar("S", bound=Plugin[Any])
+
+
+@dataclass(frozen=True)
+class StageSpec:
+    """One configured stage: its plugin and its validated config."""
+
+    kind: str
+    info: PluginInfo
+    config: PluginConfig
+
+    def build(self) -> Plugin[Any]:
+        """A new instance of the plugin (each caller gets its own: the mapper's thread has its own stages)."""
+        try:
+            return self.info.cls(self.config)
+        except SlamkitError:
+            raise
+        except Exception as exc:
+            raise PluginError(f"{self.kind} plugin {self.info.name!r} failed to start: {exc}") from exc
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"type": self.info.name, **self.config.model_dump(mode="json")}
+
+
+@dataclass(frozen=True)
+class ResolvedConfig:
+    """Every stage of a pipeline resolved against its plugin, and the core's settings."""
+
+    stages: dict[str, tuple[StageSpec, ...]]
+    pipeline: PipelineSettings
+    mapping: MappingSettings
+
+    def stage(self, kind: str) -> StageSpec | None:
+        """The stage of a one-stage kind (None where it is switched off)."""
+        assert not KINDS[kind].many, kind
+        specs = self.stages[kind]
+        return specs[0] if specs else None
+
+    def build(self, kind: str, base: type[S]) -> S | None:
+        """A new instance of a one-stage kind's plugin, typed as its stage base."""
+        spec = self.stage(kind)
+        return None if spec is None else _typed(spec.build(), base)
+
+    def build_all(self, kind: str, base: type[S]) -> list[S]:
+        """New instances of a many-stage kind's plugins, in order."""
+        return [_typed(s.build(), base) for s in self.stages[kind]]
+
+    def build_source(self) -> Source[Any]:
+        source = self.build("source", Source)
+        assert source is not None  # load_config guarantees a source
+        return source
+
+    def to_dict(self) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for kind in STAGE_KINDS:
+            specs = [s.to_dict() for s in self.stages[kind.name]]
+            out[kind.name] = specs if kind.many else (specs[0] if specs else None)
+        out["pipeline"] = self.pipeline.model_dump(mode="json")
+        out["mapping"] = self.mapping.model_dump(mode="json")
+        return out
+
+    def dump(self, path: Path) -> None:
+        path.write_text(yaml.safe_dump(self.to_dict(), sort_keys=False))
+
+
+def _typed(plugin: Plugin[Any], base: type[S]) -> S:
+    assert isinstance(plugin, base), (plugin, base)
+    return plugin
+
+
+def _read_yaml(path: Path) -> dict[str, Any]:
+    try:
+        text = Path(path).read_text()
+    except FileNotFoundError:
+        raise ConfigError(f"config file {path} does not exist") from None
+    except OSError as exc:
+        raise ConfigError(f"config file {path} cannot be read: {exc.strerror}") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" line {mark.line + 1}" if mark is not None else ""
+        raise ConfigError(f"{path}{where}: not valid YAML ({getattr(exc, 'problem', exc)})") from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: a pipeline config must be a mapping of sections, got {type(data).__name__}")
+    return data
+
+
+def default_config() -> dict[str, Any]:
+    """The packaged defaults, as the raw mapping a YAML file would give."""
+    data: dict[str, Any] = yaml.safe_load(resources.files(__package__).joinpath("defaults.yaml").read_text())
+    return data
+
+
+def _merge_section(base: Any, new: Any) -> Any:
+    """A stage section that keeps its plugin type is merged key by key; a new type replaces it whole."""
+    if isinstance(base, dict) and isinstance(new, dict) and new.get("type", base.get("type")) == base.get("type"):
+        return {**base, **new}
+    return copy.deepcopy(new)
+
+
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """``a.b.0.c=value`` -> (["a", "b", "0", "c"], value parsed as YAML)."""
+    key, sep, value = text.partition("=")
+    if not sep or not key.strip():
+        raise ConfigError(f"--set {text!r}: expected KEY=VALUE, for example registration.max_iterations=30")
+    try:
+        parsed = yaml.safe_load(value) if value.strip() else None
+    except yaml.YAMLError:
+        parsed = value
+    return key.strip().split("."), parsed
+
+
+def _descend(node: Any, part: str, path: list[str], i: int, text: str) -> Any:
+    if isinstance(node, list):
+        try:
+            return node[int(part)]
+        except (ValueError, IndexError):
+            raise ConfigError(f"--set {text}: {'.'.join(path[: i + 1])} is not an index of the list") from None
+    if isinstance(node, dict):
+        if node.get(part) is None:
+            node[part] = {}
+        return node[part]
+    raise ConfigError(f"--set {text}: {'.'.join(path[:i])} is not a section")
+
+
+def _apply_override(raw: dict[str, Any], path: list[str], value: Any, text: str) -> None:
+    node: Any = raw
+    for i, part in enumerate(path[:-1]):
+        node = _descend(node, part, path, i, text)
+    last = path[-1]
+    if isinstance(node, list):
+        try:
+            node[int(last)] = value
+        except (ValueError, IndexError):
+            raise ConfigError(f"--set {text}: {last} is not an index of the list") from None
+    elif isinstance(node, dict):
+        if last == "type" and node.get("type") not in (None, value):
+            node.clear()  # a different plugin: the old plugin's keys do not apply
+        node[last] = value
+    else:
+        raise ConfigError(f"--set {text}: {'.'.join(path[:-1])} is not a section")
+
+
+def _format_validation(err: ValidationError, prefix: str) -> str:
+    parts = []
+    for e in err.errors():
+        loc = ".".join(str(p) for p in (prefix, *e["loc"]) if p != "")
+        msg = e["msg"]
+        if e["type"] == "extra_forbidden":
+            msg = "unknown key"
+        elif "input" in e and not isinstance(e["input"], dict):
+            msg = f"{msg} (got {e['input']!r})"
+        parts.append(f"{loc}: {msg}")
+    return "; ".join(parts)
+
+
+def _resolve_stage(catalog: PluginCatalog, kind: StageKind, raw: Any, where: str, label: str) -> StageSpec:
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{where}: {label} must be a mapping with a `type:` key, got {raw!r}")
+    if "type" not in raw:
+        names = ", ".join(catalog.registry(kind.name).names())
+        raise ConfigError(f"{where}: {label}.type is missing (one of: {names})")
+    name = raw["type"]
+    try:
+        info = catalog.get(kind.name, str(name))
+    except PluginError as exc:
+        raise ConfigError(f"{where}: {label}.type: {exc}") from None
+    fields = {k: v for k, v in raw.items() if k != "type"}
+    try:
+        config = info.cls.Config.model_validate(fields)
+    except ValidationError as exc:
+        msg = _format_validation(exc, label)
+        if "unknown key" in msg:
+            msg += f" (valid keys of {name}: {', '.join(info.cls.Config.model_fields) or 'none'})"
+        raise ConfigError(f"{where}: {msg}") from None
+    return StageSpec(kind.name, info, config)
+
+
+def _resolve_kind(catalog: PluginCatalog, kind: StageKind, value: Any, where: str) -> tuple[StageSpec, ...]:
+    if kind.many:
+        value = [] if value is None else value
+        if not isinstance(value, list):
+            raise ConfigError(f"{where}: {kind.name} must be a list of stages, got {type(value).__name__}")
+        return tuple(_resolve_stage(catalog, kind, item, where, f"{kind.name}.{i}") for i, item in enumerate(value))
+    if value is None or value == "none":
+        if not kind.optional:
+            raise ConfigError(f"{where}: section {kind.name!r} is required")
+        return ()
+    return (_resolve_stage(catalog, kind, value, where, kind.name),)
+
+
+def _merged(path: Path | None, overrides: Sequence[str]) -> tuple[dict[str, Any], str]:
+    """Defaults <- file <- ``--set`` overrides, as a raw mapping, and where it came from (for messages)."""
+    raw = default_config()
+    sections = [*KINDS, *SETTINGS]
+    where = "defaults"
+    if path is not None:
+        where = str(path)
+        for key, value in _read_yaml(Path(path)).items():
+            if key not in sections:
+                raise ConfigError(f"{where}: {unknown_message('section', str(key), sections)}")
+            raw[key] = _merge_section(raw.get(key), value)
+    for text in overrides:
+        keys, value = parse_override(text)
+        if keys[0] not in sections:
+            raise ConfigError(f"--set {text}: {unknown_message('section', keys[0], sections)}")
+        if len(keys) == 1:
+            raw[keys[0]] = value
+        else:
+            _apply_override(raw, keys, value, text)
+        where = f"{where} + --set" if "--set" not in where else where
+    return raw, where
+
+
+def load_config(path: Path | None, overrides: Sequence[str], catalog: PluginCatalog) -> ResolvedConfig:
+    """Defaults <- file <- ``--set`` overrides, then every stage validated against its plugin's model."""
+    raw, where = _merged(path, overrides)
+    stages = {kind.name: _resolve_kind(catalog, kind, raw.get(kind.name), where) for kind in STAGE_KINDS}
+    settings: dict[str, Any] = {}
+    for name, model in SETTINGS.items():
+        try:
+            settings[name] = model.model_validate(raw.get(name) or {})
+        except ValidationError as exc:
+            raise ConfigError(f"{where}: {_format_validation(exc, name)}") from None
+    if stages["features"] and not (stages["matcher"] and stages["estimator"]):
+        raise ConfigError(f"{where}: features needs a matcher and an estimator (or set features: null)")
+    if not stages["features"] and not stages["registration"]:
+        raise ConfigError(f"{where}: features and registration are both off; nothing would estimate motion")
+    return ResolvedConfig(stages, settings["pipeline"], settings["mapping"])

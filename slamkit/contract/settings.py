@@ -1,0 +1,126 @@
+"""The core's own settings (the ``pipeline`` and ``mapping`` sections) and the settings bases that plugins of one
+kind share, so that every ICP variant samples a frame the same way and a variant change keeps them."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+from numpy.typing import NDArray
+from pydantic import BaseModel, ConfigDict, Field
+
+from ..core.projection import frame_points
+from ..core.types import CameraModel, RGBDFrame
+from .stages import PluginConfig
+
+__all__ = ["REFERENCE_WIDTH", "SETTINGS", "FeatureSettings", "IcpSettings", "MappingSettings", "PipelineSettings"]
+
+class PipelineSettings(BaseModel):
+    """The core's own settings: tracking acceptance and run control."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    max_frames: int | None = Field(None, ge=1, description="stop after this many frames")
+    min_inliers: int = Field(
+        12, ge=3, description="feature inliers needed to accept a feature estimate (with fewer it only seeds ICP, "
+        "which must then converge: with pipeline.fallback_must_converge)"
+    )
+    min_fitness: float = Field(
+        0.3, ge=0.0, le=1.0, description="ICP overlap (fraction of points matched) needed to accept ICP"
+    )
+    max_rmse_m: float = Field(0.05, gt=0, description="ICP RMSE above which the result is rejected")
+    max_icp_deviation_m: float = Field(
+        0.10,
+        gt=0,
+        description="when ICP moves further than this from the feature estimate, keep the one that fits the depth better",
+    )
+    fallback: Literal["constant_velocity", "identity"] = Field(
+        "constant_velocity", description="initial guess for ICP when the feature estimate fails"
+    )
+    fallback_must_converge: bool = Field(
+        True, description="reject ICP started from the fallback guess unless it converged (nothing else confirms it)"
+    )
+    flow_tracking: bool = Field(
+        True, description="between keyframes, follow the keyframe's keypoints with optical flow instead of matching"
+    )
+    flow_min_tracks: int = Field(40, ge=3, description="fewer surviving flow tracks: extract and match features")
+    new_segment_after: int = Field(
+        15, ge=0, description="after this many frames lost in a row (re-localization included), start a new segment at "
+        "the next frame with depth and features, placed where tracking was lost until an edge joins it (0: never)"
+    )
+    rolling_shutter: bool = Field(
+        True, description="undo the depth camera's rolling shutter (camera depth_readout_s) with the source's velocity "
+        "or else the motion model's (false: no deskew at all)"
+    )
+    preload: bool = Field(
+        False, description="decode the whole recording before processing (benchmarks: no reader thread sharing the cores)"
+    )
+    progress: bool = Field(True, description="show a progress bar on stderr")
+
+
+class MappingSettings(BaseModel):
+    """The core's mapping settings: extra pose-graph edges, loop-closure verification, map outputs."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    local_edges: int = Field(
+        3, ge=0, description="also register each new keyframe to this many earlier ones (besides the odometry edge)"
+    )
+    revisit: bool = Field(
+        True, description="before adding a keyframe, return to an earlier one near the tracked pose if it registers"
+    )
+    loop_candidates: int = Field(2, ge=0, description="place-recognition candidates verified per keyframe")
+    loop_min_separation: int = Field(10, ge=1, description="keyframes between the two ends of a loop")
+    loop_min_similarity: float = Field(0.35, ge=0, le=1, description="place-recognition score to try a candidate")
+    loop_min_inliers: int = Field(40, ge=6, description="feature inliers a loop closure needs")
+    map_voxel_m: float = Field(0.02, gt=0, description="voxel size of the fused map.ply")
+    map_max_depth_m: float = Field(3.5, gt=0, description="depth beyond which points are left out of the map")
+    floorplan_cell_m: float = Field(0.02, gt=0, description="cell size of floorplan.png")
+    background: bool = Field(True, description="process keyframes (graph, loop closure) in a worker thread")
+    hot_keyframes: int | None = Field(
+        10, ge=1, description="keyframes whose registration structures stay in memory: one unused for this many "
+        "new keyframes gives them back (the registration rebuilds them if it is used again); null keeps all"
+    )
+
+
+#: the core's own settings sections
+SETTINGS: dict[str, type[BaseModel]] = {"pipeline": PipelineSettings, "mapping": MappingSettings}
+
+#: the image width at which ``IcpSettings.pixel_stride`` is given (a Kinect's VGA)
+REFERENCE_WIDTH = 640
+
+
+class IcpSettings(PluginConfig):
+    """What every ICP variant has: how a frame's depth is sampled, the correspondence gate, the iteration budget
+    and the convergence test. A third-party variant derives its config from it and samples with
+    :meth:`sample_points`, so that variants compare on the same points."""
+
+    max_iterations: int = Field(30, ge=1, description="iterations per level")
+    max_correspondence_m: float = Field(0.05, gt=0, description="max point distance of a correspondence")
+    voxel_m: float = Field(0.02, ge=0, description="voxel size of the downsampled clouds (0: none)")
+    pixel_stride: int = Field(
+        2, ge=1, description="use every n-th pixel of a 640-pixel-wide image before voxel downsampling; scaled with "
+        "the image width (at 320 pixels every round(n/2)-th, at least every pixel), so the sampling on the scene "
+        "does not depend on the resolution"
+    )
+    min_depth_m: float = Field(0.3, ge=0, description="nearest depth used")
+    max_depth_m: float = Field(4.0, gt=0, description="farthest depth used")
+    translation_eps_m: float = Field(1e-5, gt=0, description="converged when the update moves less")
+    rotation_eps_rad: float = Field(1e-5, gt=0, description="... and turns less than this")
+
+    def stride_for(self, camera: CameraModel) -> int:
+        """``pixel_stride`` at this camera's width."""
+        return max(1, int(self.pixel_stride * camera.width / REFERENCE_WIDTH + 0.5))
+
+    def sample_points(self, frame: RGBDFrame) -> NDArray[np.float32]:
+        """The frame's points within the depth range on the stride's pixels, its rolling shutter undone (Nx3,
+        camera frame, before voxel downsampling)."""
+        return frame_points(frame, self.stride_for(frame.camera), self.min_depth_m, self.max_depth_m)[0]
+
+
+class FeatureSettings(PluginConfig):
+    """What every feature extractor has: how many keypoints, on what image scale, where depth is."""
+
+    mask_invalid_depth: bool = Field(True, description="detect only where depth is valid")
+    max_features: int = Field(1000, ge=0, description="keep the strongest N keypoints (0: all)")
+    image_scale: float = Field(1.0, gt=0, le=1.0, description="detect on an image downscaled by this factor")

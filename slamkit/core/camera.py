@@ -1,0 +1,124 @@
+"""Camera models: the calibrations of common RGB-D sensors, the camera-file mapping, and the registration of a
+separate depth camera to the colour camera.
+
+A camera mapping (a camera file's content) has ``width, height, fx, fy, cx, cy`` and optional ``distortion``
+(k1 k2 p1 p2 k3), ``depth_scale`` (raw units per metre), ``depth_readout_s`` (the depth image's rolling-shutter
+readout, first row to last; 0 or absent: all rows at once) and ``disparity_gradient`` (gx, gy in 1/m). Reading
+files is :mod:`slamkit.io.camera_files`' job.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .errors import ConfigError
+from .projection import backproject_depth, render_depth
+from .geometry import transform_points
+from .types import CameraModel
+
+__all__ = ["CAMERA_KEYS", "KINECT_DEPTH_READOUT_S", "KNOWN_CAMERAS", "DepthToColor", "camera_from_dict", "camera_to_dict"]
+
+#: The depth readout of a Kinect v1-class sensor (PrimeSense: Kinect, Xtion): a rolling shutter read over its
+#: whole 30 Hz frame period (docs/calibration.md: how the value was checked).
+KINECT_DEPTH_READOUT_S = 1.0 / 30.0
+
+#: TUM RGB-D benchmark calibrations (640x480, depth PNG value / 5000 = metres; all taken with Kinect v1-class
+#: sensors) and the ROS default (which assumes nothing about the shutter).
+KNOWN_CAMERAS: dict[str, CameraModel] = {
+    # freiburg1's disparity gradient is slamkit's own calibration (`slamkit calibrate disparity`, no ground truth):
+    # the mean of its estimates on two freiburg1 sequences (docs/calibration.md); the benchmark gives none
+    "freiburg1": CameraModel(640, 480, 517.3, 516.5, 318.6, 255.3, (0.2624, -0.9531, -0.0054, 0.0026, 1.1633), 5000.0,
+                             KINECT_DEPTH_READOUT_S, (0.0299, -0.0017)),
+    "freiburg2": CameraModel(640, 480, 520.9, 521.0, 325.1, 249.7, (0.2312, -0.7849, -0.0033, -0.0001, 0.9172), 5000.0,
+                             KINECT_DEPTH_READOUT_S),
+    "freiburg3": CameraModel(640, 480, 535.4, 539.2, 320.1, 247.6, (), 5000.0, KINECT_DEPTH_READOUT_S),
+    "ros_default": CameraModel(640, 480, 525.0, 525.0, 319.5, 239.5, (), 5000.0),
+}
+
+_FIELDS = ("width", "height", "fx", "fy", "cx", "cy")
+#: every key a camera file may hold (the sources read the last four themselves)
+CAMERA_KEYS = frozenset({*_FIELDS, "distortion", "depth_scale", "depth_readout_s", "disparity_gradient",
+                         "depth_correction", "depth_camera", "T_color_depth", "depth_latency_s"})
+
+
+def camera_from_dict(data: dict[str, Any], where: str) -> CameraModel:
+    """A camera from a camera mapping; ``where`` names it in errors (a file, a config key)."""
+    missing = [k for k in _FIELDS if k not in data]
+    if missing:
+        raise ConfigError(f"{where}: camera is missing {', '.join(missing)}")
+    unknown = set(data) - CAMERA_KEYS
+    if unknown:
+        raise ConfigError(f"{where}: unknown camera key(s) {', '.join(sorted(unknown))}")
+    try:
+        cam = CameraModel(
+            width=int(data["width"]),
+            height=int(data["height"]),
+            fx=float(data["fx"]),
+            fy=float(data["fy"]),
+            cx=float(data["cx"]),
+            cy=float(data["cy"]),
+            distortion=tuple(float(d) for d in (data.get("distortion") or ())),
+            depth_scale=float(data.get("depth_scale", 5000.0)),
+            depth_readout_s=float(data.get("depth_readout_s") or 0.0),
+            disparity_gradient=_gradient(data.get("disparity_gradient"), where),
+        )
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"{where}: camera values must be numbers ({exc})") from None
+    if cam.width <= 0 or cam.height <= 0 or cam.fx <= 0 or cam.fy <= 0 or cam.depth_scale <= 0:
+        raise ConfigError(f"{where}: camera size, focal lengths and depth_scale must be positive")
+    if not 0.0 <= cam.depth_readout_s <= 0.1:
+        raise ConfigError(f"{where}: depth_readout_s must be between 0 and 0.1 s, got {cam.depth_readout_s}")
+    return cam
+
+
+def _gradient(value: Any, where: str) -> tuple[float, float]:
+    if value is None:
+        return (0.0, 0.0)
+    try:
+        gx, gy = (float(v) for v in value)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{where}: disparity_gradient must be two numbers [gx, gy] (1/m), got {value!r}") from None
+    if not (abs(gx) < 0.5 and abs(gy) < 0.5):
+        raise ConfigError(f"{where}: disparity_gradient {value!r} is beyond +-0.5 1/m: not a calibration of a depth sensor")
+    return (gx, gy)
+
+
+def camera_to_dict(cam: CameraModel) -> dict[str, Any]:
+    """The camera mapping of a camera (``depth_readout_s`` only for a rolling shutter, ``disparity_gradient`` only
+    where calibrated)."""
+    data: dict[str, Any] = {
+        "width": cam.width,
+        "height": cam.height,
+        "fx": cam.fx,
+        "fy": cam.fy,
+        "cx": cam.cx,
+        "cy": cam.cy,
+        "distortion": list(cam.distortion),
+        "depth_scale": cam.depth_scale,
+    }
+    if cam.depth_readout_s:
+        data["depth_readout_s"] = cam.depth_readout_s
+    if any(cam.disparity_gradient):
+        data["disparity_gradient"] = list(cam.disparity_gradient)
+    return data
+
+
+@dataclass(frozen=True, eq=False)
+class DepthToColor:
+    """Registers depth from a separate depth camera to the colour camera (the 7-Scenes-style unregistered case).
+
+    Every depth pixel is back-projected with the depth camera, moved by ``T_color_depth`` and projected into the
+    colour camera (with its distortion); where several land on one colour pixel the nearest wins (z-buffer).
+    """
+
+    depth_camera: CameraModel
+    color_camera: CameraModel
+    T_color_depth: NDArray[np.float64]
+
+    def apply(self, depth_m: NDArray[np.float32]) -> NDArray[np.float32]:
+        pts, _ = backproject_depth(depth_m, self.depth_camera)
+        return render_depth(transform_points(self.T_color_depth, pts), self.color_camera)

@@ -1,0 +1,51 @@
+"""One base exception for every error a user can cause; the CLI turns each into a one-line message.
+
+Messages name the culprit (file, key path, plugin, frame) and, where there is one, what to do.
+"""
+
+from __future__ import annotations
+
+import difflib
+from collections.abc import Iterable
+
+__all__ = [
+    "ConfigError",
+    "DataError",
+    "PluginError",
+    "RegistrationError",
+    "SlamkitError",
+    "SourceError",
+    "unknown_message",
+]
+
+
+class SlamkitError(Exception):
+    """Base of all errors slamkit reports to a user as one line (no traceback)."""
+
+
+class ConfigError(SlamkitError):
+    """A pipeline configuration is wrong: unknown key, wrong type, bad override."""
+
+
+class PluginError(SlamkitError):
+    """A plugin is unknown, registered twice, or broken (raised while constructing or running)."""
+
+
+class SourceError(SlamkitError):
+    """A recording or device cannot be opened or read: missing file, unreadable image, bad layout."""
+
+
+class DataError(SlamkitError):
+    """Input data is present but unusable: a malformed trajectory, inconsistent sizes, too few samples."""
+
+
+class RegistrationError(SlamkitError):
+    """Registration could not produce a result for a reason the caller should record (not a crash)."""
+
+
+def unknown_message(what: str, name: str, known: Iterable[str]) -> str:
+    """``unknown WHAT 'name'; did you mean 'close'? (available: ...)``, for any lookup by name."""
+    names = sorted(known)
+    close = difflib.get_close_matches(name, names, n=1)
+    hint = f"; did you mean {close[0]!r}?" if close else ""
+    return f"unknown {what} {name!r}{hint} (available: {', '.join(names) or 'none'})"

@@ -1,0 +1,120 @@
+"""Keyframe keypoints followed from frame to frame with pyramidal Lucas-Kanade optical flow.
+
+Between keyframes, descriptors need not be computed and matched on every frame: the keyframe's keypoints
+(or the ones matched to it) are tracked into each new frame, checked forward-backward, and become that
+frame's correspondences to the keyframe. The tracks are thinned to the motion estimate's inliers after each
+frame; when too few survive, the tracker falls back to extracting and matching features.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from ..core.geometry import se3_inverse, transform_points
+from ..core.projection import lift_frame_pixels, lift_pixels, project_points
+from ..core.sensor import kinect_sigma_z
+from ..core.types import Features, Matches, RGBDFrame
+
+__all__ = ["FlowTracker"]
+
+F32 = NDArray[np.float32]
+
+
+@dataclass
+class _Tracks:
+    kf_id: int
+    gray: NDArray[np.uint8]  # the image the positions refer to
+    px: F32  # Nx2 positions in that image
+    kf_idx: NDArray[np.int64]  # the keyframe keypoint each track follows
+
+
+class FlowTracker:
+    """Tracks of one keyframe's keypoints. ``window`` and ``levels`` are the LK window (pixels) and pyramid
+    depth (15 px on 3 levels follows about 60 px of motion between frames: 7 degrees at 30 Hz on a Kinect);
+    a track survives when tracking it back lands within ``max_fb_px`` of where it started."""
+
+    def __init__(self, min_tracks: int, window: int = 15, levels: int = 3, max_fb_px: float = 1.0) -> None:
+        self.min_tracks = min_tracks
+        self.window, self.levels = (window, window), levels
+        self.criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)
+        self.max_fb_px = max_fb_px
+        self._tracks: _Tracks | None = None
+
+    def following(self, kf_id: int) -> bool:
+        return self._tracks is not None and self._tracks.kf_id == kf_id
+
+    def seed(self, kf_id: int, frame: RGBDFrame, px: F32, kf_idx: NDArray[np.int64]) -> None:
+        """Start (or restart) tracks of keyframe ``kf_id`` at positions ``px`` of ``frame``."""
+        if len(px) < self.min_tracks:
+            self._tracks = None
+            return
+        self._tracks = _Tracks(kf_id, frame.gray, np.asarray(px, np.float32).reshape(-1, 2),
+                               np.asarray(kf_idx, np.int64))
+
+    def seed_projected(self, kf_id: int, frame: RGBDFrame, keyframe: Features, T_kf_cur: NDArray[np.float64]) -> None:
+        """Start tracks of keyframe ``kf_id`` where its 3D keypoints project into ``frame`` (at pose
+        ``T_kf_cur``), keeping those the frame's own depth sees at that distance (not occluded, not gone)."""
+        ok = np.flatnonzero(keyframe.has_depth)
+        p = transform_points(se3_inverse(T_kf_cur), keyframe.points_cam[ok].astype(np.float64))
+        front = p[:, 2] > 0.1
+        ok, p = ok[front], p[front]
+        uv = project_points(p, frame.camera)
+        z = lift_pixels(uv.astype(np.float32), frame.depth_m, frame.camera)[:, 2]
+        seen = _inside(uv, frame) & (np.abs(z - p[:, 2]) < 3 * kinect_sigma_z(p[:, 2]) + 0.01)  # NaN: no depth there
+        self.seed(kf_id, frame, uv[seen].astype(np.float32), ok[seen])
+
+    def stop(self) -> None:
+        self._tracks = None
+
+    def track(self, frame: RGBDFrame, keyframe: Features) -> tuple[Features, Matches] | None:
+        """This frame's correspondences to the keyframe: (features of the tracked points, matches), or None
+        when fewer than ``min_tracks`` survive."""
+        t = self._tracks
+        if t is None:
+            return None
+        gray = frame.gray
+        p0 = t.px.reshape(-1, 1, 2)
+        p1, ok1, _ = self._lk(t.gray, gray, p0)
+        if p1 is None:
+            self._tracks = None
+            return None
+        back, ok2, _ = self._lk(gray, t.gray, p1)
+        fb = np.linalg.norm((back - p0).reshape(-1, 2), axis=1)
+        px = p1.reshape(-1, 2)
+        keep = (ok1.ravel() == 1) & (ok2.ravel() == 1) & (fb < self.max_fb_px) & _inside(px, frame)
+        pts = lift_frame_pixels(frame, px)
+        keep &= np.isfinite(pts[:, 2])
+        n = int(keep.sum())
+        if n < self.min_tracks:
+            self._tracks = None
+            return None
+        px, pts, kf_idx = px[keep], pts[keep], t.kf_idx[keep]
+        self._tracks = _Tracks(t.kf_id, gray, px, kf_idx)
+        feats = Features(px, keyframe.descriptors[kf_idx], pts, keyframe.binary)
+        return feats, Matches(np.arange(n, dtype=np.int64), kf_idx, np.zeros(n, np.float32))
+
+    def _lk(self, a: NDArray[np.uint8], b: NDArray[np.uint8], pts: NDArray[np.float32]) -> tuple[Any, Any, Any]:
+        return cv2.calcOpticalFlowPyrLK(a, b, pts, None, winSize=self.window, maxLevel=self.levels,
+                                        criteria=self.criteria)
+
+    def keep_only(self, kf_idx: NDArray[np.int64]) -> None:
+        """Drop the tracks whose keyframe keypoint is not in ``kf_idx`` (the last estimate's outliers)."""
+        t = self._tracks
+        if t is None:
+            return
+        keep = np.isin(t.kf_idx, kf_idx)
+        if int(keep.sum()) < self.min_tracks:
+            self._tracks = None
+        else:
+            self._tracks = _Tracks(t.kf_id, t.gray, t.px[keep], t.kf_idx[keep])
+
+
+def _inside(uv: NDArray[np.floating], frame: RGBDFrame) -> NDArray[np.bool_]:
+    h, w = frame.depth_m.shape
+    inside: NDArray[np.bool_] = (uv[:, 0] >= 0) & (uv[:, 1] >= 0) & (uv[:, 0] <= w - 1) & (uv[:, 1] <= h - 1)
+    return inside

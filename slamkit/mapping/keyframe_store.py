@@ -1,0 +1,116 @@
+"""The keyframes kept after the tracker moves on: their features, prepared clouds and share of the map, the
+place-recognition index over them, and the bound on the memory their registration structures take."""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..contract.settings import MappingSettings
+from ..contract.stages import PlaceRecognizer, Registration
+from ..core.geometry import voxel_keys
+from ..core.projection import frame_points
+from ..core.types import Features, RGBDFrame
+from ..frontend.keyframe import Keyframe
+
+__all__ = ["KeyframeRecord", "KeyframeStore"]
+
+F64 = NDArray[np.float64]
+
+
+@dataclass
+class KeyframeRecord:
+    """What is kept of a keyframe: the keyframe, and its share of the map (one coloured point per map voxel, in
+    the keyframe's camera frame)."""
+
+    kf: Keyframe
+    cloud_cam: NDArray[np.float32]
+    colors: NDArray[np.uint8]
+
+
+class KeyframeStore:
+    """The inserted keyframes, in id order, and the place recognizer's index of them.
+
+    The tracker searches them from its thread (:class:`~slamkit.frontend.keyframe.KeyframeIndex`) while the
+    mapper inserts from its own: ``lock`` guards the list and the index. A keyframe not registered against while
+    ``settings.hot_keyframes`` newer ones came is handed to :meth:`Registration.release` (memory on long runs)."""
+
+    def __init__(self, registration: Registration[Any, Any] | None, place: PlaceRecognizer[Any] | None,
+                 settings: MappingSettings) -> None:
+        self.registration, self.place, self.settings = registration, place, settings
+        self.records: list[KeyframeRecord] = []
+        self.lock = threading.Lock()
+        #: keyframe id -> the newest keyframe id when it was last registered against (mapping.hot_keyframes)
+        self._last_used: dict[int, int] = {}
+        self._newest = 0
+        self.released = 0
+
+    def __len__(self) -> int:
+        return len(self.records)
+
+    def __getitem__(self, kf_id: int) -> Keyframe:
+        return self.records[kf_id].kf
+
+    # -- the tracker's view (KeyframeIndex) --------------------------------------------------------------
+    def touch(self, kf_id: int) -> None:
+        """``kf_id`` is being registered against: keep its registration structures (mapping.hot_keyframes)."""
+        self._newest = max(self._newest, kf_id)
+        self._last_used[kf_id] = self._newest
+
+    def nearest(self, T_world_cam: F64, segment: int, n: int = 3) -> list[Keyframe]:
+        """The ``n`` keyframes of ``segment`` whose poses (as tracked) are nearest to ``T_world_cam``: translation
+        plus rotation angle at one metre of lever (another segment's tracked poses are in a frame of their own)."""
+        records = [r for r in list(self.records) if r.kf.segment == segment]  # a copy: the worker only appends
+        if not records:
+            return []
+        T = np.stack([r.kf.T_world_kf for r in records])
+        dt = np.linalg.norm(T[:, :3, 3] - T_world_cam[:3, 3], axis=1)
+        cos = (np.einsum("nij,ij->n", T[:, :3, :3], T_world_cam[:3, :3]) - 1) / 2
+        order = np.argsort(dt + np.arccos(np.clip(cos, -1, 1)))[:n]
+        for i in order:
+            self.touch(records[i].kf.kf_id)  # the tracker registers against them next
+        return [records[i].kf for i in order]
+
+    def look_alike(self, frame: RGBDFrame, features: Features | None, k: int) -> list[tuple[Keyframe, float]] | None:
+        """Up to ``k`` keyframes that look like ``frame``, best first; None without a place recognizer."""
+        if self.place is None:
+            return None
+        with self.lock:
+            records = list(self.records)
+            cands = self.place.query(frame, features, len(records) - 1, k) if records else []
+        return [(records[kf_id].kf, score) for kf_id, score in cands]
+
+    # -- the mapper's ------------------------------------------------------------------------------------
+    def insert(self, kf: Keyframe) -> None:
+        """Add a keyframe whose edges are in the graph: index it, keep its share of the map, release what went
+        unused, and drop the images of the keyframe before it (nobody's reference any more: later verifications
+        use only its features and prepared cloud)."""
+        s = self.settings
+        if self.place is not None:
+            self.place.add(kf.kf_id, kf.frame, kf.features)
+        # every second pixel is still denser than the map voxels at indoor range; one 1-D voxel key per point
+        pts, idx = frame_points(kf.frame, 2, 0.0, s.map_max_depth_m)
+        keep = np.unique(voxel_keys(pts, s.map_voxel_m), return_index=True)[1]
+        colors = kf.frame.color.reshape(-1, 3)[idx[keep]]
+        self.records.append(KeyframeRecord(kf, pts[keep], colors))
+        self._release_unused()
+        if len(self.records) >= 2:
+            prev = self.records[-2].kf
+            prev.frame = replace(prev.frame, color=np.zeros((1, 1, 3), np.uint8), depth_m=np.zeros((1, 1), np.float32))
+
+    def _release_unused(self) -> None:
+        """Give back the registration structures of the inserted keyframes unused while mapping.hot_keyframes newer
+        ones came (the tracker touches its current keyframe every frame, and any it tries)."""
+        hot, registration = self.settings.hot_keyframes, self.registration
+        if hot is None or registration is None:
+            return
+        inserted = len(self.records)
+        for kf_id, used in list(self._last_used.items()):
+            if used <= self._newest - hot and kf_id < inserted:
+                del self._last_used[kf_id]
+                registration.release(self.records[kf_id].kf.prepared)
+                self.released += 1

@@ -1,0 +1,216 @@
+"""Keyframe pose graph, loop closure and the global map, fed by the tracker's frame results.
+
+The tracker reports each new keyframe with its edge to the previous one; the mapper adds edges to a few
+recent keyframes, asks the place recognizer for loop candidates and verifies each geometrically (feature
+RANSAC, then ICP) before it becomes an edge. At the end the backend optimizes the graph, and every tracked
+frame's pose follows its keyframe: T_world_frame = T_world_kf (optimized) @ T_kf_frame.
+"""
+
+from __future__ import annotations
+
+import time
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..contract.settings import MappingSettings
+from ..contract.stages import Backend, PlaceRecognizer
+from ..core.geometry import se3_inverse, transform_points
+from ..frontend.keyframe import Edge, Keyframe
+from ..frontend.registrar import Observation, Registrar
+from ..frontend.timing import StageTimer
+from ..frontend.tracker import FrameResult
+from .floorplan import FloorFrame, find_floor, render_floorplan
+from .graph import PoseGraph
+from .keyframe_store import KeyframeStore
+from .voxel_map import VoxelMap
+
+__all__ = ["MapResult", "Mapper"]
+
+F64 = NDArray[np.float64]
+
+
+@dataclass
+class MapResult:
+    """The mapper's final state: optimized keyframe poses, every tracked frame's optimized pose (with its stamp),
+    the map of the joined segments with the most keyframes (``map``) and of each other group (``apart``), the floor
+    plan of ``map``, and the summary stats.json records (``summary``)."""
+
+    keyframe_poses: dict[int, F64]
+    frames: list[tuple[float, F64]]
+    map: VoxelMap
+    apart: dict[int, VoxelMap]
+    floorplan: tuple[NDArray[np.uint8], dict[str, Any]] | None
+    floor: FloorFrame | None
+    summary: dict[str, Any] = field(default_factory=dict)
+
+
+class Mapper:
+    """Keyframe graph, loop closure and map. ``registrar`` is the mapper's own (its own plugin instances), so that
+    with ``settings.background`` keyframes are processed in a worker thread, off the per-frame path, while the
+    tracker goes on. ``store`` is the :class:`~slamkit.frontend.keyframe.KeyframeIndex` the tracker searches."""
+
+    def __init__(self, registrar: Registrar, backend: Backend[Any], place: PlaceRecognizer[Any] | None,
+                 settings: MappingSettings) -> None:
+        self.registrar, self.settings = registrar, settings
+        self.graph = PoseGraph(backend)
+        self.store = KeyframeStore(registrar.registration, place, settings)
+        self.background = settings.background
+        self.anchors: list[tuple[float, int, F64]] = []  # (stamp, keyframe, T_kf_frame) per tracked frame
+        self.loops: list[dict[str, Any]] = []
+        self.keyframe_ms: list[float] = []
+        self._worker: ThreadPoolExecutor | None = None
+        self._pending: list[Future[None]] = []
+
+    def on_frame(self, result: FrameResult, timings: dict[str, float]) -> None:
+        if result.T_world_cam is None:
+            return
+        if result.new_keyframe is not None:
+            self._submit(self._add_keyframe, result.new_keyframe, timings)
+        if result.revisit is not None:
+            self._submit(self.graph.add_revisit, result.revisit, timings)  # the graph is the worker's alone
+        assert result.kf_id is not None and result.T_kf_cur is not None
+        self.anchors.append((result.frame.timestamp, result.kf_id, result.T_kf_cur))
+        self.store.touch(result.kf_id)
+
+    def _submit(self, work: Any, item: Keyframe | Edge, timings: dict[str, float]) -> None:
+        """Run graph work in the worker thread (in order), or here when not in the background."""
+        with StageTimer(timings)("backend"):
+            if not self.background:
+                work(item)
+                return
+            if self._worker is None:
+                self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="slamkit-mapper")
+            self._pending = [f for f in self._pending if not f.done() or f.exception()]
+            self._pending.append(self._worker.submit(work, item))
+
+    def wait(self) -> None:
+        """Finish the queued keyframes (re-raising a worker's error) and stop the worker."""
+        if self._worker is not None:
+            try:
+                for fut in self._pending:
+                    fut.result()
+            finally:
+                self._worker.shutdown(wait=True)
+                self._worker = None
+                self._pending = []
+
+    # -- a new keyframe ----------------------------------------------------------------------------------
+    def _add_keyframe(self, kf: Keyframe) -> None:
+        t0 = time.perf_counter()
+        with self.store.lock:  # relocalization (the tracker's thread) reads the keyframes and the place index
+            self.graph.add_keyframe(kf)
+            estimate = self.graph.poses()
+            self._local_edges(kf, estimate)
+            if self.store.place is not None and kf.kf_id > 0:
+                self._loop_closures(kf, estimate)
+            self.graph.update()
+            self.store.insert(kf)
+        self.keyframe_ms.append((time.perf_counter() - t0) * 1e3)
+
+    def _local_edges(self, kf: Keyframe, estimate: dict[int, F64]) -> None:
+        """Edges to a few earlier keyframes (RGBDSLAMv2-style), seeded with the current estimate."""
+        for record in self.store.records[-(self.settings.local_edges + 1):-1][::-1]:
+            other = record.kf
+            self.store.touch(other.kf_id)
+            guess = se3_inverse(estimate[other.kf_id]) @ kf.T_world_kf
+            apart = self.graph.group(other.segment) != self.graph.group(kf.segment)  # a join needs a loop's evidence
+            edge = self._verify(kf, other, guess, min_inliers=self.settings.loop_min_inliers if apart else 0)
+            if edge is not None:
+                self.graph.add_verified(other.kf_id, kf.kf_id, edge[0], edge[1], "local")
+
+    def _loop_closures(self, kf: Keyframe, estimate: dict[int, F64]) -> None:
+        """Appearance candidates, then geometric verification; keyframes of segments not joined to this one are
+        candidates however recent (a loop there is what places the segment)."""
+        s, place = self.settings, self.store.place
+        assert place is not None
+        # (at most loop_min_separation - 1 recent ones are dropped, so that many more are asked for)
+        near = place.query(kf.frame, kf.features, kf.kf_id - 1, s.loop_candidates + s.loop_min_separation)
+        far = [(c, score) for c, score in near if (kf.kf_id > s.loop_min_separation and c <= kf.kf_id - s.loop_min_separation)
+               or self.graph.group_of(c) != self.graph.group(kf.segment)]
+        for cand, score in far[:s.loop_candidates]:
+            entry: dict[str, Any] = {"keyframe": kf.kf_id, "candidate": cand, "similarity": round(score, 3)}
+            if score < s.loop_min_similarity:
+                entry.update(accepted=False, reason=f"similarity {score:.2f} < mapping.loop_min_similarity")
+            else:
+                guess = se3_inverse(estimate[cand]) @ kf.T_world_kf
+                self.store.touch(cand)
+                info: dict[str, Any] = {}
+                edge = self._verify(kf, self.store[cand], guess, s.loop_min_inliers, info)
+                entry.update(info)
+                entry["accepted"] = edge is not None
+                if edge is not None:
+                    self.graph.add_verified(cand, kf.kf_id, edge[0], edge[1], "loop")
+            self.loops.append(entry)
+
+    def _verify(
+        self, kf: Keyframe, other: Keyframe, guess: F64, min_inliers: int, info: dict[str, Any] | None = None
+    ) -> tuple[F64, F64] | None:
+        """Register keyframe ``kf`` to ``other``: (T_other_kf, information) or None; what was tried goes into
+        ``info``."""
+        out = self.registrar.register(Observation(kf.frame, kf.features, kf.prepared, 1.0), other, guess)
+        n_inliers = out.n_inliers or 0
+        if info is not None:
+            info.update({k: v for k, v in (("n_matches", out.n_matches), ("n_inliers", out.n_inliers),
+                                           ("method", out.method)) if v is not None})
+            if out.icp is not None:
+                info["icp_fitness"] = out.icp.fitness
+        why = None
+        if not out.success:
+            why = out.reason
+        elif min_inliers and n_inliers < min_inliers:
+            why = f"{n_inliers} inliers < mapping.loop_min_inliers={min_inliers}"
+        elif min_inliers and self.registrar.registration is not None and out.method != "icp":
+            why = "ICP did not confirm the feature estimate"
+        if why is not None:
+            if info is not None:
+                info["reason"] = why
+            return None
+        assert out.T is not None and out.information is not None
+        return out.T, out.information
+
+    # -- the end -----------------------------------------------------------------------------------------
+    def finalize(self) -> MapResult:
+        """Finish the queued work, optimize the graph, fuse the map and draw the floor plan."""
+        self.wait()
+        poses = self.graph.finalize()
+        frames = [(stamp, poses[k] @ T) for stamp, k, T in self.anchors]
+        # the map: the joined segments with the most keyframes; any other is placed only by a guess, so it is a
+        # map of its own
+        groups: dict[int, list[Any]] = {}
+        for r in self.store.records:
+            groups.setdefault(self.graph.group(r.kf.segment), []).append(r)
+        main = max(groups, key=lambda g: len(groups[g]), default=0)
+        maps = {g: VoxelMap(self.settings.map_voxel_m) for g in groups}
+        for g, records in groups.items():
+            for r in records:
+                maps[g].add(transform_points(poses[r.kf.kf_id], r.cloud_cam), r.colors)
+        vmap = maps.pop(main, VoxelMap(self.settings.map_voxel_m))
+        plan, floor = None, None
+        if len(vmap):
+            cams = np.array([poses[k] @ T for _, k, T in self.anchors if self.graph.group_of(k) == main])
+            floor = find_floor(vmap.points, cams)
+            plan = render_floorplan(vmap.points, cams[:, :3, 3], floor, self.settings.floorplan_cell_m)
+        apart = {g: m for g, m in maps.items() if len(m)}
+        return MapResult(poses, frames, vmap, apart, plan, floor, self._summary(main, vmap, floor))
+
+    def _summary(self, main: int, vmap: VoxelMap, floor: FloorFrame | None) -> dict[str, Any]:
+        return {
+            "keyframes": len(self.store),
+            "loop_candidates": self.loops,
+            "loops_accepted": sum(1 for lp in self.loops if lp.get("accepted")),
+            "revisits": self.graph.revisits,
+            "released": self.store.released,
+            "segments": self.graph.segments_summary(main),
+            "joins": self.graph.joins,
+            "graph_file": None,  # the run's outputs fill it in when they write the graph
+            "map_points": len(vmap),
+            "map_bytes": vmap.nbytes,
+            "floor": None if floor is None else {"seen": floor.floor_seen, "support": round(floor.support, 3)},
+            "edges": self.graph.edge_residuals(),
+            "keyframe_ms": {"median": float(np.median(self.keyframe_ms)), "max": float(np.max(self.keyframe_ms)),
+                            "background": self.background} if self.keyframe_ms else None,
+        }

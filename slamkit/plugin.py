@@ -1,0 +1,151 @@
+"""Everything a plugin may use, in one module: the plugin contract, the value types, and the helpers that keep
+third-party stages consistent with the built-in ones.
+
+Built-in plugins import only this module (an import-linter contract checks it), so a third-party package can do
+whatever they do:
+
+- the contract: :data:`hookimpl`, :class:`PluginRegistry`, the stage bases, :class:`PluginConfig`, the errors;
+- the settings every ICP variant (:class:`IcpSettings`) and feature extractor (:class:`FeatureSettings`) shares:
+  derive a plugin's config from them, and a variant change in a comparison keeps them;
+- depth to points with the rolling shutter undone (:func:`frame_points`, :func:`organized_points`,
+  :func:`lift_frame_pixels`), and the plain back-projection and projection helpers;
+- information matrices in the pose graph's convention (:func:`icp_information`, :func:`feature_information`);
+- rigid-body helpers (:func:`umeyama`, :func:`se3_inverse`, ...), the sensor noise model (:func:`kinect_sigma_z`);
+- for sources: camera resolution (:func:`resolve_camera` and friends), TUM trajectories (:func:`read_tum`),
+  timestamp association (:func:`associate`) and slamkit's MCAP topics.
+"""
+
+from __future__ import annotations
+
+from .contract.registry import PluginRegistry, hookimpl
+from .contract.settings import REFERENCE_WIDTH, FeatureSettings, IcpSettings
+from .contract.stages import (
+    Backend,
+    FeatureExtractor,
+    KeyframePolicy,
+    Matcher,
+    MotionEstimator,
+    PlaceRecognizer,
+    Plugin,
+    PluginConfig,
+    Preprocessor,
+    Registration,
+    Sink,
+    Source,
+)
+from .core.camera import KINECT_DEPTH_READOUT_S, KNOWN_CAMERAS, DepthToColor, camera_from_dict
+from .core.errors import ConfigError, DataError, PluginError, RegistrationError, SlamkitError, SourceError
+from .core.evaluation import associate
+from .core.geometry import (
+    quat_xyzw_from_rotation,
+    rotation_angle_deg,
+    se3,
+    se3_from_vector,
+    se3_inverse,
+    transform_points,
+    umeyama,
+    voxel_downsample,
+    voxel_keys,
+)
+from .core.information import feature_information, icp_information
+from .core.projection import (
+    backproject_depth,
+    deskew_points,
+    frame_points,
+    lift_frame_pixels,
+    lift_pixels,
+    normalized_pixels,
+    organized_normals,
+    organized_points,
+    pixel_rays,
+    project_points,
+    render_depth,
+)
+from .core.sensor import apply_depth_model, correct_disparity, kinect_sigma_z
+from .core.types import (
+    CameraModel,
+    Features,
+    Matches,
+    MotionEstimate,
+    PointCloud,
+    RegistrationResult,
+    RGBDFrame,
+    StampedPose,
+)
+from .io.camera_files import CameraSpec, resolve_camera, resolve_depth_latency, resolve_depth_registration
+from .io.mcap_format import CALIBRATION_TOPIC, COLOR_TOPIC, DEPTH_TOPIC, GT_TOPIC, camera_from_calibration
+from .io.trajectory import read_tum
+
+__all__ = [
+    "CALIBRATION_TOPIC",
+    "COLOR_TOPIC",
+    "DEPTH_TOPIC",
+    "GT_TOPIC",
+    "KINECT_DEPTH_READOUT_S",
+    "KNOWN_CAMERAS",
+    "REFERENCE_WIDTH",
+    "Backend",
+    "CameraModel",
+    "CameraSpec",
+    "ConfigError",
+    "DataError",
+    "DepthToColor",
+    "FeatureExtractor",
+    "FeatureSettings",
+    "Features",
+    "IcpSettings",
+    "KeyframePolicy",
+    "Matcher",
+    "Matches",
+    "MotionEstimate",
+    "MotionEstimator",
+    "PlaceRecognizer",
+    "Plugin",
+    "PluginConfig",
+    "PluginError",
+    "PluginRegistry",
+    "PointCloud",
+    "Preprocessor",
+    "RGBDFrame",
+    "Registration",
+    "RegistrationError",
+    "RegistrationResult",
+    "Sink",
+    "SlamkitError",
+    "Source",
+    "SourceError",
+    "StampedPose",
+    "apply_depth_model",
+    "associate",
+    "backproject_depth",
+    "camera_from_calibration",
+    "camera_from_dict",
+    "correct_disparity",
+    "deskew_points",
+    "feature_information",
+    "frame_points",
+    "hookimpl",
+    "icp_information",
+    "kinect_sigma_z",
+    "lift_frame_pixels",
+    "lift_pixels",
+    "normalized_pixels",
+    "organized_normals",
+    "organized_points",
+    "pixel_rays",
+    "project_points",
+    "quat_xyzw_from_rotation",
+    "read_tum",
+    "render_depth",
+    "resolve_camera",
+    "resolve_depth_latency",
+    "resolve_depth_registration",
+    "rotation_angle_deg",
+    "se3",
+    "se3_from_vector",
+    "se3_inverse",
+    "transform_points",
+    "umeyama",
+    "voxel_downsample",
+    "voxel_keys",
+]

@@ -1,0 +1,117 @@
+"""What a run gives back: its poses, its stats (what ``stats.json`` holds) and a summary for people and tables."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..core.types import StampedPose
+
+__all__ = ["STAGES", "RunResult", "stage_stats", "stats_row"]
+
+#: the timed stages of a frame, in pipeline order ("decode" runs in the reader thread, beside the others)
+STAGES = ("decode", "decode_wait", "preprocess", "features", "flow", "matching", "estimation", "icp_prepare", "icp",
+          "revisit", "backend", "relocalization")
+
+
+@dataclass
+class RunResult:
+    """A finished (or stopped) run: ``poses`` one per tracked frame (camera-to-world, after the pose graph where the
+    mapping succeeded), ``stats`` what ``stats.json`` in ``output_dir`` holds, and the summary figures."""
+
+    output_dir: Path
+    poses: list[StampedPose] = field(default_factory=list)
+    stats: dict[str, Any] = field(default_factory=dict)
+    frames: int = 0
+    tracked: int = 0
+    lost: int = 0
+    wall_s: float = 0.0
+    interrupted: bool = False
+    dropped: int = 0
+    error: str | None = None
+    stage_ms: dict[str, dict[str, float]] = field(default_factory=dict)
+    evaluation: dict[str, Any] | None = None
+    mapping: dict[str, Any] | None = None
+
+    @property
+    def fps(self) -> float:
+        return self.frames / self.wall_s if self.wall_s > 0 else 0.0
+
+    @property
+    def mapping_failed(self) -> bool:
+        return bool(self.mapping and "error" in self.mapping)
+
+    def lines(self) -> list[str]:
+        """The run's summary, a line per topic, as ``slamkit run`` prints it."""
+        out = [
+            f"{self.frames} frames: {self.tracked} tracked, {self.lost} lost, {self.fps:.1f} frames/s "
+            f"({self.wall_s:.1f} s)" + (f", {self.dropped} dropped to keep up" if self.dropped else "")
+            + (" [interrupted]" if self.interrupted else ""),
+        ]
+        if self.stage_ms:
+            parts = [f"{k} {v['median']:.1f}" for k, v in self.stage_ms.items() if k != "total"]
+            out.append("median ms/frame: " + ", ".join(parts) + f"; total {self.stage_ms['total']['median']:.1f}")
+        out += _mapping_lines(self.mapping)
+        if self.evaluation and "ate" in self.evaluation:
+            a, o = self.evaluation["ate"], self.evaluation["ate_odometry"]
+            out.append(f"ATE vs ground truth: RMSE {a['rmse_m'] * 100:.2f} cm optimized, {o['rmse_m'] * 100:.2f} cm odometry "
+                       f"over {a['n_pairs']} poses")
+            if "ate_in_map" in self.evaluation:
+                m = self.evaluation["ate_in_map"]
+                out.append(f"ATE of the frames in the map alone: {m['rmse_m'] * 100:.2f} cm over {m['n_pairs']} poses")
+        if self.error:
+            out.append(f"stopped on error: {self.error}")
+        out.append(f"outputs in {self.output_dir}")
+        return out
+
+
+def _mapping_lines(m: dict[str, Any] | None) -> list[str]:
+    if not m:
+        return []
+    if "error" in m:
+        return [f"mapping failed ({m['error']}): trajectory.txt holds the odometry chain, and no map or graph was written"]
+    out = [f"{m['keyframes']} keyframes, {m['loops_accepted']} loop closures, map {m['map_points']} points"]
+    apart = [g["segment"] for g in m["segments"] if not g["in_map"]]
+    if len(m["segments"]) > 1:
+        n = len(m["segments"]) - 1
+        out.append(f"tracking restarted {'once' if n == 1 else f'{n} times'} after it stayed lost: "
+                   + (f"segments {apart} are not joined to the map (placed only where tracking was lost; "
+                      "map_segment*.ply)" if apart else "every segment was joined to the map by a verified edge"))
+    return out
+
+
+def stage_stats(records: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
+    """Median, 95th percentile and mean milliseconds of every timed stage over the frames' records."""
+    out: dict[str, dict[str, float]] = {}
+    for stage in (*STAGES, "total"):
+        vals = np.array([r["timings_ms"][stage] for r in records if stage in r.get("timings_ms", {})])
+        if vals.size:
+            out[stage] = {"median": float(np.median(vals)), "p95": float(np.percentile(vals, 95)), "mean": float(vals.mean())}
+    return out
+
+
+def stats_row(stats: dict[str, Any], stages: tuple[str, ...] = (*STAGES, "total")) -> dict[str, Any]:
+    """A run's stats (``stats.json``) as one flat table row: counts, ATE and RPE (cm, deg), milliseconds by stage
+    (median and p95), the mapper's keyframe milliseconds. Comparisons and benchmarks tabulate these."""
+    row: dict[str, Any] = {"frames": stats.get("frames"), "lost": stats.get("lost"), "fps": stats.get("fps")}
+    ev = stats.get("evaluation") or {}
+    if "ate" in ev:
+        row["ate_cm"] = round(ev["ate"]["rmse_m"] * 100, 3)
+        row["ate_odometry_cm"] = round(ev["ate_odometry"]["rmse_m"] * 100, 3)
+        rpe = ev.get("rpe", {})
+        for key, col, scale in (("per_frame_translation_m", "rpe_frame_cm", 100.0), ("per_second_translation_m", "rpe_second_cm", 100.0),
+                                ("per_frame_rotation_deg", "rpe_frame_deg", 1.0), ("per_second_rotation_deg", "rpe_second_deg", 1.0)):
+            if key in rpe and "rmse" in rpe[key]:
+                row[col] = round(rpe[key]["rmse"] * scale, 3)
+    sm = stats.get("stage_ms") or {}
+    for stage in stages:
+        if stage in sm:
+            row[f"{stage}_median_ms"] = round(sm[stage]["median"], 2)
+            row[f"{stage}_p95_ms"] = round(sm[stage]["p95"], 2)
+    kf = (stats.get("mapping") or {}).get("keyframe_ms") or {}
+    if kf:
+        row["keyframe_median_ms"] = round(kf["median"], 2)
+    return row

@@ -1,0 +1,216 @@
+"""A pipeline run: frames -> tracker -> mapper, with every output written as it is computed.
+
+:class:`Run` takes frames from anywhere (a source read ahead in a thread, or frames pushed from a network
+stream) and ``finish`` writes whatever was computed however the run ends (finished, Ctrl-C, or an error):
+nothing already computed is lost.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .._version import __version__
+from ..contract.config import ResolvedConfig
+from ..contract.stages import Backend, KeyframePolicy, PlaceRecognizer, Sink
+from ..core.errors import SlamkitError
+from ..core.evaluation import absolute_trajectory_error, evaluate
+from ..core.types import RGBDFrame, StampedPose
+from ..frontend.registrar import Registrar
+from ..frontend.tracker import FrameResult, Tracker
+from ..io.outputs import RunOutputs
+from ..mapping.mapper import Mapper
+from .result import RunResult, stage_stats
+
+__all__ = ["Prefetcher", "Run", "timed_frames"]
+
+F64 = NDArray[np.float64]
+
+
+class Prefetcher:
+    """Decodes frames in a reader thread, a few ahead, so decoding overlaps processing (OpenCV's decoders
+    release the GIL). Errors are re-raised in the consumer, after the frames read before them."""
+
+    _END = object()
+
+    def __init__(self, frames: Iterator[RGBDFrame], depth: int = 4) -> None:
+        self._q: queue.Queue[Any] = queue.Queue(maxsize=depth)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, args=(frames,), name="slamkit-reader", daemon=True)
+        self._thread.start()
+
+    def _run(self, frames: Iterator[RGBDFrame]) -> None:
+        try:
+            timed = timed_frames(frames)
+            while not self._stop.is_set():
+                frame = next(timed, self._END)
+                self._put(frame)
+                if frame is self._END:
+                    return
+        except BaseException as exc:  # handed to the consumer
+            self._put(exc)
+
+    def _put(self, item: Any) -> None:
+        while not self._stop.is_set():
+            try:
+                self._q.put(item, timeout=0.1)
+                return
+            except queue.Full:
+                continue
+
+    def __iter__(self) -> Prefetcher:
+        return self
+
+    def __next__(self) -> RGBDFrame:
+        item = self._q.get()
+        if item is self._END:
+            raise StopIteration
+        if isinstance(item, BaseException):
+            raise item
+        frame: RGBDFrame = item
+        return frame
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5)
+
+
+def timed_frames(frames: Iterator[RGBDFrame]) -> Iterator[RGBDFrame]:
+    """The frames, each stamped with the milliseconds it took to read and decode (``meta["decode_ms"]``)."""
+    while True:
+        t0 = time.perf_counter()
+        frame = next(frames, None)
+        if frame is None:
+            return
+        frame.meta["decode_ms"] = (time.perf_counter() - t0) * 1e3
+        yield frame
+
+
+class Run:
+    """One run of a configured pipeline into ``output``: :meth:`process` each frame in time order, then
+    :meth:`finish`. The resolved config is written first."""
+
+    def __init__(self, config: ResolvedConfig, output: Path) -> None:
+        self.config = config
+        self.outputs = RunOutputs(output)
+        self.outputs.write_config(config)
+        self.result = RunResult(Path(output))
+        self.records: list[dict[str, Any]] = []
+        self.sinks: list[Sink[Any]] = config.build_all("sinks", Sink)
+        self._t_start = time.perf_counter()
+        self._tracked: list[tuple[float, F64]] = []
+        self.mapper: Mapper | None = None
+        self.tracker: Tracker | None = None
+
+    def start(self) -> None:
+        """Open the trajectories, build the tracker and the mapper (each with its own stages), open the sinks."""
+        self.outputs.open_trajectories()
+        c = self.config
+        backend = c.build("backend", Backend)
+        policy = c.build("keyframes", KeyframePolicy)
+        assert backend is not None and policy is not None  # required kinds
+        tracker_registrar = Registrar.from_config(c)
+        self.mapper = Mapper(Registrar.from_config(c), backend, c.build("loop_closure", PlaceRecognizer), c.mapping)
+        self.tracker = Tracker(tracker_registrar, policy, c.pipeline, c.mapping, index=self.mapper.store)
+        for sink in self.sinks:
+            sink.open(self.outputs.folder)
+
+    def process(self, frame: RGBDFrame, wait_ms: float = 0.0) -> FrameResult:
+        """Track one frame (``wait_ms``: how long the caller waited for it) and hand it to the mapper and sinks."""
+        assert self.tracker is not None and self.mapper is not None, "start() first"
+        t1 = time.perf_counter()
+        result = self.tracker.process(frame)
+        rec = result.record
+        rec["timings_ms"]["decode"] = frame.meta.get("decode_ms", wait_ms)
+        rec["timings_ms"]["decode_wait"] = wait_ms
+        self.mapper.on_frame(result, rec["timings_ms"])
+        rec["timings_ms"]["total"] = (time.perf_counter() - t1) * 1e3
+        summary = self.result
+        if result.T_world_cam is not None:
+            self.outputs.tracked(frame.timestamp, result.T_world_cam)  # trajectory.txt: replaced by the optimized one
+            self._tracked.append((frame.timestamp, result.T_world_cam))
+            summary.tracked += 1
+        else:
+            summary.lost += 1
+        if "dropped_before" in frame.meta:  # a live source that skipped frames to keep up
+            summary.dropped = int(frame.meta["dropped_before"])
+        for sink in self.sinks:
+            sink.write(frame, result.T_world_cam, rec)
+        self.records.append(rec)
+        summary.frames += 1
+        return result
+
+    def finish(self, ground_truth: list[StampedPose] | None = None) -> RunResult:
+        """Close the trajectories, optimize and write the map, evaluate against ``ground_truth`` and write
+        stats.json. A mapping failure is recorded, and the odometry trajectory stays on disk."""
+        self.outputs.close_trajectories()
+        summary = self.result
+        optimized: list[tuple[float, F64]] | None = None
+        if self.mapper is not None and self.mapper.anchors:
+            try:
+                mapped = self.mapper.finalize()
+                self.outputs.write_map(mapped, self.mapper.graph)
+                summary.mapping, optimized = mapped.summary, mapped.frames
+            except Exception as exc:  # the odometry trajectory is on disk already; say what failed
+                summary.mapping = {"error": f"{type(exc).__name__}: {exc}"}
+        for sink in self.sinks:
+            sink.close()
+        summary.wall_s = time.perf_counter() - self._t_start
+        summary.stage_ms = stage_stats(self.records)
+        final = optimized if optimized is not None else self._tracked
+        summary.poses = [StampedPose(t, T) for t, T in final]
+        if ground_truth and len(self._tracked) >= 3:
+            summary.evaluation = self._evaluate(ground_truth, np.array([T for _, T in final]))
+        summary.stats = self._stats()
+        self.outputs.write_stats(summary.stats)
+        return summary
+
+    def _evaluate(self, gt: list[StampedPose], final: F64) -> dict[str, Any]:
+        t_gt = np.array([p.timestamp for p in gt])
+        T_gt = np.array([p.T_world_cam for p in gt])
+        t = np.array([s for s, _ in self._tracked])
+        odometry = np.array([T for _, T in self._tracked])
+        try:
+            ev = evaluate(t, final, t_gt, T_gt)
+            ev["ate_odometry"] = absolute_trajectory_error(t, odometry, t_gt, T_gt).as_dict()
+            in_map = self._in_map()
+            if in_map is not None and len(in_map) == len(final) and in_map.sum() >= 3:  # a segment stayed apart
+                ev["ate_in_map"] = absolute_trajectory_error(t[in_map], final[in_map], t_gt, T_gt).as_dict()
+            return ev
+        except SlamkitError as exc:
+            return {"error": str(exc)}
+
+    def _in_map(self) -> NDArray[np.bool_] | None:
+        """Per tracked frame, whether its segment is in the map; None when every segment is."""
+        segments = (self.result.mapping or {}).get("segments", [])
+        if all(g["in_map"] for g in segments):
+            return None
+        inside = {g["segment"] for g in segments if g["in_map"]}
+        return np.array([r.get("segment") in inside for r in self.records if r.get("status") == "ok"], bool)
+
+    def _stats(self) -> dict[str, Any]:
+        s, records = self.result, self.records
+        return {
+            "slamkit_version": __version__,
+            "frames": s.frames,
+            "tracked": s.tracked,
+            "lost": s.lost,
+            "lost_frames": [r["index"] for r in records if r.get("status") != "ok"],
+            "fallbacks": sum(1 for r in records if r.get("fallback")),
+            "dropped_frames": s.dropped,
+            "wall_s": round(s.wall_s, 3),
+            "fps": round(s.fps, 2),
+            "interrupted": s.interrupted,
+            "error": s.error,
+            "stage_ms": s.stage_ms,
+            "evaluation": s.evaluation,
+            "mapping": s.mapping,
+            "per_frame": records,
+        }
