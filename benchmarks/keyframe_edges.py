@@ -19,9 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
-from slamkit.evaluation import absolute_trajectory_error
-from slamkit.geometry import rotation_angle_deg, se3_inverse
-from slamkit.trajectory import interpolate_poses, read_tum
+from slamkit.core.evaluation import absolute_trajectory_error
+from slamkit.core.geometry import interpolate_poses, rotation_angle_deg, se3_inverse
+from slamkit.io.trajectory import read_tum
 
 
 def read_g2o(path: Path) -> tuple[dict[int, np.ndarray], list[tuple[int, int, np.ndarray]]]:

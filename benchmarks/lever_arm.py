@@ -24,11 +24,11 @@ from pathlib import Path
 import numpy as np
 from keyframe_edges import keyframe_records, read_g2o
 
-from slamkit.config import load_config
-from slamkit.evaluation import absolute_trajectory_error
-from slamkit.geometry import se3_inverse
+from slamkit.contract.config import load_config
+from slamkit.core.evaluation import absolute_trajectory_error
+from slamkit.core.geometry import interpolate_poses, se3_inverse
+from slamkit.io.trajectory import read_tum
 from slamkit.testing import make_catalog
-from slamkit.trajectory import interpolate_poses, read_tum
 
 #: PnP estimates with fewer inliers are not used
 MIN_INLIERS = 30
@@ -54,7 +54,7 @@ def colour_motions(run: Path, kf_index: dict[int, int], pairs: list[tuple[int, i
     """PnP motion of the colour camera (T_a_b) for each keyframe pair, with the run's own config's stages."""
     config = load_config(run / "config.yaml", ["estimator.type=pnp_ransac"], make_catalog())
     source = config.build_source()
-    preprocess = [s.build() for s in config.stage_list("preprocess")]
+    preprocess = [s.build() for s in config.stages["preprocess"]]
     features, matcher, pnp = (config.stage(k).build() for k in ("features", "matcher", "estimator"))
     wanted = set(kf_index.values())
     feats = {}

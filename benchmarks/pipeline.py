@@ -19,7 +19,7 @@ import json
 import sys
 from pathlib import Path
 
-from slamkit.bench import bench
+from slamkit.tools.bench import bench
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared" / "data"

@@ -15,7 +15,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from slamkit.mcap_format import McapRecorder
+from slamkit.io.mcap_format import McapRecorder
 from slamkit.testing import resolve
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "tum_fr1_xyz_head150"

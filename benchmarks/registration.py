@@ -22,8 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-from slamkit.geometry import rotation_angle_deg, se3_inverse
-from slamkit.registry import PluginCatalog
+from slamkit.contract.registry import PluginCatalog
+from slamkit.core.geometry import rotation_angle_deg, se3_inverse
 from slamkit.testing import resolve
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -159,7 +159,7 @@ def icp_table(pairs: dict[str, list[tuple]], variants: list[str]) -> None:
 
 def equal_work_table(pairs: dict[str, list[tuple]], iterations: int = 10) -> None:
     import small_gicp
-    from slamkit_plugins.registration.icp import IcpConfig  # noqa: F401  (documents where the defaults live)
+    from slamkit_plugins.registration.dense import IcpConfig  # noqa: F401  documents where the defaults live
 
     print(f"\n### Equal work: {iterations} iterations, 2 cm voxels, 5 cm correspondence distance, 2 threads\n")
     print(row(["implementation", "pairs", "median ms", "p95 ms", "points (median)"]))

@@ -19,9 +19,9 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from slamkit.geometry import backproject_depth, deskew_points, render_depth, rotation_angle_deg, se3_inverse
+from slamkit.core.geometry import interpolate_poses, rotation_angle_deg, se3_inverse
+from slamkit.core.projection import backproject_depth, deskew_points, render_depth
 from slamkit.testing import resolve
-from slamkit.trajectory import interpolate_poses
 
 
 def main() -> int:

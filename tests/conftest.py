@@ -16,7 +16,7 @@ def real_sequence(name: str) -> Path:
 
 @pytest.fixture(scope="session")
 def catalog():
-    from slamkit.registry import PluginCatalog
+    from slamkit.contract.registry import PluginCatalog
 
     return PluginCatalog()
 

@@ -6,18 +6,18 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from slamkit.calibration import (
+from slamkit.cli import main
+from slamkit.core.errors import DataError
+from slamkit.core.geometry import se3
+from slamkit.core.types import CameraModel
+from slamkit.testing import resolve
+from slamkit.tools.calibration import (
     calibrate_intrinsics,
     edge_alignment_px,
     fit_depth_correction,
     kinect_disparity_to_m,
     render_checkerboard,
 )
-from slamkit.cli import main
-from slamkit.errors import DataError
-from slamkit.geometry import se3
-from slamkit.testing import resolve
-from slamkit.types import CameraModel
 
 TRUE = CameraModel(640, 480, 531.0, 528.5, 322.4, 243.1, (0.12, -0.25, 0.001, -0.0008, 0.08))
 
@@ -65,7 +65,7 @@ def test_calibrate_intrinsics_cli_writes_a_camera_file_every_source_accepts(tmp_
     assert main(["calibrate", "intrinsics", *paths, "--board", "9x6", "--square", "0.025", "--out", str(out)]) == 0
     text = capsys.readouterr().out
     assert "overall RMS" in text and text.count("reprojection RMS") == 6
-    from slamkit.camera import load_camera_file
+    from slamkit.io.camera_files import load_camera_file
 
     cam = load_camera_file(out)
     assert cam.fx == pytest.approx(TRUE.fx, rel=0.01)
@@ -102,8 +102,8 @@ def test_depth_table_cli_and_the_correction_plugin(tmp_path, capsys):
     from slamkit.testing import resolve
 
     cfg = resolve(["source.type=synthetic", f"preprocess=[{{type: depth_correction, camera_file: {cam}}}]"])
-    pre = cfg.stage_list("preprocess")[0].build()
-    from slamkit.types import RGBDFrame
+    pre = cfg.stages["preprocess"][0].build()
+    from slamkit.core.types import RGBDFrame
 
     frame = RGBDFrame(0, 0.0, np.zeros((2, 2, 3), np.uint8), np.array([[1.03 * 2.0 - 0.01, 0]], np.float32).repeat(2, 0),
                       CameraModel(2, 2, 1, 1, 1, 1))
@@ -140,8 +140,8 @@ def test_registration_check_sees_a_shifted_depth_image():
 def test_relpose_prints_the_angle_between_two_frames(capsys):
     from pathlib import Path
 
-    from slamkit.geometry import rotation_angle_deg, se3_inverse
-    from slamkit.trajectory import read_tum
+    from slamkit.core.geometry import rotation_angle_deg, se3_inverse
+    from slamkit.io.trajectory import read_tum
 
     sample = Path(__file__).parents[1] / "recordings" / "sample_room"
     assert main(["relpose", str(sample), "0", "10"]) == 0
@@ -161,7 +161,7 @@ def test_unregistered_depth_camera_is_registered_to_colour(tmp_path):
     import yaml
     from slamkit_plugins.sources.synthetic import Renderer
 
-    from slamkit.camera import camera_to_dict
+    from slamkit.core.camera import camera_to_dict
     from slamkit.testing import resolve
 
     src = resolve(["source.type=synthetic", "source.width=320", "source.height=240"]).build_source()
@@ -195,7 +195,7 @@ def test_unregistered_depth_camera_is_registered_to_colour(tmp_path):
 def test_charuco_intrinsics_from_rendered_boards(tmp_path, capsys):
     import cv2
 
-    from slamkit.calibration import Charuco, render_charuco
+    from slamkit.tools.calibration import Charuco, render_charuco
 
     spec = Charuco(7, 5, 0.04, 0.03)
     rng = np.random.default_rng(3)
@@ -209,7 +209,7 @@ def test_charuco_intrinsics_from_rendered_boards(tmp_path, capsys):
     out = tmp_path / "cam.yaml"
     assert main(["calibrate", "intrinsics", *paths, "--board", "charuco:7x5", "--square", "0.04", "--marker", "0.03",
                  "--out", str(out)]) == 0
-    from slamkit.camera import load_camera_file
+    from slamkit.io.camera_files import load_camera_file
 
     cam = load_camera_file(out)
     assert cam.fx == pytest.approx(TRUE.fx, rel=0.015) and cam.fy == pytest.approx(TRUE.fy, rel=0.015)
@@ -221,9 +221,9 @@ def test_depth_correction_from_rgbd_frames_of_a_checkerboard(tmp_path, capsys):
     gives the true distance and `calibrate depth RECORDING` recovers the correction."""
     import cv2
 
-    from slamkit.calibration import _board_hits
-    from slamkit.recording import write_tum_folder
-    from slamkit.types import RGBDFrame
+    from slamkit.core.types import RGBDFrame
+    from slamkit.io.tum_folder import write_tum_folder
+    from slamkit.tools.calibration import _board_hits
 
     cam = CameraModel(640, 480, 531.0, 528.5, 322.4, 243.1, (), 5000.0)
     frames, k = [], 0
@@ -282,13 +282,13 @@ def test_depth_latency_recovered_from_a_recording_whose_depth_lags(tmp_path, cap
 
 
 def test_depth_latency_of_synchronized_streams_is_zero():
-    from slamkit.latency import estimate_depth_latency
-    from slamkit.pipeline import Odometry
-    from slamkit.testing import SMALL_SYNTHETIC
+    from slamkit.testing import session
+    from slamkit.tools.latency import estimate_depth_latency
 
-    cfg = resolve([*SMALL_SYNTHETIC, *FAST_SWEEP])
-    odo = Odometry(cfg)
-    est = estimate_depth_latency((odo.observe(f, {}) for f in cfg.build_source().frames()), odo.matcher, odo.registration)
+    s = session(FAST_SWEEP)
+    registrar = s.registrar()
+    st = registrar.stages
+    est = estimate_depth_latency((registrar.observe(f) for f in s.frames(depth_model=False)), st.matcher, st.registration)
     assert est.determined and abs(est.latency_s) < 0.003
     lo, hi = est.interval_s
     assert lo <= est.latency_s + 0.001 and hi >= est.latency_s - 0.001
@@ -314,18 +314,17 @@ TURNING = ("source.n_frames=60", "source.rotation_deg=25", "source.translation_m
 
 def _skewed_disparity(frames, gradient):
     """The frames as a sensor with ``gradient`` would read them: 1 / z_read = 1 / z + gx x + gy y."""
-    from slamkit.geometry import correct_disparity
+    from slamkit.core.sensor import correct_disparity
 
     return [f.with_depth(correct_disparity(f.depth_m, f.camera, (-gradient[0], -gradient[1]))) for f in frames]
 
 
 def _disparity_estimate(frames):
-    from slamkit.disparity import estimate_disparity_gradient
-    from slamkit.pipeline import Odometry
-    from slamkit.testing import SMALL_SYNTHETIC
+    from slamkit.testing import session
+    from slamkit.tools.disparity import estimate_disparity_gradient
 
-    odo = Odometry(resolve([*SMALL_SYNTHETIC, *TURNING]))
-    return estimate_disparity_gradient(frames, odo.features, odo.matcher, odo.estimator, odo.registration, gap=4)
+    st = session(TURNING).registrar().stages
+    return estimate_disparity_gradient(frames, st.features, st.matcher, st.estimator, st.registration, gap=4)
 
 
 def test_disparity_gradient_recovered_and_none_found_where_there_is_none():
@@ -342,7 +341,8 @@ def test_disparity_gradient_recovered_and_none_found_where_there_is_none():
 def test_disparity_model_inverts_and_applies_once():
     from dataclasses import replace
 
-    from slamkit.geometry import apply_depth_model, correct_disparity, pixel_rays
+    from slamkit.core.projection import pixel_rays
+    from slamkit.core.sensor import apply_depth_model, correct_disparity
     from slamkit.testing import SMALL_SYNTHETIC
 
     frame = next(iter(resolve(SMALL_SYNTHETIC).build_source().frames()))
@@ -362,7 +362,7 @@ def test_disparity_model_inverts_and_applies_once():
 
 
 def test_calibrate_disparity_cli_writes_the_camera_file_the_source_reads(tmp_path, capsys):
-    from slamkit.recording import write_tum_folder
+    from slamkit.io.tum_folder import write_tum_folder
     from slamkit.testing import SMALL_SYNTHETIC
 
     source = resolve([*SMALL_SYNTHETIC, *TURNING]).build_source()
@@ -382,8 +382,8 @@ def test_disparity_gradient_needs_a_turning_recording(small_tum, capsys):
 
 
 def test_camera_file_rejects_a_bad_disparity_gradient(tmp_path):
-    from slamkit.camera import load_camera_file
-    from slamkit.errors import ConfigError
+    from slamkit.core.errors import ConfigError
+    from slamkit.io.camera_files import load_camera_file
 
     base = "width: 640\nheight: 480\nfx: 525\nfy: 525\ncx: 319.5\ncy: 239.5\n"
     for bad, says in (("[0.03]", "two numbers"), ("[a, b]", "two numbers"), ("[2.0, 0]", "beyond")):

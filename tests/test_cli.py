@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from slamkit.cli import main
-from slamkit.evaluation import absolute_trajectory_error
-from slamkit.trajectory import read_tum
+from slamkit.core.evaluation import absolute_trajectory_error
+from slamkit.io.trajectory import read_tum
 
 
 def test_run_on_synthetic_recovers_ground_truth(small_tum, tmp_path, capsys):
@@ -121,7 +121,7 @@ def test_frame_without_depth_is_lost_not_invented(small_tum, tmp_path):
 
 
 def test_plugin_that_raises_is_named(tmp_path, capsys, monkeypatch):
-    from slamkit_plugins.registration.icp import PointToPlane
+    from slamkit_plugins.registration.dense import PointToPlane
 
     def boom(self, *a, **k):
         raise RuntimeError("kaboom")
@@ -139,12 +139,12 @@ def test_plugin_that_raises_is_named(tmp_path, capsys, monkeypatch):
 def test_mapping_failure_is_said_and_the_odometry_kept(tmp_path, capsys, monkeypatch):
     """A bug in the mapper (worker thread) does not pass silently: the run says so and exits 1, and
     trajectory.txt still holds every tracked frame's odometry pose."""
-    from slamkit.mapping import Mapper
+    from slamkit.mapping.mapper import Mapper
 
     def boom(self, kf):
         raise RuntimeError("kaboom")
 
-    monkeypatch.setattr(Mapper, "_insert_keyframe", boom)
+    monkeypatch.setattr(Mapper, "_add_keyframe", boom)
     code = main(["run", "--set", "source.type=synthetic", "--set", "source.n_frames=4", "--set", "source.width=160",
                  "--set", "source.height=120", "-o", str(tmp_path / "r"), "-q"])
     assert code == 1

@@ -5,8 +5,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from slamkit.config import load_config
-from slamkit.errors import ConfigError
+from slamkit.contract.config import load_config
+from slamkit.core.errors import ConfigError
 
 
 def _write(tmp_path: Path, text: str) -> Path:

@@ -12,11 +12,11 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from slamkit.cli import main
-from slamkit.errors import DataError
-from slamkit.evaluation import evaluate
-from slamkit.geometry import se3
-from slamkit.trajectory import read_tum, write_tum
-from slamkit.types import StampedPose
+from slamkit.core.errors import DataError
+from slamkit.core.evaluation import evaluate
+from slamkit.core.geometry import se3
+from slamkit.core.types import StampedPose
+from slamkit.io.trajectory import read_tum, write_tum
 
 
 def _trajectories(tmp_path, n=200, noise=0.01, seed=0):

@@ -8,10 +8,28 @@ import json
 import numpy as np
 import pytest
 
-from slamkit.flow import FlowTracker
-from slamkit.geometry import se3_inverse, transform_points
-from slamkit.pipeline import Odometry
+from slamkit.core.geometry import se3_inverse, transform_points
+from slamkit.frontend.flow import FlowTracker
+from slamkit.frontend.tracker import Tracker
 from slamkit.testing import resolve, run_synthetic
+
+SMALL = ["source.type=synthetic", "source.width=320", "source.height=240"]
+
+
+class _Index:
+    """A keyframe index that offers the tracker one keyframe to return to."""
+
+    def __init__(self, keyframe):
+        self.keyframe = keyframe
+
+    def nearest(self, T_world_cam, segment, n=3):
+        return [self.keyframe]
+
+    def look_alike(self, frame, features, k):
+        return None
+
+    def touch(self, kf_id):
+        pass
 
 
 @pytest.fixture(scope="module")
@@ -92,32 +110,30 @@ def test_few_feature_inliers_still_seed_tracks_from_the_registered_pose(sequence
     """Blur or little texture can leave fewer feature inliers than flow needs while the keyframe's keypoints
     are still in view: the tracks then start where those project at the registered pose."""
     frames, _, _ = sequence
-    odo = Odometry(resolve(["source.type=synthetic", "source.width=320", "source.height=240"]))
-    first = odo.process(frames[0])
-    kf = first.new_keyframe
-    frame, feats, prepared = odo.observe(frames[2], {})
-    out = odo.register(frame, feats, prepared, kf, np.eye(4), {})
-    assert out is not None and out.inliers is not None
+    tracker = Tracker.from_config(resolve(SMALL))
+    kf = tracker.process(frames[0]).new_keyframe
+    obs = tracker.registrar.observe(frames[2])
+    out = tracker.registrar.register(obs, kf, np.eye(4))
+    assert out.success and out.inliers is not None
     px, idx = out.inliers
-    odo._seed_flow(kf, frame, out._replace(inliers=(px[:10], idx[:10])))  # as if only ten matches had survived
-    assert odo.flow.following(kf.kf_id)
-    assert len(odo.flow._tracks.kf_idx) > max(odo.flow.min_tracks, 10)
+    tracker._seed_flow(kf, obs.frame, dataclasses.replace(out, inliers=(px[:10], idx[:10])))  # as if only ten survived
+    assert tracker.flow.following(kf.kf_id)
+    assert len(tracker.flow._tracks.kf_idx) > max(tracker.flow.min_tracks, 10)
 
 
 def test_a_drifted_pose_estimate_does_not_rule_out_returning_to_a_keyframe(sequence):
     """The camera is back at keyframe 0, but the tracked pose has drifted 15 cm from it (beyond the policy's
     10 cm): the return is still tried, and the registration finds it."""
     frames, gt, _ = sequence
-    odo = Odometry(resolve(["source.type=synthetic", "source.width=320", "source.height=240"]))
-    kf0 = odo.process(frames[0]).new_keyframe
+    kf0 = Tracker.from_config(resolve(SMALL)).process(frames[0]).new_keyframe
     shift = np.eye(4)
     shift[0, 3] = 0.15
     drifted = dataclasses.replace(kf0, kf_id=1, T_world_kf=kf0.T_world_kf @ shift)  # keyframe 0, as drifted
-    odo.keyframe_finder = lambda T, segment: [drifted]
-    frame, feats, prepared = odo.observe(frames[1], {})
+    tracker = Tracker.from_config(resolve(SMALL), index=_Index(drifted))
+    obs = tracker.registrar.observe(frames[1])
     T_true = se3_inverse(gt[0]) @ gt[1]  # frame 1 in keyframe 0, which is the world of the odometry
     rec: dict = {}
-    back = odo._revisit(frame, feats, prepared, dataclasses.replace(kf0, kf_id=2), T_true, rec)
+    back = tracker._revisit(obs, dataclasses.replace(kf0, kf_id=2), T_true, rec)
     assert back is not None and back[0].kf_id == 1 and rec["revisited"] == 1
     assert np.linalg.norm(back[1].T[:3, 3] - T_true[:3, 3]) < 0.01  # the images decide, not the estimate
 
@@ -127,12 +143,11 @@ def test_icp_from_the_motion_model_counts_only_if_it_converges(sequence, max_ite
     """A frame without texture (no feature estimate) is registered by ICP from the constant-velocity guess;
     unless that ICP converges nothing confirms it, and the frame is lost rather than given a pose."""
     frames, gt, _ = sequence
-    odo = Odometry(resolve(["source.type=synthetic", "source.width=320", "source.height=240",
-                            f"registration.max_iterations={max_iterations}"]))
-    odo.process(frames[0])
-    assert odo.process(frames[1]).tracked
+    tracker = Tracker.from_config(resolve([*SMALL, f"registration.max_iterations={max_iterations}"]))
+    tracker.process(frames[0])
+    assert tracker.process(frames[1]).tracked
     blank = dataclasses.replace(frames[2], color=np.full_like(frames[2].color, 128))
-    out = odo.process(blank)
+    out = tracker.process(blank)
     assert out.record.get("fallback") == "constant_velocity"
     if max_iterations == 1:
         assert not out.tracked and "did not converge" in out.record["reason"], out.record
@@ -147,10 +162,10 @@ def test_a_feature_estimate_with_too_few_inliers_is_only_a_seed_that_icp_must_co
     """Fewer inliers than pipeline.min_inliers: the estimate is not a pose by itself, but ICP may start from it
     (a large jump where the motion model is far off); the frame counts only if that ICP converges."""
     frames, gt, _ = sequence
-    odo = Odometry(resolve(["source.type=synthetic", "source.width=320", "source.height=240", "pipeline.min_inliers=1000",
-                            "pipeline.flow_tracking=false", f"registration.max_iterations={max_iterations}"]))
-    odo.process(frames[0])
-    out = odo.process(frames[2])
+    tracker = Tracker.from_config(resolve([*SMALL, "pipeline.min_inliers=1000", "pipeline.flow_tracking=false",
+                                           f"registration.max_iterations={max_iterations}"]))
+    tracker.process(frames[0])
+    out = tracker.process(frames[2])
     assert out.record["initial_guess"] == "weak_features" and "< pipeline.min_inliers" in out.record["feature_failure"]
     if max_iterations == 1:
         assert not out.tracked and "did not converge" in out.record["reason"], out.record

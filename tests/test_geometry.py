@@ -6,19 +6,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from slamkit.geometry import (
-    backproject_depth,
-    lift_pixels,
-    organized_normals,
-    quat_xyzw_from_rotation,
-    rotation_from_quat_xyzw,
-    se3,
-    se3_inverse,
-    transform_points,
-    umeyama,
-    voxel_downsample,
-)
-from slamkit.types import CameraModel
+from slamkit.core.geometry import quat_xyzw_from_rotation, se3, se3_inverse, transform_points, umeyama, voxel_downsample
+from slamkit.core.projection import backproject_depth, lift_pixels, organized_normals
+from slamkit.core.types import CameraModel
 
 CAM = CameraModel(64, 48, 50.0, 52.0, 31.5, 23.5, (), 5000.0)
 vec3 = st.lists(st.floats(-5, 5), min_size=3, max_size=3)
@@ -45,7 +35,7 @@ def test_quaternion_round_trip_is_xyzw_with_positive_w(rv):
     R = Rotation.from_rotvec(rv).as_matrix()
     q = quat_xyzw_from_rotation(R)
     assert q[3] >= 0
-    np.testing.assert_allclose(rotation_from_quat_xyzw(q), R, atol=1e-9)
+    np.testing.assert_allclose(Rotation.from_quat(q).as_matrix(), R, atol=1e-9)  # scipy reads x, y, z, w
 
 
 @settings(max_examples=40, deadline=None)

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from slamkit.geometry import se3, se3_inverse
-from slamkit.mapping import VoxelMap
+from slamkit.core.geometry import se3, se3_inverse
+from slamkit.io.trajectory import read_tum
+from slamkit.mapping.voxel_map import VoxelMap
 from slamkit.testing import resolve, run_synthetic
-from slamkit.trajectory import read_tum
 
 
 def _backend(*overrides):
@@ -161,7 +161,7 @@ def test_floorplan_measures_the_room(loop_run):
     import cv2
     from plyfile import PlyData
 
-    from slamkit.floorplan import FloorFrame
+    from slamkit.mapping.floorplan import FloorFrame
 
     out, _ = loop_run
     meta = json.loads((out / "floorplan.json").read_text())
@@ -204,7 +204,8 @@ def test_accuracy_study_against_exact_synthetic_lengths(tmp_path, capsys):
     from slamkit_plugins.sources.synthetic import Renderer
 
     from slamkit.cli import main
-    from slamkit.geometry import lift_pixels, transform_points
+    from slamkit.core.geometry import transform_points
+    from slamkit.core.projection import lift_pixels
 
     sample = Path(__file__).parents[1] / "recordings" / "sample_room"
     run = tmp_path / "run"

@@ -10,10 +10,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from slamkit.cli import main
-from slamkit.errors import SlamkitError, SourceError
-from slamkit.mcap_format import write_mcap
+from slamkit.core.errors import SlamkitError, SourceError
+from slamkit.io.mcap_format import write_mcap
+from slamkit.io.trajectory import read_tum
 from slamkit.testing import resolve
-from slamkit.trajectory import read_tum
 
 
 def _source(path, *overrides):
@@ -137,7 +137,7 @@ def test_not_an_mcap_file(tmp_path):
 
 
 def test_missing_calibration_and_wrong_topic(small_tum, tmp_path):
-    from slamkit.mcap_format import CALIBRATION_TOPIC, McapRecorder
+    from slamkit.io.mcap_format import CALIBRATION_TOPIC, McapRecorder
 
     out = tmp_path / "nocal.mcap"
     frames = list(resolve(["source.type=tum", f"source.path={small_tum}"]).build_source().frames())[:3]

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from slamkit_plugins.sources.openni2_source import default_library_dir, frame_from_openni
 
-from slamkit.errors import SourceError
+from slamkit.core.errors import SourceError
 from slamkit.testing import resolve
 
 openni2 = pytest.importorskip("openni.openni2", reason="pip install openni")
@@ -39,7 +39,7 @@ def _fake_pair(w=64, h=48, t_us=1_000_000, pad=8):
 
 
 def test_frame_conversion_handles_strides_units_and_colour_order():
-    from slamkit.camera import KNOWN_CAMERAS
+    from slamkit.core.camera import KNOWN_CAMERAS
 
     d, c, depth, rgb = _fake_pair()
     f = frame_from_openni(d, c, KNOWN_CAMERAS["ros_default"], 3)
@@ -140,7 +140,7 @@ def test_real_library_initializes_and_reports_no_device():
 
 
 def test_oni_files_are_detected(tmp_path, catalog):
-    from slamkit.run import detect_source
+    from slamkit.session.recording import detect_source
 
     p = tmp_path / "capture.oni"
     p.write_bytes(b"\0" * 16)

@@ -4,7 +4,7 @@ import hashlib
 import re
 from pathlib import Path
 
-from slamkit.recording import write_tum_folder
+from slamkit.io.tum_folder import write_tum_folder
 from slamkit.testing import resolve
 
 RECORDINGS = Path(__file__).resolve().parents[1] / "recordings"

@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
-from slamkit_plugins.registration.icp import Level, PreparedFrame
+from slamkit_plugins.registration.dense import Level, PreparedFrame
 
-from slamkit.geometry import rotation_angle_deg, se3, se3_inverse, transform_points
+from slamkit.core.geometry import rotation_angle_deg, se3, se3_inverse, transform_points
+from slamkit.core.types import CameraModel, Features, Matches, RGBDFrame
 from slamkit.testing import make_catalog, resolve
-from slamkit.types import CameraModel, Features, Matches, RGBDFrame
 
 ICP_VARIANTS = ["point_to_point_random", "point_to_point_matched", "point_to_point_kdtree", "irls",
                 "point_to_plane", "gicp", "kiss_icp"]

@@ -7,8 +7,8 @@ import types
 import pytest
 
 import slamkit
-from slamkit.errors import PluginError
-from slamkit.registry import PluginCatalog
+from slamkit.contract.registry import PluginCatalog
+from slamkit.core.errors import PluginError
 
 BUILTIN = {
     "source": {"tum", "synthetic"},
@@ -19,7 +19,11 @@ BUILTIN = {
         "point_to_point_random", "point_to_point_matched", "point_to_point_kdtree", "irls",
         "point_to_plane", "gicp", "kiss_icp",
     },
-    "preprocessor": {"depth_range", "bilateral"},
+    "preprocess": {"depth_range", "bilateral"},
+    "keyframes": {"motion", "every_frame"},
+    "backend": {"gtsam", "none"},
+    "loop_closure": {"thumbnail"},
+    "sinks": {"mcap_output"},
 }
 
 
@@ -49,22 +53,22 @@ class _FakeDist:
 def _third_party_module(name="thirdparty_plugin", feature_name="fancy"):
     mod = types.ModuleType(name)
 
-    class Fancy(slamkit.FeatureExtractor):
+    class FancyConfig(slamkit.PluginConfig):
+        strength: float = 1.0
+
+    class Fancy(slamkit.FeatureExtractor[FancyConfig]):
         """A third-party feature extractor."""
 
         name = feature_name
-
-        class Config(slamkit.PluginConfig):
-            strength: float = 1.0
 
         def extract(self, frame):
             raise NotImplementedError
 
     @slamkit.hookimpl
-    def slamkit_register_features(registry):
+    def slamkit_register_plugins(registry):
         registry.add(Fancy)
 
-    mod.slamkit_register_features = slamkit_register_features
+    mod.slamkit_register_plugins = slamkit_register_plugins
     mod.Fancy = Fancy
     return mod
 
@@ -130,25 +134,71 @@ def test_hook_without_spec_is_rejected():
         PluginCatalog(extra_plugins=[mod], load_entry_points=False)
 
 
-def test_class_of_wrong_kind_is_rejected():
+def test_a_class_that_is_no_stage_is_rejected_naming_the_stage_bases():
     mod = types.ModuleType("wrong_kind")
 
     class NotAMatcher:
         name = "nope"
 
     @slamkit.hookimpl
-    def slamkit_register_matchers(registry):
+    def slamkit_register_plugins(registry):
         registry.add(NotAMatcher)
 
-    mod.slamkit_register_matchers = slamkit_register_matchers
-    with pytest.raises(PluginError, match="does not derive from slamkit.stages.Matcher"):
+    mod.slamkit_register_plugins = slamkit_register_plugins
+    with pytest.raises(PluginError, match=r"wrong_kind: .*NotAMatcher.* is not a plugin class: derive it from one of "
+                                          r"slamkit.Source, .*slamkit.Matcher"):
         PluginCatalog(extra_plugins=[mod], load_entry_points=False)
+
+
+def test_the_kind_is_the_stage_base_and_the_config_the_type_argument():
+    mod = _third_party_module()
+    catalog = PluginCatalog(extra_plugins=[mod], load_entry_points=False)
+    info = catalog.get("features", "fancy")
+    assert info.kind == "features" and info.cls.Config.__name__ == "FancyConfig"
+    plugin = info.cls(info.cls.Config(strength=2.0))
+    assert plugin.config.strength == 2.0
+    assert info.cls().config.strength == 1.0  # no config: the model's defaults
+
+
+def test_a_config_that_contradicts_the_type_argument_is_refused_at_class_definition():
+    class A(slamkit.PluginConfig):
+        x: int = 1
+
+    class B(slamkit.PluginConfig):
+        y: int = 2
+
+    with pytest.raises(TypeError, match="is not the A"):
+        class Bad(slamkit.Preprocessor[A]):
+            name = "bad"
+            Config = B
+
+            def apply(self, frame):
+                return frame
+
+
+def test_an_installed_plugin_passed_again_is_not_registered_twice(monkeypatch):
+    """A plugin package's own tests pass its module to slamkit.testing while it is installed too."""
+    mod = _third_party_module()
+    _fake_distributions(monkeypatch, _FakeDist("acme-slam", [_FakeEntryPoint("fancy", mod)]))
+    catalog = PluginCatalog(extra_plugins=[mod])
+    assert catalog.get("features", "fancy").origin == "acme-slam"
+
+
+def test_every_kind_has_its_yaml_section_and_listing(catalog):
+    from slamkit.contract.config import default_config
+    from slamkit.contract.kinds import STAGE_KINDS
+
+    defaults = default_config()
+    for kind in STAGE_KINDS:
+        assert kind.name in BUILTIN, kind.name  # the listing above names every kind
+        assert kind.name in defaults or kind.optional, kind.name  # a required kind has a default
+        assert catalog.registry(kind.name).names()
 
 
 def test_core_imports_no_plugin_module():
     import subprocess
 
-    code = "import slamkit, slamkit.run, slamkit.cli, slamkit.pipeline, sys; " \
+    code = "import slamkit, slamkit.cli, slamkit.session.session, slamkit.plugin, sys; " \
            "print([m for m in sys.modules if m.startswith('slamkit_plugins')])"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"

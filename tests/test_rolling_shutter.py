@@ -10,8 +10,9 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from slamkit.cli import main
-from slamkit.errors import ConfigError
-from slamkit.geometry import backproject_depth, deskew_points, se3_inverse
+from slamkit.core.errors import ConfigError
+from slamkit.core.geometry import se3_inverse
+from slamkit.core.projection import backproject_depth, deskew_points
 from slamkit.testing import SMALL_SYNTHETIC, make_tum_folder, resolve, run_synthetic
 
 #: a fast hand-held sweep (about 45 deg/s and 0.8 m/s at its fastest), depth read top to bottom over 33 ms
@@ -68,7 +69,7 @@ def test_readout_travels_with_the_camera_through_tum_and_mcap(tmp_path):
 
 
 def test_bad_readout_in_a_camera_file_is_named(tmp_path):
-    from slamkit.camera import load_camera_file
+    from slamkit.io.camera_files import load_camera_file
 
     path = tmp_path / "camera.yaml"
     path.write_text("{width: 640, height: 480, fx: 525, fy: 525, cx: 320, cy: 240, depth_readout_s: 3}\n")
@@ -77,16 +78,17 @@ def test_bad_readout_in_a_camera_file_is_named(tmp_path):
 
 
 def test_a_sources_own_velocity_is_kept_and_none_before_any_motion():
-    from slamkit.pipeline import Odometry
+    from slamkit.frontend.tracker import Tracker
 
     cfg = resolve([*SMALL_SYNTHETIC, *FAST_ROLLING, "source.n_frames=3"])
-    odo = Odometry(cfg)
+    tracker = Tracker.from_config(cfg)
     frames = list(cfg.build_source().frames())
-    seen, _, _ = odo.observe(frames[0], {})
-    assert seen.velocity is None  # no motion model yet: the depth stays as read
+    motion = tracker.velocity()
+    assert motion is None  # no motion model yet: the depth stays as read
+    assert tracker.registrar.observe(frames[0], motion).frame.velocity is None
     imu = np.array([0.5, 0.0, 0.0, 0.0, 0.1, 0.0])
-    seen, _, _ = odo.observe(replace(frames[1], velocity=imu), {})
-    np.testing.assert_array_equal(seen.velocity, imu)
+    seen = tracker.registrar.observe(replace(frames[1], velocity=imu), np.zeros(6)).frame
+    np.testing.assert_array_equal(seen.velocity, imu)  # the source's own goes first
     for f in frames:
-        odo.process(f)
-    assert odo.velocity() is not None and np.linalg.norm(odo.velocity()[:3]) > 0.1  # rad/s: the sweep turns
+        tracker.process(f)
+    assert tracker.velocity() is not None and np.linalg.norm(tracker.velocity()[:3]) > 0.1  # rad/s: the sweep turns

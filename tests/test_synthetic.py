@@ -2,7 +2,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from slamkit.geometry import backproject_depth, transform_points
+from slamkit.core.geometry import transform_points
+from slamkit.core.projection import backproject_depth
 from slamkit.testing import resolve
 
 
@@ -39,7 +40,7 @@ def test_depth_is_metric_consistent_with_ground_truth():
 
 
 def test_noise_follows_the_kinect_model_and_edges_are_missing():
-    from slamkit.geometry import kinect_sigma_z
+    from slamkit.core.sensor import kinect_sigma_z
 
     clean, noisy = _source("source.noise=false").render(2), _source().render(2)
     both = (clean.depth_m > 0) & (noisy.depth_m > 0)

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from conftest import real_sequence
 
-from slamkit.camera import KNOWN_CAMERAS
-from slamkit.errors import SourceError
+from slamkit.core.camera import KNOWN_CAMERAS
+from slamkit.core.errors import SourceError
 from slamkit.testing import resolve
 
 

@@ -3,7 +3,7 @@ route, and PnP RANSAC. Each returns the inlier set and a confidence; too few inl
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Literal
 
 import cv2
 import numpy as np

@@ -46,10 +46,9 @@ class McapOutput(Sink[McapOutputConfig]):
             self._write_cloud(frame, T_world_cam, ns)
 
     def _write_cloud(self, frame: RGBDFrame, T_world_cam: NDArray[np.float64], ns: int) -> None:
+        import small_gicp
         from foxglove_schemas_protobuf.PackedElementField_pb2 import PackedElementField
         from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud
-
-        import small_gicp
 
         pts, _ = frame_points(frame, 2, 0.0, 4.5)
         cloud = small_gicp.voxelgrid_sampling(pts.astype(np.float64), self.config.cloud_voxel_m, 1)

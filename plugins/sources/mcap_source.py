@@ -10,7 +10,6 @@ from typing import Any
 import cv2
 import numpy as np
 from pydantic import Field
-
 from scipy.spatial.transform import Rotation
 
 from slamkit.plugin import (
@@ -18,7 +17,6 @@ from slamkit.plugin import (
     COLOR_TOPIC,
     DEPTH_TOPIC,
     GT_TOPIC,
-    CameraModel,
     CameraSpec,
     PluginConfig,
     PluginRegistry,

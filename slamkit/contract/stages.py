@@ -74,7 +74,7 @@ class Plugin(ABC, Generic[C]):
         if "Config" not in cls.__dict__:
             cls.Config = declared
         elif not issubclass(cls.Config, declared):
-            raise TypeError(f"{cls.__qualname__}.Config ({cls.Config.__qualname__}) is not the {declared.__qualname__} "
+            raise TypeError(f"{cls.__name__}.Config ({cls.Config.__name__}) is not the {declared.__name__} (or a subclass) "
                             "its base class is parameterized with")
 
     def __init__(self, config: C | None = None) -> None:

@@ -16,8 +16,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .errors import ConfigError
-from .projection import backproject_depth, render_depth
 from .geometry import transform_points
+from .projection import backproject_depth, render_depth
 from .types import CameraModel
 
 __all__ = ["CAMERA_KEYS", "KINECT_DEPTH_READOUT_S", "KNOWN_CAMERAS", "DepthToColor", "camera_from_dict", "camera_to_dict"]

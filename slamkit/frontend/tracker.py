@@ -17,6 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
+from ..contract.config import ResolvedConfig
 from ..contract.settings import MappingSettings, PipelineSettings
 from ..contract.stages import KeyframePolicy
 from ..core.geometry import se3_inverse
@@ -84,6 +85,13 @@ class Tracker:
         #: follows the keyframe's keypoints between keyframes (pipeline.flow_tracking) instead of matching
         use_flow = pipeline.flow_tracking and registrar.features is not None
         self.flow = FlowTracker(pipeline.flow_min_tracks) if use_flow else None
+
+    @classmethod
+    def from_config(cls, config: ResolvedConfig, index: KeyframeIndex | None = None) -> Tracker:
+        """A tracker with its own stages (a registrar and the keyframe policy) from a resolved config."""
+        policy = config.build("keyframes", KeyframePolicy)
+        assert policy is not None  # a required kind
+        return cls(Registrar.from_config(config), policy, config.pipeline, config.mapping, index)
 
     # -- one frame ---------------------------------------------------------------------------------------
     def process(self, frame: RGBDFrame) -> FrameResult:

@@ -1,11 +1,11 @@
 """A run's folder: every file a run writes, each as soon as what it holds is computed.
 
-| file | written |
-|---|---|
-| ``config.yaml`` | before the first frame: the fully resolved configuration |
-| ``trajectory.txt``, ``trajectory_odometry.txt`` | line by line as frames are tracked; ``trajectory.txt`` is rewritten optimized at the end |
-| ``keyframes.g2o``, ``map.ply``, ``map_segmentN.ply``, ``floorplan.png`` + ``.json`` | at the end, from the mapper's result |
-| ``stats.json`` | at the end, however the run ends |
+- ``config.yaml``: before the first frame, the fully resolved configuration;
+- ``trajectory.txt``, ``trajectory_odometry.txt``: line by line as frames are tracked (``trajectory.txt`` is
+  rewritten optimized at the end);
+- ``keyframes.g2o``, ``map.ply``, ``map_segmentN.ply``, ``floorplan.png`` and ``.json``: at the end, from the
+  mapper's result;
+- ``stats.json``: at the end, however the run ends.
 """
 
 from __future__ import annotations

@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 
 from .._version import __version__
 from ..contract.config import ResolvedConfig
-from ..contract.stages import Backend, KeyframePolicy, PlaceRecognizer, Sink
+from ..contract.stages import Backend, PlaceRecognizer, Sink
 from ..core.errors import SlamkitError
 from ..core.evaluation import absolute_trajectory_error, evaluate
 from ..core.types import RGBDFrame, StampedPose
@@ -114,11 +114,9 @@ class Run:
         self.outputs.open_trajectories()
         c = self.config
         backend = c.build("backend", Backend)
-        policy = c.build("keyframes", KeyframePolicy)
-        assert backend is not None and policy is not None  # required kinds
-        tracker_registrar = Registrar.from_config(c)
+        assert backend is not None  # a required kind
         self.mapper = Mapper(Registrar.from_config(c), backend, c.build("loop_closure", PlaceRecognizer), c.mapping)
-        self.tracker = Tracker(tracker_registrar, policy, c.pipeline, c.mapping, index=self.mapper.store)
+        self.tracker = Tracker.from_config(c, index=self.mapper.store)
         for sink in self.sinks:
             sink.open(self.outputs.folder)
 
