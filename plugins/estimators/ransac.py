@@ -31,7 +31,7 @@ F64 = NDArray[np.float64]
 def _lifted_pairs(query: Features, train: Features, matches: Matches) -> tuple[F64, F64, NDArray[np.bool_]]:
     q = query.points_cam[matches.query_idx].astype(np.float64)
     t = train.points_cam[matches.train_idx].astype(np.float64)
-    ok = np.isfinite(q).all(axis=1) & np.isfinite(t).all(axis=1)
+    ok = np.asarray(np.isfinite(q).all(axis=1) & np.isfinite(t).all(axis=1), bool)
     return q, t, ok
 
 
@@ -49,7 +49,8 @@ def batch_kabsch(src: F64, dst: F64) -> F64:
     T = np.broadcast_to(np.eye(4), (len(src), 4, 4)).copy()
     T[:, :3, :3] = R
     T[:, :3, 3] = t
-    return T
+    out: F64 = T
+    return out
 
 
 class Ransac3dConfig(PluginConfig):
@@ -192,7 +193,7 @@ class PnpRansac(MotionEstimator[PnpConfig]):
         sel = idx[inl.ravel()]
         if c.refine:
             rvec, tvec = cv2.solvePnPRefineLM(obj[sel], img[sel], cam.K, dist, rvec, tvec)
-        T_query_train = se3(cv2.Rodrigues(rvec)[0], tvec.ravel())
+        T_query_train = se3(np.asarray(cv2.Rodrigues(rvec)[0], np.float64), np.asarray(tvec, np.float64).ravel())
         proj, _ = cv2.projectPoints(obj[sel], rvec, tvec, cam.K, dist)
         rmse_px = float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - img[sel]) ** 2, axis=1))))
         inliers = np.zeros(n, bool)

@@ -31,8 +31,8 @@ class OpenCVFeatures(FeatureExtractor[FC]):
 
     def extract(self, frame: RGBDFrame) -> Features:
         c = self.config
-        gray = frame.gray
-        mask = None
+        gray: Any = frame.gray
+        mask: Any = None
         if c.mask_invalid_depth:
             mask = (frame.depth_m > 0).astype(np.uint8) * 255
         if c.image_scale < 1.0:
@@ -46,7 +46,7 @@ class OpenCVFeatures(FeatureExtractor[FC]):
             order = np.argsort([-k.response for k in kps], kind="stable")[: c.max_features]
             kps = [kps[i] for i in order]
             desc = desc[order]
-        uv = cv2.KeyPoint_convert(kps).astype(np.float32)
+        uv = np.asarray(cv2.KeyPoint.convert(kps), np.float32)
         if c.image_scale < 1.0:
             uv = (uv + 0.5) / c.image_scale - 0.5
         pts = lift_frame_pixels(frame, uv)
@@ -84,7 +84,7 @@ class Sift(OpenCVFeatures[SiftConfig]):
 
     def _create(self) -> Any:
         c = self.config
-        return cv2.SIFT_create(
+        return cv2.SIFT.create(
             nfeatures=c.max_features,
             nOctaveLayers=c.n_octave_layers,
             contrastThreshold=c.contrast_threshold,
@@ -98,7 +98,7 @@ class Sift(OpenCVFeatures[SiftConfig]):
             # (a keyframe's 1000 descriptors: 0.5 -> 0.13 MB), and the matchers read them back exactly
             return desc.astype(np.uint8)
         desc = desc / np.maximum(np.abs(desc).sum(axis=1, keepdims=True), 1e-12)
-        return np.sqrt(desc).astype(np.float32)
+        return np.asarray(np.sqrt(desc), np.float32)
 
 
 class OrbConfig(FeatureSettings):
@@ -116,7 +116,7 @@ class Orb(OpenCVFeatures[OrbConfig]):
 
     def _create(self) -> Any:
         c = self.config
-        return cv2.ORB_create(
+        return cv2.ORB.create(
             nfeatures=c.max_features or 100000,
             scaleFactor=c.scale_factor,
             nlevels=c.n_levels,
@@ -132,7 +132,7 @@ class Brisk(OpenCVFeatures[FeatureSettings]):
     binary = True
 
     def _create(self) -> Any:
-        return cv2.BRISK_create()
+        return cv2.BRISK.create()
 
 
 class Kaze(OpenCVFeatures[FeatureSettings]):
@@ -141,7 +141,7 @@ class Kaze(OpenCVFeatures[FeatureSettings]):
     name = "kaze"
 
     def _create(self) -> Any:
-        return cv2.KAZE_create()
+        return cv2.KAZE.create()
 
 
 class Akaze(OpenCVFeatures[FeatureSettings]):
@@ -151,11 +151,11 @@ class Akaze(OpenCVFeatures[FeatureSettings]):
     binary = True
 
     def _create(self) -> Any:
-        return cv2.AKAZE_create()
+        return cv2.AKAZE.create()
 
 
 #: class -> OpenCV factory it needs; registered only where this OpenCV build has it
-OPTIONAL = {Brisk: "BRISK_create", Kaze: "KAZE_create", Akaze: "AKAZE_create"}
+OPTIONAL = {Brisk: "BRISK", Kaze: "KAZE", Akaze: "AKAZE"}
 
 
 @hookimpl

@@ -34,8 +34,8 @@ class Thumbnail(PlaceRecognizer[ThumbnailConfig]):
 
     def describe(self, frame: RGBDFrame) -> np.ndarray:
         c = self.config
-        g = cv2.resize(frame.gray, (c.width, c.height), interpolation=cv2.INTER_AREA).astype(np.float32)
-        g = cv2.GaussianBlur(g, (0, 0), 1.0).ravel()
+        small = cv2.resize(frame.gray, (c.width, c.height), interpolation=cv2.INTER_AREA).astype(np.float32)
+        g = np.asarray(cv2.GaussianBlur(small, (0, 0), 1.0), np.float32).ravel()
         g -= g.mean()
         return g / max(float(np.linalg.norm(g)), 1e-6)
 

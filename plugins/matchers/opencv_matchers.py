@@ -89,6 +89,7 @@ class Flann(KnnMatcher[FlannConfig]):
 
     def _matcher(self, binary: bool) -> Any:
         c = self.config
+        index: dict[str, bool | int | float | str]
         if binary:
             index = {"algorithm": 6, "table_number": c.lsh_tables, "key_size": c.lsh_key_size, "multi_probe_level": 1}
         else:

@@ -108,7 +108,8 @@ class DenseIcp(Registration[IC, PreparedFrame]):
         T = np.asarray(T_init, dtype=np.float64)
         if not self.config.use_initial_guess or T.shape != (4, 4) or not np.all(np.isfinite(T)):
             return np.eye(4)
-        return T.copy()
+        start: F64 = T.copy()
+        return start
 
     def _voxels(self) -> list[float]:
         return list(self.config.schedule) if self.config.schedule else [self.config.voxel_m]

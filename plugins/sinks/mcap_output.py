@@ -28,7 +28,7 @@ class McapOutput(Sink[McapOutputConfig]):
         from mcap_protobuf.writer import Writer
 
         self._fh = open(Path(run_dir) / self.config.file, "wb")
-        self._writer = Writer(self._fh)
+        self._writer: Any = Writer(self._fh)
 
     def write(self, frame: RGBDFrame, T_world_cam: NDArray[np.float64] | None, record: dict[str, Any]) -> None:
         from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform

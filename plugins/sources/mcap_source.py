@@ -9,6 +9,7 @@ from typing import Any
 
 import cv2
 import numpy as np
+from numpy.typing import NDArray
 from pydantic import Field
 from scipy.spatial.transform import Rotation
 
@@ -38,44 +39,45 @@ def _stamp_s(msg: Any, log_time_ns: int) -> float:
     if ts is None:
         ts = getattr(getattr(msg, "header", None), "stamp", None)
         if ts is not None:
-            return ts.sec + ts.nanosec * 1e-9
+            return float(ts.sec + ts.nanosec * 1e-9)
         return log_time_ns * 1e-9
-    return ts.seconds + ts.nanos * 1e-9
+    return float(ts.seconds + ts.nanos * 1e-9)
 
 
-def decode_color(msg: Any) -> np.ndarray:
+def decode_color(msg: Any) -> NDArray[np.uint8]:
     fmt = getattr(msg, "format", None)
     if fmt is not None:  # CompressedImage (foxglove or ROS)
         img = cv2.imdecode(np.frombuffer(bytes(msg.data), np.uint8), cv2.IMREAD_COLOR)
         if img is None:
             raise ValueError(f"colour image ({fmt}) cannot be decoded")
-        return img
+        return np.asarray(img, np.uint8)
     enc = msg.encoding.lower()
     h, w = int(msg.height), int(msg.width)
     buf = np.frombuffer(bytes(msg.data), np.uint8)
     step = int(msg.step)
     if enc in ("rgb8", "bgr8"):
         img = buf.reshape(h, step)[:, : w * 3].reshape(h, w, 3)
-        return img[..., ::-1].copy() if enc == "rgb8" else img.copy()
+        return np.ascontiguousarray(img[..., ::-1]) if enc == "rgb8" else img.copy()
     if enc in ("mono8", "8uc1"):
-        return cv2.cvtColor(buf.reshape(h, step)[:, :w], cv2.COLOR_GRAY2BGR)
+        return np.asarray(cv2.cvtColor(buf.reshape(h, step)[:, :w], cv2.COLOR_GRAY2BGR), np.uint8)
     raise ValueError(f"colour encoding {msg.encoding!r} is not supported (rgb8, bgr8, mono8, jpeg, png)")
 
 
-def decode_depth_m(msg: Any, units_per_m: float = 1000.0) -> np.ndarray:
+def decode_depth_m(msg: Any, units_per_m: float = 1000.0) -> NDArray[np.float32]:
     """Depth in metres from 16UC1/mono16 or 16-bit PNG (``units_per_m``; REP 118: millimetres) or 32FC1 (metres)."""
     fmt = getattr(msg, "format", None)
     if fmt is not None:
         raw = cv2.imdecode(np.frombuffer(bytes(msg.data), np.uint8), cv2.IMREAD_UNCHANGED)
         if raw is None or raw.dtype != np.uint16 or raw.ndim != 2:
             raise ValueError(f"depth CompressedImage ({fmt}) is not a 16-bit single-channel PNG")
-        return raw.astype(np.float32) * np.float32(1.0 / units_per_m)  # as the TUM source, bit for bit
+        depth: NDArray[np.float32] = raw.astype(np.float32) * np.float32(1.0 / units_per_m)  # as the TUM source does
+        return depth
     enc = msg.encoding.lower()
     h, w, step = int(msg.height), int(msg.width), int(msg.step)
     big = bool(getattr(msg, "is_bigendian", False))
     if enc in ("16uc1", "mono16"):
         arr = np.frombuffer(bytes(msg.data), ">u2" if big else "<u2").reshape(h, step // 2)[:, :w]
-        return arr.astype(np.float32) * np.float32(1.0 / units_per_m)
+        return np.asarray(arr.astype(np.float32) * np.float32(1.0 / units_per_m), np.float32)
     if enc == "32fc1":
         arr = np.frombuffer(bytes(msg.data), ">f4" if big else "<f4").reshape(h, step // 4)[:, :w]
         out = arr.astype(np.float32)

@@ -101,9 +101,9 @@ def texture_atlas(seed: int) -> NDArray[np.uint8]:
             cv2.rectangle(img, (int(x), int(y)), (int(x + s * 1.5), int(y + s)), c, -1, cv2.LINE_AA)
         else:
             cv2.line(img, (int(x), int(y)), (int(x + s * 2), int(y + s)), c, max(2, int(s) // 6), cv2.LINE_AA)
-    img = cv2.GaussianBlur(img, (0, 0), 1.0)
-    img.setflags(write=False)
-    return img
+    atlas = np.asarray(cv2.GaussianBlur(img, (0, 0), 1.0), np.uint8)
+    atlas.setflags(write=False)
+    return atlas
 
 
 def _face_uv(p: NDArray[np.float64], axis: NDArray[np.intp]) -> NDArray[np.float64]:
@@ -336,7 +336,8 @@ class SyntheticSource(Source[SyntheticConfig]):
         one pose (4x4), or one pose per row (Hx4x4) when read with a rolling shutter."""
         c = self.config
         if not c.depth_readout_s:
-            return self._path(at=np.array([index - c.depth_latency_s * c.fps]))[0]
+            pose: NDArray[np.float64] = self._path(at=np.array([index - c.depth_latency_s * c.fps]))[0]
+            return pose
         tau = ((np.arange(c.height) + 0.5) / c.height - 0.5) * c.depth_readout_s - c.depth_latency_s
         return self._path(at=index + tau * c.fps)
 

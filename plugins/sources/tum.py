@@ -127,7 +127,8 @@ class TumSource(Source[TumConfig]):
             depth = raw.astype(np.float32) * np.float32(1.0 / cam.depth_scale)
             if reg is not None:
                 depth = reg.apply(depth)
-            yield RGBDFrame(index, stamp, color, depth, cam, {"rgb": rgb_name, "depth": depth_name}, color_stamp, depth_stamp)
+            meta = {"rgb": rgb_name, "depth": depth_name}
+            yield RGBDFrame(index, stamp, np.asarray(color, np.uint8), depth, cam, meta, color_stamp, depth_stamp)
 
     def ground_truth(self) -> list[StampedPose] | None:
         path = self.root / "groundtruth.txt"

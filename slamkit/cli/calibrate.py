@@ -95,7 +95,7 @@ def intrinsics(args: argparse.Namespace) -> int:
         img = cv2.imread(p, cv2.IMREAD_GRAYSCALE)
         if img is None:
             raise SourceError(f"{p}: missing or not a readable image")
-        images[p] = img
+        images[p] = np.asarray(img, np.uint8)
     res = cal.calibrate_intrinsics(images, cols, rows, args.square, distortion=not args.no_distortion, charuco=charuco)
     for name, err in res.per_image_px.items():
         print(f"{name}: reprojection RMS {err:.3f} px")

@@ -21,8 +21,8 @@ def main(args: argparse.Namespace) -> int:
     catalog = PluginCatalog()
     infos = catalog.all()
     if args.kind:
-        kind = kind_named(args.kind).name
-        infos = [i for i in infos if i.kind == kind]
+        only = kind_named(args.kind).name
+        infos = [i for i in infos if i.kind == only]
     if args.json:
         print(json.dumps([i.describe() for i in infos], indent=2))
         return 0

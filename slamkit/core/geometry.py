@@ -50,7 +50,8 @@ def se3_from_vector(xi: NDArray[np.floating]) -> F64:
 
 def transform_points(T: F64, points: NDArray[np.floating]) -> F64:
     """Apply a 4x4 transform to Nx3 points."""
-    return np.asarray(points, dtype=np.float64) @ T[:3, :3].T + T[:3, 3]
+    out: F64 = np.asarray(points, dtype=np.float64) @ T[:3, :3].T + T[:3, 3]
+    return out
 
 
 def quat_xyzw_from_rotation(R: NDArray[np.floating]) -> F64:

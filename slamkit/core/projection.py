@@ -216,7 +216,7 @@ def organized_normals(points_img: F32, max_jump: float = 0.05, window: int = 5) 
         num = cv2.boxFilter(filled, -1, (window, window), normalize=False, borderType=cv2.BORDER_CONSTANT)
         den = cv2.boxFilter(w, -1, (window, window), normalize=False, borderType=cv2.BORDER_CONSTANT)
         with np.errstate(invalid="ignore", divide="ignore"):
-            smooth = num / den[..., None]
+            smooth = np.asarray(num / den[..., None], np.float32)
         # keep only pixels whose whole window was valid and continuous
         smooth[den < window * window] = np.nan
         zmin = -cv2.erode(np.where(valid, -p[..., 2], -np.inf).astype(np.float32), np.ones((window, window)))
@@ -237,4 +237,5 @@ def organized_normals(points_img: F32, max_jump: float = 0.05, window: int = 5) 
     n[np.broadcast_to(jump, n.shape)] = np.nan
     flip = np.einsum("ijk,ijk->ij", n, points_img) > 0
     n[flip] *= -1
-    return n.astype(np.float32)
+    out: F32 = n.astype(np.float32)
+    return out

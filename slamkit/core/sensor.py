@@ -32,7 +32,8 @@ def correct_disparity(depth_m: F32, camera: CameraModel, gradient: tuple[float, 
     valid = z > 0
     inv = np.divide(np.float32(1.0), z, out=np.zeros_like(z), where=valid)
     inv -= _disparity_plane(camera, *gradient)
-    return np.divide(np.float32(1.0), inv, out=np.zeros_like(z), where=valid & (inv > 0))
+    out: F32 = np.divide(np.float32(1.0), inv, out=np.zeros_like(z), where=valid & (inv > 0))
+    return out
 
 
 @lru_cache(maxsize=16)

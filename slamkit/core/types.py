@@ -112,7 +112,7 @@ class RGBDFrame:
     def gray(self) -> NDArray[np.uint8]:
         import cv2
 
-        return cv2.cvtColor(self.color, cv2.COLOR_BGR2GRAY)
+        return np.asarray(cv2.cvtColor(self.color, cv2.COLOR_BGR2GRAY), np.uint8)
 
     def with_depth(self, depth_m: F32) -> RGBDFrame:
         return replace(self, depth_m=depth_m)

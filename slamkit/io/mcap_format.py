@@ -56,7 +56,7 @@ class McapRecorder:
 
         self.path = Path(path)
         self._fh = open(self.path, "wb")
-        self._writer = Writer(self._fh)
+        self._writer: Any = Writer(self._fh)
         self.color_format, self.depth_format, self.jpeg_quality = color_format, depth_format, jpeg_quality
         self._meta = {"slamkit_version": __version__, "source": source_name, "color_format": color_format,
                       "depth_format": depth_format}

@@ -35,8 +35,9 @@ class FloorFrame:
 
     def to_floor(self, points: F64) -> F64:
         """Nx3 world points -> Nx3 (x along e1, y along e2, height above the floor)."""
-        d = np.asarray(points) - np.asarray(self.origin)
-        return d @ np.stack([self.e1, self.e2, self.up], axis=1)
+        d = np.asarray(points, np.float64) - np.asarray(self.origin)
+        out: F64 = d @ np.stack([self.e1, self.e2, self.up], axis=1)
+        return out
 
 
 def find_floor(points: F64, cam_T_world: F64, rng: np.random.Generator | None = None, iterations: int = 300) -> FloorFrame:

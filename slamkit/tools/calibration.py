@@ -52,9 +52,9 @@ def render_checkerboard(
     i = np.floor(p_board[:, 0] / square + 1.0)
     j = np.floor(p_board[:, 1] / square + 1.0)
     inside &= (i >= 0) & (i <= cols) & (j >= 0) & (j <= rows)
-    img = np.full(len(p_board), background, np.float64)
-    img[inside] = np.where(((i + j) % 2 == 0)[inside], 20.0, 235.0)
-    img = cv2.GaussianBlur(img.reshape(camera.height, camera.width), (0, 0), 0.7)
+    shade = np.full(len(p_board), background, np.float64)
+    shade[inside] = np.where(((i + j) % 2 == 0)[inside], 20.0, 235.0)
+    img = cv2.GaussianBlur(shade.reshape(camera.height, camera.width), (0, 0), 0.7)
     return np.clip(img, 0, 255).astype(np.uint8)
 
 
@@ -113,11 +113,11 @@ class IntrinsicsResult:
 
 
 def detect_board(gray: NDArray[np.uint8], cols: int, rows: int) -> NDArray[np.float32] | None:
-    ok, corners = cv2.findChessboardCorners(gray, (cols, rows), cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE)
+    ok, corners = cv2.findChessboardCorners(gray, (cols, rows), None, cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE)
     if not ok:
         return None
     crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 50, 1e-4)
-    return cv2.cornerSubPix(gray, corners, (5, 5), (-1, -1), crit)
+    return np.asarray(cv2.cornerSubPix(gray, corners, (5, 5), (-1, -1), crit), np.float32)
 
 
 def calibrate_intrinsics(
@@ -136,6 +136,7 @@ def calibrate_intrinsics(
         detector = cv2.aruco.CharucoDetector(board)
         all_obj = board.getChessboardCorners()
     for name, img in images.items():
+        corners: Any
         if charuco is not None:
             corners, ids, _, _ = detector.detectBoard(img)
             ok = ids is not None and len(ids) >= 6
@@ -184,7 +185,7 @@ class DepthFit:
     candidates: dict[int, float] = field(default_factory=dict)  # degree -> cross-validated RMSE
 
     def apply(self, z: NDArray[np.floating]) -> NDArray[np.float64]:
-        return np.polynomial.polynomial.polyval(np.asarray(z, dtype=np.float64), self.coefficients)
+        return np.asarray(np.polynomial.polynomial.polyval(np.asarray(z, dtype=np.float64), self.coefficients), np.float64)
 
     def as_dict(self) -> dict[str, Any]:
         return {"degree": self.degree, "coefficients": self.coefficients, "rmse_m": self.rmse_m,
@@ -273,7 +274,7 @@ def edge_alignment_px(
 
 def load_table(path: Path) -> tuple[F64, F64]:
     """Two columns ``measured true`` (metres; comma or space separated, # comments, optional header)."""
-    rows = []
+    rows: list[list[float]] = []
     for no, line in enumerate(Path(path).read_text().splitlines(), 1):
         s = line.split("#")[0].strip()
         if not s:
