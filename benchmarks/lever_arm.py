@@ -24,11 +24,10 @@ from pathlib import Path
 import numpy as np
 from keyframe_edges import keyframe_records, read_g2o
 
-from slamkit.contract.config import load_config
 from slamkit.core.evaluation import absolute_trajectory_error
 from slamkit.core.geometry import interpolate_poses, se3_inverse
 from slamkit.io.trajectory import read_tum
-from slamkit.testing import make_catalog
+from slamkit.session.session import Session
 
 #: PnP estimates with fewer inliers are not used
 MIN_INLIERS = 30
@@ -52,7 +51,7 @@ def fit_lever(edges: list[tuple[np.ndarray, np.ndarray]], prior_m: float | None)
 
 def colour_motions(run: Path, kf_index: dict[int, int], pairs: list[tuple[int, int]]) -> dict[tuple[int, int], np.ndarray]:
     """PnP motion of the colour camera (T_a_b) for each keyframe pair, with the run's own config's stages."""
-    config = load_config(run / "config.yaml", ["estimator.type=pnp_ransac"], make_catalog())
+    config = Session.open(None, config=run / "config.yaml", overrides=["estimator.type=pnp_ransac"]).config
     source = config.build_source()
     preprocess = [s.build() for s in config.stages["preprocess"]]
     features, matcher, pnp = (config.stage(k).build() for k in ("features", "matcher", "estimator"))

@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 
 from slamkit.io.mcap_format import McapRecorder
+from slamkit.session.session import Session
 from slamkit.testing import resolve
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "tum_fr1_xyz_head150"
@@ -26,7 +27,7 @@ def main() -> int:
     ap.add_argument("--frames", type=int, default=60)
     args = ap.parse_args()
     if (SHARED / "rgb.txt").exists():
-        src, label = resolve(["source.type=tum", f"source.path={SHARED}"]).build_source(), SHARED.name
+        src, label = Session.open(SHARED).source(), SHARED.name
     else:
         src, label = resolve(["source.type=synthetic", f"source.n_frames={args.frames}"]).build_source(), "synthetic"
     frames = []
@@ -48,7 +49,7 @@ def main() -> int:
                 rec.close()
                 t_rec = time.perf_counter() - t0
                 t0 = time.perf_counter()
-                n = sum(1 for _ in resolve(["source.type=mcap", f"source.path={path}"]).build_source().frames())
+                n = sum(1 for _ in Session.open(path).source().frames())
                 t_play = time.perf_counter() - t0
                 size = path.stat().st_size / len(frames) / 1024
                 print(f"| {color} | {depth} | {len(frames) / t_rec:.0f} | {n / t_play:.0f} | {size:.0f} | "

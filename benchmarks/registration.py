@@ -24,6 +24,7 @@ import numpy as np
 
 from slamkit.contract.registry import PluginCatalog
 from slamkit.core.geometry import rotation_angle_deg, se3_inverse
+from slamkit.session.session import Session
 from slamkit.testing import resolve
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -34,7 +35,7 @@ def load_pairs(gaps: list[int], n_pairs: int) -> dict[str, list[tuple]]:
     """{dataset: [(frame_a, frame_b, T_a_b true), ...]} for each gap."""
     out: dict[str, list[tuple]] = {}
     seqs = sorted(p for p in SHARED.glob("*") if (p / "rgb.txt").exists()) if SHARED.exists() else []
-    sources = [(p.name, resolve(["source.type=tum", f"source.path={p}"]).build_source()) for p in seqs]
+    sources = [(p.name, Session.open(p).source()) for p in seqs]
     sources.append(("synthetic", resolve(["source.type=synthetic", "source.n_frames=120"]).build_source()))
     for name, src in sources:
         frames = list(src.frames())

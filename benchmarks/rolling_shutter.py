@@ -21,7 +21,7 @@ from scipy.spatial.transform import Rotation
 
 from slamkit.core.geometry import interpolate_poses, rotation_angle_deg, se3_inverse
 from slamkit.core.projection import backproject_depth, deskew_points, render_depth
-from slamkit.testing import resolve
+from slamkit.session.session import Session
 
 
 def main() -> int:
@@ -31,7 +31,7 @@ def main() -> int:
     ap.add_argument("--readout", type=float, default=0.033, help="top-to-bottom readout time (s)")
     ap.add_argument("--offset", type=float, default=-0.02, help="depth capture time minus its stamp (s)")
     args = ap.parse_args()
-    cfg = resolve(["source.type=tum", f"source.path={args.recording}"])
+    cfg = Session.open(args.recording).config
     source = cfg.build_source()
     wanted = {int(i) for p in args.pairs for i in p.split(",")}
     frames = {f.index: f for f in source.frames() if f.index in wanted}

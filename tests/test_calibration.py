@@ -10,6 +10,7 @@ from slamkit.cli import main
 from slamkit.core.errors import DataError
 from slamkit.core.geometry import se3
 from slamkit.core.types import CameraModel
+from slamkit.session.session import Session
 from slamkit.testing import resolve
 from slamkit.tools.calibration import (
     calibrate_intrinsics,
@@ -182,7 +183,7 @@ def test_unregistered_depth_camera_is_registered_to_colour(tmp_path):
     cam["depth_camera"] = {k: v for k, v in camera_to_dict(depth_cam).items() if k != "depth_scale"}
     cam["T_color_depth"] = T_color_depth.tolist()
     (root / "camera.yaml").write_text(yaml.safe_dump(cam))
-    frame = next(iter(resolve(["source.type=tum", f"source.path={root}"]).build_source().frames()))
+    frame = next(iter(Session.open(root).source().frames()))
     assert frame.depth_m.shape == (240, 320)
     both = (frame.depth_m > 0) & (true_depth > 0)
     assert both.mean() > 0.6
@@ -276,7 +277,7 @@ def test_depth_latency_recovered_from_a_recording_whose_depth_lags(tmp_path, cap
     assert _latency_printed(out) == pytest.approx(0.02, abs=0.003)
     assert "--set source.depth_latency_s=0.02" in out
     # written into the folder's camera file, the TUM source pairs by capture time from then on
-    source = resolve(["source.type=tum", f"source.path={rec}"]).build_source()
+    source = Session.open(rec).source()
     assert source.depth_latency_s == pytest.approx(_latency_printed(out), abs=1e-4)
     assert source.camera.fx > 0  # the camera file still reads as a camera
 
@@ -371,7 +372,7 @@ def test_calibrate_disparity_cli_writes_the_camera_file_the_source_reads(tmp_pat
     assert main(["calibrate", "disparity", str(rec), "--gap", "4", "--camera-file", str(rec / "camera.yaml")]) == 0
     out = capsys.readouterr().out
     assert "wrote disparity_gradient into" in out
-    cam = resolve(["source.type=tum", f"source.path={rec}"]).build_source().camera
+    cam = Session.open(rec).source().camera
     assert cam.disparity_gradient[0] == pytest.approx(0.03, abs=0.008), out
     assert cam.fx > 0  # the rest of the camera file is as it was
 

@@ -11,6 +11,7 @@ from scipy.spatial.transform import Rotation
 from slamkit.core.geometry import se3, se3_inverse
 from slamkit.io.trajectory import read_tum
 from slamkit.mapping.voxel_map import VoxelMap
+from slamkit.session.session import Session
 from slamkit.testing import resolve, run_synthetic
 
 
@@ -214,7 +215,7 @@ def test_accuracy_study_against_exact_synthetic_lengths(tmp_path, capsys):
     renderer = Renderer(src.scene, src.camera)
     picks = [((0, (60.0, 80.0)), (12, (250.0, 150.0))), ((3, (160.0, 40.0)), (19, (100.0, 200.0))),
              ((5, (300.0, 120.0)), (5, (20.0, 120.0)))]
-    recorded = {f.index: f for f in resolve(["source.type=tum", f"source.path={sample}"]).build_source().frames()}
+    recorded = {f.index: f for f in Session.open(sample).source().frames()}
 
     def valid_pixel(f, p):  # the nearest pixel with a depth reading (edges and dropouts have none)
         ok = np.argwhere(recorded[f].depth_m > 0)

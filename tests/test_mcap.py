@@ -13,11 +13,11 @@ from slamkit.cli import main
 from slamkit.core.errors import SlamkitError, SourceError
 from slamkit.io.mcap_format import write_mcap
 from slamkit.io.trajectory import read_tum
-from slamkit.testing import resolve
+from slamkit.session.session import Session
 
 
 def _source(path, *overrides):
-    return resolve(["source.type=mcap", f"source.path={path}", *overrides]).build_source()
+    return Session.open(path, overrides=[*overrides]).source()
 
 
 @pytest.fixture(scope="module")
@@ -42,7 +42,7 @@ def test_tum_folder_and_its_recording_give_the_same_trajectory(small_tum, record
 
 
 def test_frames_round_trip(small_tum, recorded):
-    tum = list(resolve(["source.type=tum", f"source.path={small_tum}"]).build_source().frames())
+    tum = list(Session.open(small_tum).source().frames())
     src = _source(recorded)
     mc = list(src.frames())
     assert len(mc) == len(tum) == 12
@@ -65,7 +65,7 @@ def test_the_depth_sensor_calibration_travels_with_the_recording(small_tum, tmp_
     (calibrated / "camera.yaml").write_text(yaml.safe_dump({**cam, "disparity_gradient": [0.03, -0.01]}))
     out = tmp_path / "calibrated.mcap"
     assert main(["record", str(calibrated), "--out", str(out), "--color-format", "png", "-q"]) == 0
-    tum = next(iter(resolve(["source.type=tum", f"source.path={calibrated}"]).build_source().frames()))
+    tum = next(iter(Session.open(calibrated).source().frames()))
     mc = next(iter(_source(out).frames()))
     assert mc.camera.disparity_gradient == tum.camera.disparity_gradient == (0.03, -0.01)
     assert np.array_equal(mc.depth_m, tum.depth_m)  # recorded as read; the pipeline applies the calibration once
@@ -82,7 +82,7 @@ def test_each_image_keeps_its_stamp_and_the_depth_latency_pairs_by_capture_time(
     out = tmp_path / "lagging.mcap"
     assert main(["record", str(lagging), "--out", str(out), "--color-format", "png", "-q",
                  "--set", "source.depth_latency_s=0.025"]) == 0
-    tum = list(resolve(["source.type=tum", f"source.path={small_tum}"]).build_source().frames())
+    tum = list(Session.open(small_tum).source().frames())
     by_stamp = list(_source(out).frames())  # each colour image meets the previous one's depth, 8 ms away
     assert len(by_stamp) == 11 and np.array_equal(by_stamp[0].depth_m, tum[0].depth_m)
     assert np.array_equal(by_stamp[0].color, tum[1].color)
@@ -96,7 +96,7 @@ def test_each_image_keeps_its_stamp_and_the_depth_latency_pairs_by_capture_time(
 
 def test_raw_16uc1_depth_and_jpeg_colour(small_tum, tmp_path):
     out = tmp_path / "raw.mcap"
-    src = resolve(["source.type=tum", f"source.path={small_tum}"]).build_source()
+    src = Session.open(small_tum).source()
     rec = write_mcap(src.frames(), out, src.ground_truth(), color_format="jpeg", depth_format="raw")
     assert rec.frames == 12 and rec.bytes_depth == 12 * 320 * 240 * 2
     frames = list(_source(out).frames())
@@ -140,7 +140,7 @@ def test_missing_calibration_and_wrong_topic(small_tum, tmp_path):
     from slamkit.io.mcap_format import CALIBRATION_TOPIC, McapRecorder
 
     out = tmp_path / "nocal.mcap"
-    frames = list(resolve(["source.type=tum", f"source.path={small_tum}"]).build_source().frames())[:3]
+    frames = list(Session.open(small_tum).source().frames())[:3]
     rec = McapRecorder(out)
     write = rec._writer.write_message
     rec._writer.write_message = lambda topic, *a, **k: None if topic == CALIBRATION_TOPIC else write(topic, *a, **k)
@@ -205,7 +205,7 @@ bool do_rectify
 def test_ros2_bag_with_sensor_msgs(small_tum, tmp_path, depth_encoding):
     from mcap_ros2.writer import Writer
 
-    frames = list(resolve(["source.type=tum", f"source.path={small_tum}"]).build_source().frames())[:4]
+    frames = list(Session.open(small_tum).source().frames())[:4]
     out = tmp_path / "ros2.mcap"
     with open(out, "wb") as fh:
         w = Writer(fh)

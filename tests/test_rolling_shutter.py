@@ -13,6 +13,7 @@ from slamkit.cli import main
 from slamkit.core.errors import ConfigError
 from slamkit.core.geometry import se3_inverse
 from slamkit.core.projection import backproject_depth, deskew_points
+from slamkit.session.session import Session
 from slamkit.testing import SMALL_SYNTHETIC, make_tum_folder, resolve, run_synthetic
 
 #: a fast hand-held sweep (about 45 deg/s and 0.8 m/s at its fastest), depth read top to bottom over 33 ms
@@ -57,15 +58,15 @@ def test_pipeline_undoes_the_rolling_shutter(tmp_path):
 
 def test_readout_travels_with_the_camera_through_tum_and_mcap(tmp_path):
     rec = make_tum_folder(tmp_path / "tum", [*FAST_ROLLING, "source.n_frames=3"])
-    tum = resolve(["source.type=tum", f"source.path={rec}"]).build_source()
+    tum = Session.open(rec).source()
     assert tum.camera.depth_readout_s == pytest.approx(0.033)
     out = tmp_path / "rec.mcap"
     assert main(["record", str(rec), "--out", str(out), "-q"]) == 0
-    mcap = resolve(["source.type=mcap", f"source.path={out}"]).build_source()
+    mcap = Session.open(out).source()
     assert next(iter(mcap.frames())).camera.depth_readout_s == pytest.approx(0.033)
     # the TUM presets are Kinect v1s; a camera without the key has a global shutter
-    assert resolve(["source.type=tum", f"source.path={rec}", "source.camera=freiburg1"]).build_source().camera.depth_readout_s > 0
-    assert resolve(["source.type=tum", f"source.path={rec}", "source.camera=ros_default"]).build_source().camera.depth_readout_s == 0
+    assert Session.open(rec, overrides=["source.camera=freiburg1"]).source().camera.depth_readout_s > 0
+    assert Session.open(rec, overrides=["source.camera=ros_default"]).source().camera.depth_readout_s == 0
 
 
 def test_bad_readout_in_a_camera_file_is_named(tmp_path):

@@ -6,11 +6,11 @@ from conftest import real_sequence
 
 from slamkit.core.camera import KNOWN_CAMERAS
 from slamkit.core.errors import SourceError
-from slamkit.testing import resolve
+from slamkit.session.session import Session
 
 
 def _tum(path, *overrides):
-    return resolve(["source.type=tum", f"source.path={path}", *overrides]).stage("source").build()
+    return Session.open(None, overrides=["source.type=tum", f"source.path={path}", *overrides]).source()
 
 
 def test_reads_folder_written_by_slamkit(small_tum):
