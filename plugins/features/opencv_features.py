@@ -125,43 +125,42 @@ class Orb(OpenCVFeatures[OrbConfig]):
         )
 
 
-class Brisk(OpenCVFeatures[FeatureSettings]):
+class OptionalOpenCV(OpenCVFeatures[FeatureSettings]):
+    """A detector that only some OpenCV builds have (``opencv_class``); registered only where this one has it."""
+
+    opencv_class: ClassVar[str]
+
+    def _create(self) -> Any:
+        return getattr(cv2, self.opencv_class).create()
+
+
+class Brisk(OptionalOpenCV):
     """BRISK keypoints with binary descriptors."""
 
     name = "brisk"
     binary = True
-
-    def _create(self) -> Any:
-        return cv2.BRISK.create()
+    opencv_class = "BRISK"
 
 
-class Kaze(OpenCVFeatures[FeatureSettings]):
+class Kaze(OptionalOpenCV):
     """KAZE nonlinear-scale-space keypoints with float descriptors (slow, accurate)."""
 
     name = "kaze"
-
-    def _create(self) -> Any:
-        return cv2.KAZE.create()
+    opencv_class = "KAZE"
 
 
-class Akaze(OpenCVFeatures[FeatureSettings]):
+class Akaze(OptionalOpenCV):
     """AKAZE keypoints with binary MLDB descriptors."""
 
     name = "akaze"
     binary = True
-
-    def _create(self) -> Any:
-        return cv2.AKAZE.create()
-
-
-#: class -> OpenCV factory it needs; registered only where this OpenCV build has it
-OPTIONAL = {Brisk: "BRISK", Kaze: "KAZE", Akaze: "AKAZE"}
+    opencv_class = "AKAZE"
 
 
 @hookimpl
 def slamkit_register_plugins(registry: PluginRegistry) -> None:
     registry.add(Sift)
     registry.add(Orb)
-    for cls, factory in OPTIONAL.items():
-        if hasattr(cv2, factory):
+    for cls in (Brisk, Kaze, Akaze):
+        if hasattr(cv2, cls.opencv_class):
             registry.add(cls)
