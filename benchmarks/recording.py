@@ -4,7 +4,7 @@
 Frames come from a real TUM excerpt in ../shared/data when present (realistic compressibility), else from
 the synthetic scene. Replay is timed as the mcap source decodes frames (what the pipeline waits for).
 
-    python benchmarks/recording.py [--frames 60]
+    python benchmarks/recording.py [--frames 60] [--write docs/benchmarks/recording.md]
 """
 
 from __future__ import annotations
@@ -15,17 +15,24 @@ import tempfile
 import time
 from pathlib import Path
 
+from _tables import Tables
+
 from slamkit.io.mcap_format import McapRecorder
 from slamkit.session.session import Session
 from slamkit.testing import resolve
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "tum_fr1_xyz_head150"
 
+ABOUT = """Frames of a real TUM excerpt (realistic compressibility) written to MCAP in each colour and depth encoding,
+then read back by the mcap source (what the pipeline waits for): frames per second both ways, bytes per frame."""
+
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--frames", type=int, default=60)
+    ap.add_argument("--write", type=Path, help="also write the table as a dated Markdown page")
     args = ap.parse_args()
+    echo = Tables("Recording and replay", ABOUT, args.write)
     if (SHARED / "rgb.txt").exists():
         src, label = Session.open(SHARED).source(), SHARED.name
     else:
@@ -35,9 +42,10 @@ def main() -> int:
         frames.append(f)
         if len(frames) >= args.frames:
             break
-    print(f"{len(frames)} frames of {label}, {frames[0].camera.width}x{frames[0].camera.height}\n")
-    print("| colour | depth | record fps | replay fps | KB/frame (file) | colour KB | depth KB |")
-    print("| --- | --- | --- | --- | --- | --- | --- |")
+    echo(f"{len(frames)} frames of {label}, {frames[0].camera.width}x{frames[0].camera.height}")
+    echo("")
+    echo("| colour | depth | record fps | replay fps | KB/frame (file) | colour KB | depth KB |")
+    echo("| --- | --- | --- | --- | --- | --- | --- |")
     with tempfile.TemporaryDirectory() as tmp:
         for color in ("jpeg", "png"):
             for depth in ("png", "raw"):
@@ -52,8 +60,9 @@ def main() -> int:
                 n = sum(1 for _ in Session.open(path).source().frames())
                 t_play = time.perf_counter() - t0
                 size = path.stat().st_size / len(frames) / 1024
-                print(f"| {color} | {depth} | {len(frames) / t_rec:.0f} | {n / t_play:.0f} | {size:.0f} | "
-                      f"{rec.bytes_color / len(frames) / 1024:.0f} | {rec.bytes_depth / len(frames) / 1024:.0f} |", flush=True)
+                echo(f"| {color} | {depth} | {len(frames) / t_rec:.0f} | {n / t_play:.0f} | {size:.0f} | "
+                     f"{rec.bytes_color / len(frames) / 1024:.0f} | {rec.bytes_depth / len(frames) / 1024:.0f} |")
+    echo.close()
     return 0
 
 

@@ -9,7 +9,7 @@ Prints three tables:
   3. equal-work timing: k-d tree point-to-point / point-to-plane against small-gicp at 2 cm voxels,
      the same correspondence distance and a fixed iteration count, on 640x480 pairs.
 
-    python benchmarks/registration.py [--gaps 1 5 10] [--pairs 6] [--quick]
+    python benchmarks/registration.py [--gaps 1 5 10] [--pairs 6] [--quick] [--write docs/benchmarks/registration.md]
 """
 
 from __future__ import annotations
@@ -18,9 +18,11 @@ import argparse
 import itertools
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+from _tables import Tables
 
 from slamkit.contract.registry import PluginCatalog
 from slamkit.core.geometry import rotation_angle_deg, se3_inverse
@@ -29,6 +31,12 @@ from slamkit.testing import resolve
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared" / "data"
+
+ABOUT = """Frame pairs 1, 5 and 10 frames apart (six per sequence and gap) of the real excerpts and the synthetic scene,
+against their ground truth. A pair is correct under 5 cm and 3 degrees of error. Milliseconds are medians (and
+95th percentiles) per call on this machine, single process."""
+
+Echo = Callable[[str], None]
 
 
 def load_pairs(gaps: list[int], n_pairs: int) -> dict[str, list[tuple]]:
@@ -74,11 +82,14 @@ def pct(values, q) -> str:
     return f"{np.percentile(values, q):.1f}" if len(values) else "-"
 
 
-def front_end_table(pairs: dict[str, list[tuple]], features: list[str], matchers: list[str], estimators: list[str]) -> None:
-    print("\n### Front end: features x matcher x estimator (all datasets and gaps pooled)\n")
-    print(row(["features", "matcher", "estimator", "pairs", "claimed ok %", "correct %", "t err cm (median)",
+def front_end_table(echo: Echo, pairs: dict[str, list[tuple]], features: list[str], matchers: list[str],
+                    estimators: list[str]) -> None:
+    echo("")
+    echo("### Front end: features x matcher x estimator (all datasets and gaps pooled)")
+    echo("")
+    echo(row(["features", "matcher", "estimator", "pairs", "claimed ok %", "correct %", "t err cm (median)",
                "r err deg (median)", "inliers (median)", "extract ms (median)", "match+estimate ms median", "p95"]))
-    print(row(["---"] * 12))
+    echo(row(["---"] * 12))
     for feat in features:
         ext = build("features", feat)
         cache, t_extract = {}, []
@@ -109,12 +120,12 @@ def front_end_table(pairs: dict[str, list[tuple]], features: list[str], matchers
                         rerr.append(re_)
                         inl.append(e.n_inliers)
                         correct += te < 0.05 and re_ < 3.0
-            print(row([feat, mname, ename, n, f"{100 * claimed / n:.0f}", f"{100 * correct / n:.0f}",
+            echo(row([feat, mname, ename, n, f"{100 * claimed / n:.0f}", f"{100 * correct / n:.0f}",
                        pct(terr, 50), f"{np.median(rerr):.2f}" if rerr else "-", pct(inl, 50),
-                       pct(t_extract, 50), pct(ms, 50), pct(ms, 95)]), flush=True)
+                       pct(t_extract, 50), pct(ms, 50), pct(ms, 95)]))
 
 
-def icp_table(pairs: dict[str, list[tuple]], variants: list[str]) -> None:
+def icp_table(echo: Echo, pairs: dict[str, list[tuple]], variants: list[str]) -> None:
     sift, matcher, est = build("features", "sift"), build("matcher", "bf_ratio"), build("estimator", "ransac_3d")
     seeds = {}
     for key, plist in pairs.items():
@@ -127,10 +138,12 @@ def icp_table(pairs: dict[str, list[tuple]], variants: list[str]) -> None:
                 mi = m.subset(e.inliers)
                 corr = (fb.points_cam[mi.query_idx].astype(float), fa.points_cam[mi.train_idx].astype(float))
             seeds[(key, a.index)] = (e, corr)
-    print("\n### ICP variants (2 cm voxels), per dataset and gap\n")
-    print(row(["dataset", "variant", "guess", "pairs", "ok %", "t err cm (median)", "t err p95", "r err deg (median)",
+    echo("")
+    echo("### ICP variants (2 cm voxels), per dataset and gap")
+    echo("")
+    echo(row(["dataset", "variant", "guess", "pairs", "ok %", "t err cm (median)", "t err p95", "r err deg (median)",
                "iterations (median)", "prepare ms", "register ms median", "p95"]))
-    print(row(["---"] * 12))
+    echo(row(["---"] * 12))
     for key, plist in pairs.items():
         for vname in variants:
             icp = build("registration", vname)
@@ -153,18 +166,20 @@ def icp_table(pairs: dict[str, list[tuple]], variants: list[str]) -> None:
                     rerr.append(re_)
                     its.append(r.iterations)
                     ok += r.success and te < 0.05 and re_ < 3.0
-                print(row([key, vname, guess, len(plist), f"{100 * ok / max(len(plist), 1):.0f}", pct(terr, 50),
+                echo(row([key, vname, guess, len(plist), f"{100 * ok / max(len(plist), 1):.0f}", pct(terr, 50),
                            pct(terr, 95), f"{np.median(rerr):.2f}", f"{np.median(its):.0f}", pct(prep, 50),
-                           pct(ms, 50), pct(ms, 95)]), flush=True)
+                           pct(ms, 50), pct(ms, 95)]))
 
 
-def equal_work_table(pairs: dict[str, list[tuple]], iterations: int = 10) -> None:
+def equal_work_table(echo: Echo, pairs: dict[str, list[tuple]], iterations: int = 10) -> None:
     import small_gicp
     from slamkit_plugins.registration.dense import IcpConfig  # noqa: F401  documents where the defaults live
 
-    print(f"\n### Equal work: {iterations} iterations, 2 cm voxels, 5 cm correspondence distance, 2 threads\n")
-    print(row(["implementation", "pairs", "median ms", "p95 ms", "points (median)"]))
-    print(row(["---"] * 5))
+    echo("")
+    echo(f"### Equal work: {iterations} iterations, 2 cm voxels, 5 cm correspondence distance, 2 threads")
+    echo("")
+    echo(row(["implementation", "pairs", "median ms", "p95 ms", "points (median)"]))
+    echo(row(["---"] * 5))
     eq = [f"registration.max_iterations={iterations}", "registration.translation_eps_m=1e-12",
           "registration.rotation_eps_rad=1e-12", "registration.voxel_m=0.02", "registration.max_correspondence_m=0.05"]
     big = [p for key, plist in pairs.items() for p in plist if p[0].camera.width == 640]
@@ -177,7 +192,7 @@ def equal_work_table(pairs: dict[str, list[tuple]], iterations: int = 10) -> Non
             t0 = time.perf_counter()
             icp._align(pb.finest, pa.finest, np.eye(4), 0.05, None, 0)
             ms.append((time.perf_counter() - t0) * 1e3)
-        print(row([f"slamkit {name}", len(ms), pct(ms, 50), pct(ms, 95), int(np.median([len(p[1].finest.points) for p in prepared]))]))
+        echo(row([f"slamkit {name}", len(ms), pct(ms, 50), pct(ms, 95), int(np.median([len(p[1].finest.points) for p in prepared]))]))
     for method in ("ICP", "PLANE_ICP", "GICP"):
         ms = []
         for pa, pb in prepared:
@@ -190,7 +205,7 @@ def equal_work_table(pairs: dict[str, list[tuple]], iterations: int = 10) -> Non
             small_gicp.align(tgt, src, tree, registration_type=method, max_correspondence_distance=0.05, num_threads=2,
                              max_iterations=iterations, rotation_epsilon=1e-12, translation_epsilon=1e-12)
             ms.append((time.perf_counter() - t0) * 1e3)
-        print(row([f"small-gicp {method}", len(ms), pct(ms, 50), pct(ms, 95), "same"]))
+        echo(row([f"small-gicp {method}", len(ms), pct(ms, 50), pct(ms, 95), "same"]))
 
 
 def main() -> int:
@@ -198,15 +213,18 @@ def main() -> int:
     ap.add_argument("--gaps", type=int, nargs="+", default=[1, 5, 10])
     ap.add_argument("--pairs", type=int, default=6, help="pairs per dataset and gap")
     ap.add_argument("--quick", action="store_true", help="SIFT/ORB, one matcher, 2 pairs (smoke test)")
+    ap.add_argument("--write", type=Path, help="also write the tables as a dated Markdown page")
     args = ap.parse_args()
+    echo = Tables("Registration benchmark", ABOUT, args.write)
     catalog = PluginCatalog()
     pairs = load_pairs(args.gaps, 2 if args.quick else args.pairs)
     features = ["sift", "orb"] if args.quick else catalog.registry("features").names()
     matchers = ["bf_ratio"] if args.quick else catalog.registry("matcher").names()
     estimators = catalog.registry("estimator").names()
-    front_end_table(pairs, features, matchers, estimators)
-    icp_table(pairs, catalog.registry("registration").names())
-    equal_work_table(pairs)
+    front_end_table(echo, pairs, features, matchers, estimators)
+    icp_table(echo, pairs, catalog.registry("registration").names())
+    equal_work_table(echo, pairs)
+    echo.close()
     return 0
 
 

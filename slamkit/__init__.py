@@ -1,14 +1,16 @@
 """slamkit: a plugin-based RGB-D SLAM frontend.
 
-Run a pipeline from Python::
+Run a pipeline from Python:
 
-    import slamkit
+```python
+import slamkit
 
-    result = slamkit.run(slamkit.open_recording("path/to/tum_folder"), overrides=["registration.type=irls"])
-    result.poses[-1].T_world_cam, result.stats["evaluation"]
+result = slamkit.run(slamkit.open_recording("path/to/tum_folder"), overrides=["registration.type=irls"])
+result.poses[-1].T_world_cam, result.stats["evaluation"]
+```
 
-Write a plugin: derive from a stage base (:class:`Source`, :class:`Registration`, ...) with its own
-:class:`PluginConfig`, and add it in a ``slamkit_register_plugins`` hook (:data:`hookimpl`); :mod:`slamkit.plugin`
+Write a plugin: derive from a stage base (``Source``, ``Registration``, ...) with its own
+``PluginConfig``, and add it in a ``slamkit_register_plugins`` hook (``hookimpl``); ``slamkit.plugin``
 has everything a plugin may use.
 """
 

@@ -4,15 +4,15 @@ third-party stages consistent with the built-in ones.
 Built-in plugins import only this module (an import-linter contract checks it), so a third-party package can do
 whatever they do:
 
-- the contract: :data:`hookimpl`, :class:`PluginRegistry`, the stage bases, :class:`PluginConfig`, the errors;
-- the settings every ICP variant (:class:`IcpSettings`) and feature extractor (:class:`FeatureSettings`) shares:
+- the contract: ``hookimpl``, ``PluginRegistry``, the stage bases, ``PluginConfig``, the errors;
+- the settings every ICP variant (``IcpSettings``) and feature extractor (``FeatureSettings``) shares:
   derive a plugin's config from them, and a variant change in a comparison keeps them;
-- depth to points with the rolling shutter undone (:func:`frame_points`, :func:`organized_points`,
-  :func:`lift_frame_pixels`), and the plain back-projection and projection helpers;
-- information matrices in the pose graph's convention (:func:`icp_information`, :func:`feature_information`);
-- rigid-body helpers (:func:`umeyama`, :func:`se3_inverse`, ...), the sensor noise model (:func:`kinect_sigma_z`);
-- for sources: camera resolution (:func:`resolve_camera` and friends), TUM trajectories (:func:`read_tum`),
-  timestamp association (:func:`associate`) and slamkit's MCAP topics.
+- depth to points with the rolling shutter undone (``frame_points``, ``organized_points``,
+  ``lift_frame_pixels``), and the plain back-projection and projection helpers;
+- information matrices in the pose graph's convention (``icp_information``, ``feature_information``);
+- rigid-body helpers (``umeyama``, ``se3_inverse``, ...), the sensor noise model (``kinect_sigma_z``);
+- for sources: camera resolution (``resolve_camera`` and friends), TUM trajectories (``read_tum``),
+  timestamp association (``associate``) and slamkit's MCAP topics.
 """
 
 from __future__ import annotations

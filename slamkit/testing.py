@@ -1,13 +1,15 @@
 """Helpers for tests of slamkit and of third-party plugins (pytest-free, so plugin authors can reuse them).
 
-Example, in a plugin package's tests::
+Example, in a plugin package's tests:
 
-    import acme_slam
-    from slamkit.testing import run_synthetic
+```python
+import acme_slam
+from slamkit.testing import run_synthetic
 
-    def test_my_icp_tracks(tmp_path):
-        result = run_synthetic(tmp_path, ["registration.type=my_icp"], plugins=[acme_slam])
-        assert result.lost == 0
+def test_my_icp_tracks(tmp_path):
+    result = run_synthetic(tmp_path, ["registration.type=my_icp"], plugins=[acme_slam])
+    assert result.lost == 0
+```
 
 ``plugins`` are added to the installed ones; a plugin that is installed already is not added twice.
 """
@@ -46,14 +48,14 @@ def resolve(overrides: Sequence[str] = (), config: Path | None = None, plugins: 
 
 
 def session(overrides: Sequence[str] = (), config: Path | None = None, plugins: Iterable[Any] = ()) -> Session:
-    """A session on :data:`SMALL_SYNTHETIC` plus ``overrides``."""
+    """A session on ``SMALL_SYNTHETIC`` plus ``overrides``."""
     return Session(resolve([*SMALL_SYNTHETIC, *overrides], config, plugins))
 
 
 def run_synthetic(
     out: Path, overrides: Sequence[str] = (), plugins: Iterable[Any] = (), config: Path | None = None
 ) -> RunResult:
-    """Run the pipeline on :data:`SMALL_SYNTHETIC` (plus ``overrides``) into ``out``."""
+    """Run the pipeline on ``SMALL_SYNTHETIC`` (plus ``overrides``) into ``out``."""
     return session([*overrides, "pipeline.progress=false"], config, plugins).run(Path(out), progress=False)
 
 

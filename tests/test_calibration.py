@@ -304,7 +304,7 @@ def test_depth_latency_of_a_real_kinect(capsys):
     from conftest import real_sequence
 
     # fr1_xyz: its depth images fit the motion capture about 20 ms before their stamps and its colour images at
-    # theirs; slamkit measures 16.5 ms (bootstrap 16-17 ms) from the images alone
+    # theirs (docs/calibration.md); the images alone must find a latency of that size
     assert main(["calibrate", "latency", str(real_sequence("tum_fr1_xyz_head150"))]) == 0
     assert 0.010 < _latency_printed(capsys.readouterr().out) < 0.025
 

@@ -356,7 +356,7 @@ def _palindrome(src, dst):
 
 def test_real_sequence_played_back_and_forth_reuses_its_keyframes(tmp_path):
     """On fr1_xyz played forward and then backward, the way back returns to the keyframes of the way out (no
-    new keyframes, no frame lost) and the trajectory stays as accurate as the way out alone (1.36 cm here)."""
+    new keyframes, no frame lost) and the trajectory stays as accurate as the way out alone."""
     from conftest import real_sequence
 
     from slamkit.cli import main

@@ -47,7 +47,7 @@ def test_pipeline_undoes_the_rolling_shutter(tmp_path):
     undone = run_synthetic(tmp_path / "on", overrides)
     kept = run_synthetic(tmp_path / "off", [*overrides, "pipeline.rolling_shutter=false"])
     assert undone.lost == kept.lost == 0
-    # measured: 0.95 against 2.01 cm
+    # the skew is most of this sweep's error: undone, a third of it must go at least
     on, off = (s.evaluation["ate"]["rmse_m"] for s in (undone, kept))
     assert on < 0.65 * off, (on, off)
     # each frame records the motion its depth was deskewed by (none for the first two: no motion model yet)

@@ -96,7 +96,7 @@ IC = TypeVar("IC", bound=IcpConfig)
 
 
 class DenseIcp(Registration[IC, PreparedFrame]):
-    """Shared machinery of the ICP variants; subclasses implement :meth:`_align`."""
+    """Shared machinery of the ICP variants; subclasses implement ``_align``."""
 
     def _too_few_points(self, source: PreparedFrame, target: PreparedFrame, T: F64) -> RegistrationResult | None:
         n_s, n_t = len(source.finest.points), len(target.finest.points)

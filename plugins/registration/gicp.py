@@ -55,7 +55,7 @@ class SmallGicp(DenseIcp[GicpConfig]):
         return {"cloud": cloud, "tree": tree}
 
     def _level(self, prepared: PreparedFrame, k: int) -> dict[str, Any]:
-        """Level ``k``'s small-gicp structures, rebuilt if :meth:`release` gave them back: from the same points in
+        """Level ``k``'s small-gicp structures, rebuilt if ``release`` gave them back: from the same points in
         the same order, so the same tree, covariances and results. A whole new entry is put in place, so a thread
         that holds the old one is not disturbed."""
         native: dict[str, Any] = prepared.extra.get(f"level{k}") or {}

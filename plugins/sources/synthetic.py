@@ -147,7 +147,7 @@ def _box_hits(o: NDArray[np.float64], d_local: NDArray[np.float64], box: Box) ->
 
 
 class Renderer:
-    """Ray casts a :class:`Scene` for a camera; ``render(T_world_cam)`` returns colour, clean depth, normals."""
+    """Ray casts a ``Scene`` for a camera; ``render(T_world_cam)`` returns colour, clean depth, normals."""
 
     def __init__(self, scene: Scene, camera: CameraModel) -> None:
         self.scene = scene

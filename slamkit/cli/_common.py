@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 from collections.abc import Sequence
 
+from ..contract.registry import PluginCatalog
 from ..core.errors import SlamkitError
 from ..session.recording import Recording, open_recording
 from ..session.session import Session
@@ -27,22 +28,24 @@ def split_source_options(overrides: Sequence[str]) -> tuple[list[str], list[str]
     return source, [o for o in overrides if not o.startswith("source.")]
 
 
-def recording_of(path: str | None, overrides: Sequence[str], default_sample: bool) -> Recording | None:
+def recording_of(path: str | None, overrides: Sequence[str], default_sample: bool,
+                 catalog: PluginCatalog | None = None) -> Recording | None:
     """The recording a command reads: ``path`` with its source detected (or named by ``source.type=``), the source
     ``source.type=`` names alone, or the built-in sample when ``default_sample``; None: the config's own source."""
     source_opts, _ = split_source_options(overrides)
     named = any(o.startswith("source.type=") for o in source_opts)
     if path is not None or named or default_sample:
-        return open_recording(path, overrides=source_opts)
+        return open_recording(path, overrides=source_opts, catalog=catalog)
     return None
 
 
 def open_session(path: str | None, args: argparse.Namespace, default_sample: bool = False) -> Session:
     """The session of a command's RECORDING, ``--config`` and ``--set`` options."""
     overrides = list(getattr(args, "set", None) or [])
-    recording = recording_of(path, overrides, default_sample)
+    catalog = PluginCatalog()  # the installed plugins, loaded once for the recording's detection and the config
+    recording = recording_of(path, overrides, default_sample, catalog)
     rest = split_source_options(overrides)[1] if recording is not None else overrides
-    return Session.open(recording, config=getattr(args, "config", None), overrides=rest)
+    return Session.open(recording, config=getattr(args, "config", None), overrides=rest, catalog=catalog)
 
 
 def require(condition: bool, message: str) -> None:

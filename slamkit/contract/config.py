@@ -1,9 +1,9 @@
 """Pipeline configuration: load, merge, override, validate and resolve, all in one place.
 
-A pipeline YAML has one section per stage kind (:mod:`slamkit.contract.kinds`). A stage section names its
+A pipeline YAML has one section per stage kind (``slamkit.contract.kinds``). A stage section names its
 plugin with ``type:``; the other keys are validated against that plugin's own config model. A kind of many
 stages (``preprocess``, ``sinks``) takes a list of such sections; an optional one may be ``null`` to switch it
-off. ``pipeline`` and ``mapping`` hold the core's own settings (:mod:`slamkit.contract.settings`). The packaged
+off. ``pipeline`` and ``mapping`` hold the core's own settings (``slamkit.contract.settings``). The packaged
 ``defaults.yaml`` fills whatever a file omits.
 """
 

@@ -2,11 +2,13 @@
 
 A plugin module, registered under the ``slamkit.plugins`` entry-point group, implements them with
 ``@slamkit.hookimpl``. The one hook today adds plugin classes to the registry it receives; a class's kind is the
-stage base class it derives from (:mod:`slamkit.contract.kinds`)::
+stage base class it derives from (``slamkit.contract.kinds``):
 
-    @hookimpl
-    def slamkit_register_plugins(registry: PluginRegistry) -> None:
-        registry.add(MyDetector)
+```python
+@hookimpl
+def slamkit_register_plugins(registry: PluginRegistry) -> None:
+    registry.add(MyDetector)
+```
 """
 
 from __future__ import annotations

@@ -97,7 +97,7 @@ class KindRegistry:
 
 
 class PluginRegistry:
-    """What the ``slamkit_register_plugins`` hook receives: :meth:`add` files a plugin class under its kind."""
+    """What the ``slamkit_register_plugins`` hook receives: ``add`` files a plugin class under its kind."""
 
     def __init__(self) -> None:
         self.kinds: dict[str, KindRegistry] = {k.name: KindRegistry(k) for k in STAGE_KINDS}
@@ -125,7 +125,7 @@ class PluginRegistry:
 
 
 class PluginCatalog:
-    """Loads plugin modules and collects their registrations, one :class:`KindRegistry` per stage kind."""
+    """Loads plugin modules and collects their registrations, one ``KindRegistry`` per stage kind."""
 
     def __init__(self, extra_plugins: Iterable[ModuleType | object] = (), load_entry_points: bool = True) -> None:
         self.pm = pluggy.PluginManager(hookspecs.PROJECT)

@@ -93,7 +93,7 @@ REFERENCE_WIDTH = 640
 class IcpSettings(PluginConfig):
     """What every ICP variant has: how a frame's depth is sampled, the correspondence gate, the iteration budget
     and the convergence test. A third-party variant derives its config from it and samples with
-    :meth:`sample_points`, so that variants compare on the same points."""
+    ``sample_points``, so that variants compare on the same points."""
 
     max_iterations: int = Field(30, ge=1, description="iterations per level")
     max_correspondence_m: float = Field(0.05, gt=0, description="max point distance of a correspondence")

@@ -1,16 +1,18 @@
 """The stage interfaces a plugin implements, one base class per pipeline stage.
 
 A plugin class derives from a stage base parameterized with its own config model, sets a class-level ``name``
-(its YAML ``type:``) and is constructed with a validated config of that model::
+(its YAML ``type:``) and is constructed with a validated config of that model:
 
-    class MedianConfig(PluginConfig):
-        kernel: int = Field(5, ge=3, description="odd kernel size")
+```python
+class MedianConfig(PluginConfig):
+    kernel: int = Field(5, ge=3, description="odd kernel size")
 
-    class MedianDepth(Preprocessor[MedianConfig]):
-        name = "median_depth"
+class MedianDepth(Preprocessor[MedianConfig]):
+    name = "median_depth"
 
-        def apply(self, frame: RGBDFrame) -> RGBDFrame:
-            ...self.config.kernel...  # typed: MedianConfig
+    def apply(self, frame: RGBDFrame) -> RGBDFrame:
+        ...self.config.kernel...  # typed: MedianConfig
+```
 
 The type argument is the plugin's ``Config`` (set from it when the class does not set ``Config`` itself). The first
 line of the class docstring is its description in ``slamkit plugins``.
@@ -102,7 +104,7 @@ class Source(Plugin[C]):
 
     @abstractmethod
     def frames(self) -> Iterator[RGBDFrame]:
-        """Frames in time order; raise :class:`~slamkit.errors.SourceError` for unreadable input."""
+        """Frames in time order; raise ``SourceError`` for unreadable input."""
 
     def __len__(self) -> int:
         """Number of frames if known in advance, else 0."""
@@ -170,8 +172,8 @@ class Registration(Plugin[C], Generic[C, P]):
         return None
 
     def release(self, prepared: P) -> None:
-        """A keyframe's ``prepared`` has not been used for a while: free what :meth:`register` and
-        :meth:`evaluate` can rebuild from it (search structures, caches), to bound memory on long runs. It
+        """A keyframe's ``prepared`` has not been used for a while: free what ``register`` and
+        ``evaluate`` can rebuild from it (search structures, caches), to bound memory on long runs. It
         must stay usable: a later call rebuilds what it needs, with the same result as before. Another
         thread may be registering against it. The default keeps everything."""
 
@@ -189,7 +191,7 @@ class Backend(Plugin[C]):
     """Keeps the keyframe pose graph and optimizes it (or keeps the raw chain).
 
     Keyframe ids are consecutive integers from 0. ``T_a_b`` edges map points of keyframe ``b`` into ``a``.
-    ``information`` is 6x6 in (rotation, translation) order (:mod:`slamkit.core.information`).
+    ``information`` is 6x6 in (rotation, translation) order (``slamkit.core.information``).
     """
 
     @abstractmethod

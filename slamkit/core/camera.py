@@ -4,7 +4,7 @@ separate depth camera to the colour camera.
 A camera mapping (a camera file's content) has ``width, height, fx, fy, cx, cy`` and optional ``distortion``
 (k1 k2 p1 p2 k3), ``depth_scale`` (raw units per metre), ``depth_readout_s`` (the depth image's rolling-shutter
 readout, first row to last; 0 or absent: all rows at once) and ``disparity_gradient`` (gx, gy in 1/m). Reading
-files is :mod:`slamkit.io.camera_files`' job.
+files is ``slamkit.io.camera_files``' job.
 """
 
 from __future__ import annotations

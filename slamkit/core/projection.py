@@ -1,7 +1,7 @@
 """Pixels and points: back-projection of depth images, projection, and the depth camera's rolling shutter.
 
-A plugin that turns a frame's depth into points uses :func:`frame_points`, :func:`organized_points` or
-:func:`lift_frame_pixels`: they undo the rolling shutter with the frame's ``velocity`` where its camera has a
+A plugin that turns a frame's depth into points uses ``frame_points``, ``organized_points`` or
+``lift_frame_pixels``: they undo the rolling shutter with the frame's ``velocity`` where its camera has a
 ``depth_readout_s``, and are the plain back-projection otherwise.
 """
 
@@ -170,7 +170,7 @@ def _skewed(frame: RGBDFrame) -> bool:
 def frame_points(
     frame: RGBDFrame, stride: int = 1, min_depth: float = 0.0, max_depth: float = np.inf
 ) -> tuple[F32, NDArray[np.intp]]:
-    """:func:`backproject_depth` of a frame, its rolling shutter undone where its velocity is known."""
+    """``backproject_depth`` of a frame, its rolling shutter undone where its velocity is known."""
     pts, idx = backproject_depth(frame.depth_m, frame.camera, stride, min_depth, max_depth)
     if not _skewed(frame):
         return pts, idx
@@ -192,7 +192,7 @@ def organized_points(frame: RGBDFrame, stride: int = 1) -> F32:
 
 
 def lift_frame_pixels(frame: RGBDFrame, uv: NDArray[np.floating[Any]]) -> F32:
-    """:func:`lift_pixels` with the frame's depth, its rolling shutter undone where its velocity is known."""
+    """``lift_pixels`` with the frame's depth, its rolling shutter undone where its velocity is known."""
     pts = lift_pixels(uv, frame.depth_m, frame.camera)
     if not _skewed(frame) or len(pts) == 0:
         return pts

@@ -39,7 +39,7 @@ class CameraModel:
     (0: every row at once). The frame's timestamp is the time of its middle row.
     ``disparity_gradient`` (gx, gy), in 1/m, is a structured-light sensor's disparity error across the image: the
     true depth is ``1 / (1 / z - gx x - gy y)`` for a reading ``z`` at normalized image coordinates (x, y)
-    (``slamkit calibrate disparity`` measures it; :func:`slamkit.geometry.apply_depth_model` applies it).
+    (``slamkit calibrate disparity`` measures it; ``slamkit.geometry.apply_depth_model`` applies it).
     """
 
     width: int
@@ -82,7 +82,7 @@ class RGBDFrame:
     image (a Kinect's colour and depth streams are not synchronized); None where it has one for both.
     ``velocity`` is the camera's body velocity at ``timestamp`` where known (a 6-vector: angular rad/s, linear
     m/s, in the camera frame; the pipeline sets it from its motion model): with the camera's ``depth_readout_s``
-    it undoes the rolling shutter (:func:`slamkit.geometry.frame_points`)."""
+    it undoes the rolling shutter (``slamkit.geometry.frame_points``)."""
 
     index: int
     timestamp: float

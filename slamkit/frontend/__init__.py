@@ -1,3 +1,3 @@
-"""The front end: registering frames to keyframes (:mod:`~slamkit.frontend.registrar`), following keypoints by
-optical flow between keyframes (:mod:`~slamkit.frontend.flow`) and the tracking state machine
-(:mod:`~slamkit.frontend.tracker`). Imports the core and the plugin contract."""
+"""The front end: registering frames to keyframes (``registrar``), following keypoints by
+optical flow between keyframes (``flow``) and the tracking state machine
+(``tracker``). Imports the core and the plugin contract."""

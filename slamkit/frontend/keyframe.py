@@ -37,7 +37,7 @@ class Keyframe:
 @dataclass(frozen=True, eq=False)
 class Edge:
     """A measured relative pose between two keyframes for the pose graph (``T_a_b`` maps points of ``b`` into
-    ``a``; ``information`` as :mod:`slamkit.core.information` defines it)."""
+    ``a``; ``information`` as ``slamkit.core.information`` defines it)."""
 
     a: int
     b: int

@@ -4,7 +4,7 @@ verification, relocalization and the calibration tools.
 A frame is first *observed* (the sensor's depth model, the preprocessors, its features, its cloud prepared for
 ICP), then *registered* to a reference (a keyframe, or another observation): features are matched and cleaned
 by the estimator into an initial motion, which ICP refines; the pipeline's acceptance gates decide which of the
-two, if any, stands. The answer is a frozen :class:`RegistrationOutcome`.
+two, if any, stands. The answer is a frozen ``RegistrationOutcome``.
 """
 
 from __future__ import annotations
@@ -109,7 +109,7 @@ class IcpReport:
 class RegistrationOutcome:
     """A frame registered to a reference, or why not.
 
-    ``T`` is T_ref_frame (None: no pose), with its ``information`` (:mod:`slamkit.core.information`) and its
+    ``T`` is T_ref_frame (None: no pose), with its ``information`` (``slamkit.core.information``) and its
     ``overlap`` (ICP fitness, or the feature inlier ratio); ``method`` says which estimate stands ("icp" or
     "features"). ``inliers`` are the feature inliers behind it (pixels in the frame, reference keypoint indices),
     None where there were none. The rest is what stats.json records of the attempt."""

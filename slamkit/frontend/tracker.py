@@ -59,7 +59,7 @@ class FrameResult:
 
 
 class Tracker:
-    """Stateful tracker. Feed frames in time order to :meth:`process`.
+    """Stateful tracker. Feed frames in time order to ``process``.
 
     Each frame is registered to the current keyframe (so drift grows per keyframe, not per frame), with flow
     tracks of the keyframe's keypoints as correspondences while they last. Before a new keyframe is made, the

@@ -1,7 +1,7 @@
 """Camera files and ``source.camera`` values: a known calibration's name, a camera-file path, an inline mapping,
 or ``auto`` (the recording folder's ``camera.yaml``, else a TUM calibration named in the folder's name).
 
-A camera file is YAML with the keys of a camera mapping (:mod:`slamkit.core.camera`); besides the camera it can
+A camera file is YAML with the keys of a camera mapping (``slamkit.core.camera``); besides the camera it can
 hold the depth stream's latency (``depth_latency_s``), the registration of a separate depth camera
 (``depth_camera`` + ``T_color_depth``) and a depth correction (``depth_correction``). Every source accepts one
 through its ``camera`` option.

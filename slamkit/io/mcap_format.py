@@ -42,7 +42,7 @@ def _ns(t: float) -> int:
 
 
 class McapRecorder:
-    """Streams frames into an MCAP file (bounded memory; the file is valid after :meth:`close`)."""
+    """Streams frames into an MCAP file (bounded memory; the file is valid after ``close``)."""
 
     def __init__(
         self,

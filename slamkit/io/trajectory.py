@@ -32,7 +32,7 @@ def write_tum(path: Path, poses: list[StampedPose]) -> None:
 def read_tum(path: Path) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Read a TUM trajectory: returns (N timestamps, Nx4x4 T_world_cam), sorted by time.
 
-    Comments and blank lines are skipped; a malformed line, NaN, or an empty file is a :class:`DataError`
+    Comments and blank lines are skipped; a malformed line, NaN, or an empty file is a ``DataError``
     naming the file and line. Duplicate timestamps keep the first pose.
     """
     path = Path(path)

@@ -35,9 +35,9 @@ class KeyframeRecord:
 class KeyframeStore:
     """The inserted keyframes, in id order, and the place recognizer's index of them.
 
-    The tracker searches them from its thread (:class:`~slamkit.frontend.keyframe.KeyframeIndex`) while the
+    The tracker searches them from its thread (``KeyframeIndex``) while the
     mapper inserts from its own: ``lock`` guards the list and the index. A keyframe not registered against while
-    ``settings.hot_keyframes`` newer ones came is handed to :meth:`Registration.release` (memory on long runs)."""
+    ``settings.hot_keyframes`` newer ones came is handed to ``Registration.release`` (memory on long runs)."""
 
     def __init__(self, registration: Registration[Any, Any] | None, place: PlaceRecognizer[Any] | None,
                  settings: MappingSettings) -> None:

@@ -51,7 +51,7 @@ class MapResult:
 class Mapper:
     """Keyframe graph, loop closure and map. ``registrar`` is the mapper's own (its own plugin instances), so that
     with ``settings.background`` keyframes are processed in a worker thread, off the per-frame path, while the
-    tracker goes on. ``store`` is the :class:`~slamkit.frontend.keyframe.KeyframeIndex` the tracker searches."""
+    tracker goes on. ``store`` is the ``KeyframeIndex`` the tracker searches."""
 
     def __init__(self, registrar: Registrar, backend: Backend[Any], place: PlaceRecognizer[Any] | None,
                  settings: MappingSettings) -> None:

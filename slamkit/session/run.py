@@ -1,6 +1,6 @@
 """A pipeline run: frames -> tracker -> mapper, with every output written as it is computed.
 
-:class:`Run` takes frames from anywhere (a source read ahead in a thread, or frames pushed from a network
+``Run`` takes frames from anywhere (a source read ahead in a thread, or frames pushed from a network
 stream) and ``finish`` writes whatever was computed however the run ends (finished, Ctrl-C, or an error):
 nothing already computed is lost.
 """
@@ -94,8 +94,8 @@ def timed_frames(frames: Iterator[RGBDFrame]) -> Iterator[RGBDFrame]:
 
 
 class Run:
-    """One run of a configured pipeline into ``output``: :meth:`process` each frame in time order, then
-    :meth:`finish`. The resolved config is written first."""
+    """One run of a configured pipeline into ``output``: ``process`` each frame in time order, then
+    ``finish``. The resolved config is written first."""
 
     def __init__(self, config: ResolvedConfig, output: Path) -> None:
         self.config = config

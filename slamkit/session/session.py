@@ -1,8 +1,10 @@
 """The Session: a recording and a resolved pipeline, behind every command and the Python API.
 
-    recording = slamkit.open_recording("path/to/tum_folder")
-    result = slamkit.run(recording, overrides=["registration.type=irls"], output="runs/irls")
-    result.poses[0].T_world_cam, result.stats["evaluation"]["ate"]["rmse_m"]
+```python
+recording = slamkit.open_recording("path/to/tum_folder")
+result = slamkit.run(recording, overrides=["registration.type=irls"], output="runs/irls")
+result.poses[0].T_world_cam, result.stats["evaluation"]["ate"]["rmse_m"]
+```
 """
 
 from __future__ import annotations
@@ -52,7 +54,7 @@ class Session:
         cls, recording: Recording | str | Path | None = None, *, config: str | Path | None = None,
         overrides: Sequence[str] = (), catalog: PluginCatalog | None = None, plugins: Iterable[Any] = (),
     ) -> Session:
-        """Resolve the pipeline for ``recording`` (a :class:`Recording`, a path, or None for the configuration's own
+        """Resolve the pipeline for ``recording`` (a ``Recording``, a path, or None for the configuration's own
         source). ``plugins``: plugin modules to add to the installed ones (tests, notebooks)."""
         catalog = catalog or PluginCatalog(extra_plugins=plugins)
         if recording is not None and not isinstance(recording, Recording):

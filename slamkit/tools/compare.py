@@ -21,6 +21,7 @@ from typing import Any
 
 import yaml
 
+from ..contract.registry import PluginCatalog
 from ..core.errors import ConfigError, SlamkitError
 from ..session.recording import open_recording
 from ..session.result import stats_row
@@ -37,7 +38,7 @@ class Variant:
 
 
 def parse_vary(specs: Iterable[str]) -> list[Variant]:
-    """``KEY=V1,V2`` options -> the cartesian product of their values, one :class:`Variant` each."""
+    """``KEY=V1,V2`` options -> the cartesian product of their values, one ``Variant`` each."""
     axes = []
     for spec in specs:
         key, sep, values = spec.partition("=")
@@ -82,11 +83,12 @@ def _run_one(recording: str, config: str | None, variant: Variant, repeat: int, 
 
 def _validate(recordings: list[str], variants: list[Variant], config: str | None) -> None:
     """Every variant must resolve before anything runs: a wrong key fails now, listing the valid keys."""
+    catalog = PluginCatalog()
     for rec in recordings:
-        recording = open_recording(rec)
+        recording = open_recording(rec, catalog=catalog)
         for var in variants:
             try:
-                Session.open(recording, config=config, overrides=var.overrides)
+                Session.open(recording, config=config, overrides=var.overrides, catalog=catalog)
             except ConfigError as exc:
                 raise ConfigError(f"variant {var.name!r}: {exc}") from None
 

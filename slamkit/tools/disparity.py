@@ -5,7 +5,7 @@ and projector leaves a disparity error that grows across the image, ``1 / z_true
 normalized image coordinates (x, y). Each frame's depth is then tilted a little, differently on its left and
 right. ICP between two frames that turned is biased by it (the scene crosses the image between them), while the
 colour camera's own motion between them (PnP of one frame's keypoints on the other's, the depth giving only
-their range) barely is. The gradient is found, as the depth latency is (:mod:`slamkit.latency`), by comparing
+their range) barely is. The gradient is found, as the depth latency is (``slamkit.latency``), by comparing
 the two: the ``(gx, gy)`` at which ICP's translations between frame pairs best agree with PnP's (truncated
 least squares over the pairs, searched one axis after the other on a grid, refined by a parabola).
 

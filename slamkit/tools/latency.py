@@ -48,7 +48,7 @@ MIN_INLIERS = 15
 class LatencyEstimate:
     """``latency_s``: depth images were taken that long before their stamps, on the colour stamps' clock;
     ``interval_s``: the 16th-84th percentile of bootstrap estimates; ``determined``: the minimum is inside the
-    searched range and the spread is below :data:`MAX_SPREAD_S`; ``cost_deg``: mean truncated rotation
+    searched range and the spread is below ``MAX_SPREAD_S``; ``cost_deg``: mean truncated rotation
     difference at each of ``offsets_s``."""
 
     latency_s: float
@@ -69,7 +69,7 @@ def estimate_depth_latency(
     n_bootstrap: int = 200,
 ) -> LatencyEstimate:
     """Latency of the depth stream from frames in time order, each observed with its features and its cloud
-    prepared by ``registration`` (:meth:`slamkit.frontend.registrar.Registrar.observe`)."""
+    prepared by ``registration`` (``slamkit.frontend.registrar.Registrar.observe``)."""
     pairs: list[tuple[float, float, F64]] = []  # colour stamps a, b and the rotation of b in a
     depth_t: list[float] = []
     depth_R: list[F64] = []

@@ -65,12 +65,14 @@ def _pixel_points(run: Path, frame_index: int, pixels: list[str]) -> np.ndarray:
 def accuracy_study(run: Path, study: Path) -> list[str]:
     """The thesis's map accuracy: measured against real lengths and areas, per object and overall.
 
-    Study file (YAML)::
+    Study file (YAML):
 
-        objects:
-          - {name: table edge, length_m: 1.20, a: {frame: 0, pixel: [120, 200]}, b: {frame: 30, pixel: [400, 210]}}
-          - {name: door, length_m: 0.90, a: {point: [0.1, 0.2, 1.5]}, b: {point: [1.0, 0.2, 1.5]}}
-          - {name: rug, area_m2: 2.4, polygon_px: [[10, 10], [200, 10], [200, 150], [10, 150]]}
+    ```yaml
+    objects:
+      - {name: table edge, length_m: 1.20, a: {frame: 0, pixel: [120, 200]}, b: {frame: 30, pixel: [400, 210]}}
+      - {name: door, length_m: 0.90, a: {point: [0.1, 0.2, 1.5]}, b: {point: [1.0, 0.2, 1.5]}}
+      - {name: rug, area_m2: 2.4, polygon_px: [[10, 10], [200, 10], [200, 150], [10, 150]]}
+    ```
 
     Accuracy per object is 100 (1 - |measured - real| / real) percent.
     """

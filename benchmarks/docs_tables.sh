@@ -1,0 +1,21 @@
+#!/usr/bin/env bash
+# Regenerate every table in docs/benchmarks/ (about 30 minutes on a 2-core machine; run it on an idle machine,
+# the milliseconds depend on it). Needs the TUM excerpts in ../shared/data.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+D=../shared/data
+REAL=(--recording "$D/tum_fr1_xyz_head150" --recording "$D/tum_fr1_rpy_head150")
+CONFIGS=(--config default --config configs/fast.yaml --config configs/accurate.yaml)
+python benchmarks/pipeline.py --write docs/benchmarks/pipeline.md
+python benchmarks/pipeline.py "${CONFIGS[@]}" "${REAL[@]}" --starts 0 20 40 60 \
+    --title "Four start frames" --write docs/benchmarks/starts.md
+python benchmarks/pipeline.py --config default --set "" --set pipeline.rolling_shutter=false \
+    --set source.camera=configs/cameras/freiburg1_published.yaml "${REAL[@]}" --starts 0 20 40 60 \
+    --title "The sensor models: rolling shutter and disparity gradient" --write docs/benchmarks/sensor_models.md
+python benchmarks/pipeline.py "${CONFIGS[@]}" --set source.stride=2 --set source.stride=3 --set source.stride=4 \
+    --set source.stride=8 "${REAL[@]}" --title "Faster motion: every n-th frame" --write docs/benchmarks/stride.md
+python benchmarks/scaling.py --frames 300 1000 5000 --write docs/benchmarks/scaling.md
+python benchmarks/scaling.py --frames 150 450 --set keyframes.type=every_frame --vary mapping.hot_keyframes=10,null \
+    --title "Keyframe memory: a keyframe on every frame" --write docs/benchmarks/keyframe_memory.md
+python benchmarks/registration.py --write docs/benchmarks/registration.md
+python benchmarks/recording.py --write docs/benchmarks/recording.md

@@ -1,0 +1,67 @@
+site_name: slamkit
+site_description: RGB-D mapping without odometry, as a plugin-based SLAM frontend
+docs_dir: docs
+strict: true
+theme:
+  name: material
+  features:
+    - navigation.sections
+    - navigation.top
+    - content.code.copy
+nav:
+  - Home: index.md
+  - User guide:
+      - Running slamkit: guide/running.md
+      - Your own data: guide/own-data.md
+      - Configuration: guide/configuration.md
+      - From Python: guide/python.md
+      - Commands: guide/commands.md
+  - Writing a plugin: plugins.md
+  - Architecture: architecture.md
+  - Calibration: calibration.md
+  - Recording format: recording_format.md
+  - Benchmarks:
+      - Overview: benchmarks/index.md
+      - Pipeline: benchmarks/pipeline.md
+      - Four start frames: benchmarks/starts.md
+      - Sensor models: benchmarks/sensor_models.md
+      - Faster motion: benchmarks/stride.md
+      - Long runs: benchmarks/scaling.md
+      - Keyframe memory: benchmarks/keyframe_memory.md
+      - Registration: benchmarks/registration.md
+      - Recording: benchmarks/recording.md
+  - Research notes: research.md
+  - API reference:
+      - slamkit: reference/slamkit.md
+      - slamkit.plugin: reference/plugin.md
+      - Sessions and runs: reference/session.md
+      - Plugin contract: reference/contract.md
+      - Core values: reference/core.md
+plugins:
+  - search
+  - mkdocstrings:
+      handlers:
+        python:
+          paths: [.]
+          options:
+            extensions:
+              - griffe_pydantic:
+                  schema: false
+            docstring_style: sphinx
+            show_source: false
+            show_root_heading: true
+            members_order: source
+            merge_init_into_class: true
+            show_signature_annotations: true
+            separate_signature: true
+markdown_extensions:
+  - admonition
+  - tables
+  - toc:
+      permalink: true
+  - pymdownx.superfences
+  - pymdownx.snippets:
+      base_path: [docs]
+      check_paths: true
+exclude_docs: |
+  examples/**/__pycache__/

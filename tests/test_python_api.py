@@ -1,0 +1,52 @@
+"""The Python API as docs/guide/python.md shows it: a run in a few lines, a session's frames and registrar, and a
+run fed frame by frame (the way a network server feeds one)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+import slamkit
+from slamkit.core.geometry import se3_inverse
+from slamkit.io.trajectory import read_tum
+
+
+def test_a_recording_runs_in_a_few_lines(tmp_path, small_tum):
+    result = slamkit.run(slamkit.open_recording(small_tum), overrides=["registration.type=irls"], output=tmp_path / "run")
+    assert result.output_dir == tmp_path / "run" and result.lost == 0
+    assert len(result.poses) == result.tracked == 12
+    t, T = read_tum(tmp_path / "run" / "trajectory.txt")  # the poses are the optimized trajectory
+    np.testing.assert_allclose(t, [p.timestamp for p in result.poses], atol=1e-6)
+    np.testing.assert_allclose(T, [p.T_world_cam for p in result.poses], atol=1e-6)
+    on_disk = json.loads((tmp_path / "run" / "stats.json").read_text())
+    assert on_disk["per_frame"] == json.loads(json.dumps(result.stats["per_frame"]))
+    assert result.evaluation is not None and result.evaluation["ate"]["rmse_m"] < 0.02
+    assert "type: irls" in (tmp_path / "run" / "config.yaml").read_text()
+
+
+def test_a_session_reads_frames_and_registers_them(small_tum):
+    session = slamkit.Session.open(small_tum)
+    a, b = session.frames_by_index([0, 3])
+    registrar = session.registrar()
+    outcome = registrar.register(registrar.observe(b), registrar.observe(a), np.eye(4))
+    assert outcome.success and outcome.method == "icp" and (outcome.n_inliers or 0) >= 12
+    gt = {round(p.timestamp, 6): p.T_world_cam for p in session.source().ground_truth() or []}
+    T_true = se3_inverse(gt[round(a.timestamp, 6)]) @ gt[round(b.timestamp, 6)]
+    assert outcome.T is not None and np.linalg.norm(outcome.T[:3, 3] - T_true[:3, 3]) < 0.01
+    record = outcome.to_record()
+    assert record["method"] == "icp" and record["icp"]["converged"] and "n_matches" in record
+
+
+def test_a_run_fed_frame_by_frame_gives_the_run_over_the_source(tmp_path, small_tum):
+    session = slamkit.Session.open(small_tum)
+    run = session.start(tmp_path / "fed")
+    source = session.source()
+    for frame in source.frames():
+        run.process(frame)
+    fed = run.finish(source.ground_truth())
+    whole = session.run(tmp_path / "whole", progress=False)
+    assert fed.tracked == whole.tracked == 12
+    assert (tmp_path / "fed" / "trajectory.txt").read_text() == (tmp_path / "whole" / "trajectory.txt").read_text()
+    assert fed.evaluation is not None and whole.evaluation is not None
+    assert abs(fed.evaluation["ate"]["rmse_m"] - whole.evaluation["ate"]["rmse_m"]) < 1e-9
