@@ -26,6 +26,7 @@ from keyframe_edges import keyframe_records, read_g2o
 
 from slamkit.core.evaluation import absolute_trajectory_error
 from slamkit.core.geometry import interpolate_poses, se3_inverse
+from slamkit.core.types import readable
 from slamkit.io.trajectory import read_tum
 from slamkit.session.session import Session
 
@@ -57,7 +58,7 @@ def colour_motions(run: Path, kf_index: dict[int, int], pairs: list[tuple[int, i
     features, matcher, pnp = (config.stage(k).build() for k in ("features", "matcher", "estimator"))
     wanted = set(kf_index.values())
     feats = {}
-    for frame in source.frames():
+    for frame in readable(source.frames()):
         if frame.index in wanted:
             for p in preprocess:
                 frame = p.apply(frame)

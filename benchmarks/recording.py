@@ -17,6 +17,7 @@ from pathlib import Path
 
 from _tables import Tables
 
+from slamkit.core.types import readable
 from slamkit.io.mcap_format import McapRecorder
 from slamkit.session.session import Session
 from slamkit.testing import resolve
@@ -38,7 +39,7 @@ def main() -> int:
     else:
         src, label = resolve(["source.type=synthetic", f"source.n_frames={args.frames}"]).build_source(), "synthetic"
     frames = []
-    for f in src.frames():
+    for f in readable(src.frames()):
         frames.append(f)
         if len(frames) >= args.frames:
             break

@@ -26,6 +26,7 @@ from _tables import Tables
 
 from slamkit.contract.registry import PluginCatalog
 from slamkit.core.geometry import rotation_angle_deg, se3_inverse
+from slamkit.core.types import readable
 from slamkit.session.session import Session
 from slamkit.testing import resolve
 
@@ -46,7 +47,7 @@ def load_pairs(gaps: list[int], n_pairs: int) -> dict[str, list[tuple]]:
     sources = [(p.name, Session.open(p).source()) for p in seqs]
     sources.append(("synthetic", resolve(["source.type=synthetic", "source.n_frames=120"]).build_source()))
     for name, src in sources:
-        frames = list(src.frames())
+        frames = list(readable(src.frames()))
         gt = src.ground_truth()
         t_gt = np.array([g.timestamp for g in gt])
         poses = []

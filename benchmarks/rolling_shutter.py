@@ -21,6 +21,7 @@ from scipy.spatial.transform import Rotation
 
 from slamkit.core.geometry import interpolate_poses, rotation_angle_deg, se3_inverse
 from slamkit.core.projection import backproject_depth, deskew_points, render_depth
+from slamkit.core.types import readable
 from slamkit.session.session import Session
 
 
@@ -34,7 +35,7 @@ def main() -> int:
     cfg = Session.open(args.recording).config
     source = cfg.build_source()
     wanted = {int(i) for p in args.pairs for i in p.split(",")}
-    frames = {f.index: f for f in source.frames() if f.index in wanted}
+    frames = {f.index: f for f in readable(source.frames()) if f.index in wanted}
     gt = source.ground_truth()
     if not gt:
         raise SystemExit(f"{args.recording} has no ground truth")

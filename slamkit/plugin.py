@@ -18,7 +18,7 @@ whatever they do:
 from __future__ import annotations
 
 from .contract.registry import PluginRegistry, hookimpl
-from .contract.settings import REFERENCE_WIDTH, FeatureSettings, IcpSettings
+from .contract.settings import REFERENCE_WIDTH, FeatureSettings, IcpSettings, SourceSettings
 from .contract.stages import (
     Backend,
     FeatureExtractor,
@@ -33,7 +33,7 @@ from .contract.stages import (
     Sink,
     Source,
 )
-from .core.camera import KINECT_DEPTH_READOUT_S, KNOWN_CAMERAS, DepthToColor, camera_from_dict
+from .core.camera import KINECT_DEPTH_READOUT_S, KNOWN_CAMERAS, CameraChoice, DepthToColor, camera_from_dict, check_camera, depth_model_text
 from .core.errors import ConfigError, DataError, PluginError, RegistrationError, SlamkitError, SourceError
 from .core.evaluation import associate
 from .core.geometry import (
@@ -62,6 +62,7 @@ from .core.projection import (
     render_depth,
 )
 from .core.sensor import apply_depth_model, correct_disparity, kinect_sigma_z
+from .core.text import read_text, read_yaml
 from .core.types import (
     CameraModel,
     Features,
@@ -71,8 +72,10 @@ from .core.types import (
     RegistrationResult,
     RGBDFrame,
     StampedPose,
+    UnreadableFrame,
 )
-from .io.camera_files import CameraSpec, resolve_camera, resolve_depth_latency, resolve_depth_registration
+from .io.camera_files import CameraSpec, choose_camera, resolve_camera, resolve_depth_latency, resolve_depth_registration
+from .io.images import decode_image, image_size
 from .io.mcap_format import CALIBRATION_TOPIC, COLOR_TOPIC, DEPTH_TOPIC, GT_TOPIC, camera_from_calibration
 from .io.trajectory import read_tum
 
@@ -85,6 +88,7 @@ __all__ = [
     "KNOWN_CAMERAS",
     "REFERENCE_WIDTH",
     "Backend",
+    "CameraChoice",
     "CameraModel",
     "CameraSpec",
     "ConfigError",
@@ -114,18 +118,25 @@ __all__ = [
     "SlamkitError",
     "Source",
     "SourceError",
+    "SourceSettings",
     "StampedPose",
+    "UnreadableFrame",
     "apply_depth_model",
     "associate",
     "backproject_depth",
     "camera_from_calibration",
     "camera_from_dict",
+    "check_camera",
+    "choose_camera",
     "correct_disparity",
+    "decode_image",
+    "depth_model_text",
     "deskew_points",
     "feature_information",
     "frame_points",
     "hookimpl",
     "icp_information",
+    "image_size",
     "kinect_sigma_z",
     "lift_frame_pixels",
     "lift_pixels",
@@ -135,7 +146,9 @@ __all__ = [
     "pixel_rays",
     "project_points",
     "quat_xyzw_from_rotation",
+    "read_text",
     "read_tum",
+    "read_yaml",
     "render_depth",
     "resolve_camera",
     "resolve_depth_latency",

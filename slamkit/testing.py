@@ -22,6 +22,7 @@ from typing import Any
 
 from .contract.config import ResolvedConfig, load_config
 from .contract.registry import PluginCatalog
+from .core.types import readable
 from .io.tum_folder import write_tum_folder
 from .session.result import RunResult
 from .session.session import Session
@@ -63,7 +64,7 @@ def make_tum_folder(out: Path, overrides: Sequence[str] = ()) -> Path:
     """Render the synthetic scene into a TUM-layout folder at ``out`` (with camera.yaml and ground truth)."""
     source = resolve([*SMALL_SYNTHETIC, *overrides]).build_source()
     try:
-        write_tum_folder(source.frames(), Path(out), source.ground_truth())
+        write_tum_folder(readable(source.frames()), Path(out), source.ground_truth())
     finally:
         source.close()
     return Path(out)

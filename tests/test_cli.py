@@ -72,17 +72,36 @@ def test_folder_without_rgb_txt(tmp_path, capsys):
     assert "no source plugin recognizes" in capsys.readouterr().err
 
 
-def test_unreadable_image_stops_with_frame_named_and_keeps_earlier_frames(small_tum, tmp_path, capsys):
+def _broken_copy(small_tum, tmp_path):
     import shutil
 
     broken = tmp_path / "broken"
     shutil.copytree(small_tum, broken)
     victim = sorted((broken / "rgb").iterdir())[6]
-    victim.write_bytes(b"not a png")
+    victim.write_bytes(victim.read_bytes()[:300])  # cut short, as a full disk or a failed copy leaves it
+    (broken / "depth" / sorted(p.name for p in (broken / "depth").iterdir())[9]).unlink()  # and a depth image gone
+    return broken, victim
+
+
+def test_unreadable_images_are_lost_frames_and_the_run_goes_on(small_tum, tmp_path):
+    broken, victim = _broken_copy(small_tum, tmp_path)
     out = tmp_path / "run"
-    assert main(["run", str(broken), "-o", str(out), "-q"]) == 2
+    assert main(["run", str(broken), "-o", str(out), "-q"]) == 0
+    stats = json.loads((out / "stats.json").read_text())
+    assert stats["frames"] == 12 and stats["lost_frames"] == [6, 9], stats["lost_frames"]
+    lost = {r["index"]: r for r in stats["per_frame"] if r["status"] == "lost"}
+    assert victim.name in lost[6]["reason"] and "frame 6" in lost[6]["reason"] and lost[6]["unreadable"]
+    assert "depth" in lost[9]["reason"] and "No such file" in lost[9]["reason"]
+    t, _ = read_tum(out / "trajectory.txt")
+    assert len(t) == 10  # the other frames are tracked, the ones after the damage too
+
+
+def test_on_error_stop_ends_the_run_at_the_first_unreadable_frame(small_tum, tmp_path, capsys):
+    broken, victim = _broken_copy(small_tum, tmp_path)
+    out = tmp_path / "run"
+    assert main(["run", str(broken), "-o", str(out), "-q", "--set", "source.on_error=stop"]) == 2
     err = capsys.readouterr().err
-    assert victim.name in err and "frame 6" in err
+    assert victim.name in err and "frame 6" in err and "Traceback" not in err
     t, _ = read_tum(out / "trajectory.txt")
     assert len(t) == 6  # frames 0..5 were written before the failure
     stats = json.loads((out / "stats.json").read_text())
@@ -99,7 +118,8 @@ def test_depth_and_colour_of_different_sizes(small_tum, tmp_path, capsys):
     d = sorted((broken / "depth").iterdir())[0]
     cv2.imwrite(str(d), np.zeros((100, 100), np.uint16))
     assert main(["run", str(broken), "-o", str(tmp_path / "r"), "-q"]) == 2
-    assert "differ in size" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert d.name in err and "is 100x100, the camera 320x240" in err and "set source.camera" in err
 
 
 def test_frame_without_depth_is_lost_not_invented(small_tum, tmp_path):

@@ -126,7 +126,8 @@ def test_a_failing_recording_is_a_row_and_the_rest_goes_on(two_recordings, tmp_p
     for p in sorted((broken / "rgb").iterdir())[3:]:
         p.write_bytes(b"garbage")
     out = tmp_path / "cmp"
-    assert main(["compare", str(broken), str(two_recordings[1]), "-o", str(out)]) == 0
+    # (by default the unreadable frames would only be lost: source.on_error=stop makes the run fail on them)
+    assert main(["compare", str(broken), str(two_recordings[1]), "--vary", "source.on_error=stop", "-o", str(out)]) == 0
     rows = {r["recording"]: r for r in json.loads((out / "results.json").read_text())}
     assert rows["broken"]["status"] == "failed" and "frame 3" in rows["broken"]["error"]
     assert rows["room_b"]["status"] == "ok"

@@ -5,10 +5,9 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-import yaml
 from pydantic import Field, model_validator
 
-from slamkit.plugin import ConfigError, PluginConfig, PluginRegistry, Preprocessor, RGBDFrame, hookimpl
+from slamkit.plugin import ConfigError, PluginConfig, PluginRegistry, Preprocessor, RGBDFrame, hookimpl, read_yaml
 
 
 class DepthCorrectionConfig(PluginConfig):
@@ -33,10 +32,9 @@ class DepthCorrection(Preprocessor[DepthCorrectionConfig]):
         coeffs = c.coefficients
         if coeffs is None:
             assert c.camera_file is not None
-            try:
-                data = yaml.safe_load(Path(c.camera_file).read_text()) or {}
-            except (OSError, yaml.YAMLError) as exc:
-                raise ConfigError(f"depth_correction: camera file {c.camera_file}: {exc}") from None
+            data = read_yaml(c.camera_file, "depth_correction: camera file", ConfigError) or {}
+            if not isinstance(data, dict):
+                raise ConfigError(f"depth_correction: camera file {c.camera_file}: expected a mapping")
             coeffs = (data.get("depth_correction") or {}).get("coefficients")
             if not coeffs:
                 raise ConfigError(f"depth_correction: {c.camera_file} has no depth_correction.coefficients "

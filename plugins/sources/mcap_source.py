@@ -253,7 +253,8 @@ class McapSource(Source[McapConfig]):
                         depths.append((t, decoded))
                         last_depth_t = max(last_depth_t, t)
                     elif topic == self.topics["calibration"] and cam is None:
-                        cam = camera_from_calibration(decoded, self.depth_scale, self.depth_readout_s, self.disparity_gradient)
+                        cam = camera_from_calibration(decoded, self.depth_scale, self.depth_readout_s, self.disparity_gradient,
+                                                      f"{self.path}: {topic}")
                     elif topic == self.topics["gt"]:
                         self._gt.append(_transform_pose(decoded))
                         continue

@@ -8,20 +8,25 @@ from typing import Literal
 
 import cv2
 import numpy as np
+from numpy.typing import NDArray
 from pydantic import Field
 
 from slamkit.plugin import (
     CameraSpec,
-    PluginConfig,
     PluginRegistry,
     RGBDFrame,
     Source,
     SourceError,
+    SourceSettings,
     StampedPose,
+    UnreadableFrame,
     associate,
+    choose_camera,
+    decode_image,
     hookimpl,
+    image_size,
+    read_text,
     read_tum,
-    resolve_camera,
     resolve_depth_latency,
     resolve_depth_registration,
 )
@@ -33,7 +38,7 @@ def read_file_list(path: Path) -> tuple[np.ndarray, list[str]]:
         raise SourceError(f"{path} is missing (a TUM folder needs rgb.txt and depth.txt)")
     stamps: list[float] = []
     names: list[str] = []
-    for no, line in enumerate(path.read_text().splitlines(), 1):
+    for no, line in enumerate(read_text(path, "list", SourceError).splitlines(), 1):
         s = line.strip()
         if not s or s.startswith("#"):
             continue
@@ -47,7 +52,7 @@ def read_file_list(path: Path) -> tuple[np.ndarray, list[str]]:
     return np.asarray(stamps)[order], [names[i] for i in order]
 
 
-class TumConfig(PluginConfig):
+class TumConfig(SourceSettings):
     path: Path | None = Field(None, description="the TUM folder (set from RECORDING)")
     camera: CameraSpec = Field(
         "auto", description="freiburg1|freiburg2|freiburg3|ros_default|auto|camera.yaml path|mapping"
@@ -84,7 +89,8 @@ class TumSource(Source[TumConfig]):
         self.root = Path(cfg.path)
         if not self.root.is_dir():
             raise SourceError(f"TUM folder {self.root} does not exist")
-        self.camera = resolve_camera(cfg.camera, self.root)
+        self.camera_choice = choose_camera(cfg.camera, self.root)
+        self.camera = self.camera_choice.camera
         self.depth_registration = resolve_depth_registration(cfg.camera, self.camera, self.root)
         t_rgb, rgb = read_file_list(self.root / "rgb.txt")
         t_depth, depth = read_file_list(self.root / "depth.txt")
@@ -93,6 +99,8 @@ class TumSource(Source[TumConfig]):
         i, j = associate(t_rgb, captured, cfg.max_dt)
         if len(i) == 0:
             raise SourceError(f"{self.root}: no colour/depth pair within {cfg.max_dt} s")
+        if cfg.start >= len(i):
+            raise SourceError(f"{self.root}: source.start={cfg.start} is past the end (it has {len(i)} frames)")
         sel = slice(cfg.start, None, cfg.stride)
         stamps = captured[j] if cfg.timestamp == "depth" else t_rgb[i]
         self._pairs = [(float(s), rgb[a], depth[b], float(t_rgb[a]), float(t_depth[b]))
@@ -101,34 +109,57 @@ class TumSource(Source[TumConfig]):
     def __len__(self) -> int:
         return len(self._pairs)
 
-    def frames(self) -> Iterator[RGBDFrame]:
-        cam = self.camera
+    def frames(self) -> Iterator[RGBDFrame | UnreadableFrame]:
+        read_one = False
         for index, (stamp, rgb_name, depth_name, color_stamp, depth_stamp) in enumerate(self._pairs):
-            color = cv2.imread(str(self.root / rgb_name), cv2.IMREAD_COLOR)
-            if color is None:
-                raise SourceError(f"{self.root / rgb_name}: missing or not a readable image (frame {index})")
-            raw = cv2.imread(str(self.root / depth_name), cv2.IMREAD_UNCHANGED)
-            if raw is None:
-                raise SourceError(f"{self.root / depth_name}: missing or not a readable image (frame {index})")
-            if raw.ndim != 2 or raw.dtype != np.uint16:
-                raise SourceError(f"{self.root / depth_name}: depth must be a 16-bit single-channel PNG")
-            reg = self.depth_registration
-            depth_cam = reg.depth_camera if reg is not None else cam
-            if reg is None and raw.shape != color.shape[:2]:
-                raise SourceError(
-                    f"frame {index}: depth {raw.shape[1]}x{raw.shape[0]} ({depth_name}) and colour "
-                    f"{color.shape[1]}x{color.shape[0]} ({rgb_name}) differ in size"
-                )
-            if raw.shape != (depth_cam.height, depth_cam.width) or color.shape[:2] != (cam.height, cam.width):
-                raise SourceError(
-                    f"frame {index}: image {raw.shape[1]}x{raw.shape[0]} does not match the camera "
-                    f"{cam.width}x{cam.height}; set source.camera"
-                )
-            depth = raw.astype(np.float32) * np.float32(1.0 / cam.depth_scale)
-            if reg is not None:
-                depth = reg.apply(depth)
+            try:
+                color, depth = self._read(rgb_name, depth_name)
+            except ValueError as exc:
+                yield self.config.unreadable(index, stamp, f"frame {index}: {exc}")
+                continue
+            except SourceError as exc:
+                if not read_one:  # nothing of the recording fits the camera: the camera is wrong, not a frame
+                    raise
+                yield self.config.unreadable(index, stamp, f"frame {index}: {exc}")
+                continue
+            read_one = True
             meta = {"rgb": rgb_name, "depth": depth_name}
-            yield RGBDFrame(index, stamp, np.asarray(color, np.uint8), depth, cam, meta, color_stamp, depth_stamp)
+            yield RGBDFrame(index, stamp, color, depth, self.camera, meta, color_stamp, depth_stamp)
+
+    def _read(self, rgb_name: str, depth_name: str) -> tuple[NDArray[np.uint8], NDArray[np.float32]]:
+        """One frame's images: ValueError for a damaged or missing file, SourceError for one that does not fit the
+        camera (each checked from its header before it is decoded)."""
+        cam, reg = self.camera, self.depth_registration
+        depth_cam = reg.depth_camera if reg is not None else cam
+        color = self._image(rgb_name, cv2.IMREAD_COLOR, (cam.width, cam.height))
+        raw = self._image(depth_name, cv2.IMREAD_UNCHANGED, (depth_cam.width, depth_cam.height))
+        if raw.ndim != 2 or raw.dtype != np.uint16:
+            raise ValueError(f"{self.root / depth_name}: depth must be a 16-bit single-channel PNG")
+        depth = raw.astype(np.float32) * np.float32(1.0 / cam.depth_scale)
+        if reg is not None:
+            depth = reg.apply(depth)
+        return np.asarray(color, np.uint8), depth
+
+    def _image(self, name: str, flags: int, size: tuple[int, int]) -> NDArray[np.generic]:
+        path = self.root / name
+        try:
+            data = path.read_bytes()
+        except OSError as exc:
+            raise ValueError(f"{path}: {exc.strerror or 'cannot be read'}") from None
+        claimed = image_size(data)  # before decoding: a damaged header may claim a huge image
+        if claimed is not None and claimed != size:
+            raise SourceError(self._misfit(path, claimed, size))
+        try:
+            img = decode_image(data, flags)
+        except ValueError as exc:
+            raise ValueError(f"{path}: {exc}") from None
+        if (img.shape[1], img.shape[0]) != size:
+            raise SourceError(self._misfit(path, (img.shape[1], img.shape[0]), size))
+        return img
+
+    def _misfit(self, path: Path, got: tuple[int, int], size: tuple[int, int]) -> str:
+        origin = self.camera_choice.origin if self.camera_choice is not None else "source.camera"
+        return f"{path}: the image is {got[0]}x{got[1]}, the camera {size[0]}x{size[1]} ({origin}); set source.camera"
 
     def ground_truth(self) -> list[StampedPose] | None:
         path = self.root / "groundtruth.txt"

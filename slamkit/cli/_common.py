@@ -4,6 +4,7 @@ overrides into a session."""
 from __future__ import annotations
 
 import argparse
+import sys
 from collections.abc import Sequence
 
 from ..contract.registry import PluginCatalog
@@ -15,6 +16,11 @@ EXIT_OK = 0
 EXIT_FAILED = 1  # the command ran, and part of its job failed (it said what)
 EXIT_USER = 2  # a user mistake: bad input, bad config, missing file
 EXIT_INTERRUPT = 130
+
+
+def say(line: str) -> None:
+    """A line for the user: warnings to stderr, the rest to stdout."""
+    print(line, file=sys.stderr if line.startswith("warning:") else sys.stdout, flush=True)
 
 
 def add_config_options(p: argparse.ArgumentParser, config_help: str = "pipeline YAML (defaults fill what it omits)") -> None:

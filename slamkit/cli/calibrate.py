@@ -14,6 +14,7 @@ import yaml
 
 from ..core.camera import camera_to_dict
 from ..core.errors import SlamkitError, SourceError
+from ..core.text import read_yaml
 from ..core.types import CameraModel, RGBDFrame
 from ..frontend.registrar import Observation
 from ..io.camera_files import write_camera_key
@@ -129,7 +130,9 @@ def depth(args: argparse.Namespace) -> int:
           f"fit RMSE {fit.rmse_m * 1000:.2f} mm")
     if args.camera_file:
         path = Path(args.camera_file)
-        data = yaml.safe_load(path.read_text()) if path.exists() else {}
+        data = read_yaml(path, "camera file", SlamkitError) if path.exists() else {}
+        if not isinstance(data, dict):
+            raise SlamkitError(f"camera file {path}: expected a mapping of camera values")
         data["depth_correction"] = fit.as_dict()
         path.write_text(yaml.safe_dump(data, sort_keys=False))
         print(f"wrote depth_correction into {path}; apply it with "

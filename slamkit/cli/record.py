@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from ..core.types import UnreadableFrame, readable
 from ..io.mcap_format import write_mcap
 from ..io.tum_folder import write_tum_folder
 from ._common import add_config_options, open_session, require
@@ -42,11 +43,12 @@ def main(args: argparse.Namespace) -> int:
             "record needs a RECORDING or --set source.type=NAME (see `slamkit plugins --kind source`)")
     session = open_session(args.recording, args)
     source = session.source()
+    skipped: list[UnreadableFrame] = []
     try:
         from tqdm import tqdm
 
-        frames = tqdm(source.frames(), total=len(source) or None, unit="frame", file=sys.stderr, leave=False,
-                      disable=args.quiet)
+        frames = tqdm(readable(source.frames(), skipped), total=len(source) or None, unit="frame", file=sys.stderr,
+                      leave=False, disable=args.quiet)
         out = Path(args.out)
         if out.suffix.lower() == ".mcap":
             n = write_mcap(frames, out, source.ground_truth(), color_format=args.color_format,
@@ -56,4 +58,6 @@ def main(args: argparse.Namespace) -> int:
     finally:
         source.close()
     print(f"wrote {n} frames to {args.out}")
+    for f in skipped:
+        print(f"left out frame {f.index}: {f.reason}")
     return 0

@@ -20,6 +20,7 @@ import yaml
 from pydantic import ValidationError
 
 from ..core.errors import ConfigError, PluginError, SlamkitError, unknown_message
+from ..core.text import read_yaml
 from .kinds import KINDS, STAGE_KINDS, StageKind
 from .registry import PluginCatalog, PluginInfo
 from .settings import SETTINGS, MappingSettings, PipelineSettings
@@ -98,18 +99,7 @@ def _typed(plugin: Plugin[Any], base: type[S]) -> S:
 
 
 def _read_yaml(path: Path) -> dict[str, Any]:
-    try:
-        text = Path(path).read_text()
-    except FileNotFoundError:
-        raise ConfigError(f"config file {path} does not exist") from None
-    except OSError as exc:
-        raise ConfigError(f"config file {path} cannot be read: {exc.strerror}") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" line {mark.line + 1}" if mark is not None else ""
-        raise ConfigError(f"{path}{where}: not valid YAML ({getattr(exc, 'problem', exc)})") from None
+    data = read_yaml(path, "config file", ConfigError)
     if data is None:
         return {}
     if not isinstance(data, dict):

@@ -9,16 +9,18 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field
 
+from ..core.errors import SourceError
 from ..core.projection import frame_points
-from ..core.types import CameraModel, RGBDFrame
+from ..core.types import CameraModel, RGBDFrame, UnreadableFrame
 from .stages import PluginConfig
 
-__all__ = ["REFERENCE_WIDTH", "SETTINGS", "FeatureSettings", "IcpSettings", "MappingSettings", "PipelineSettings"]
+__all__ = ["REFERENCE_WIDTH", "SETTINGS", "FeatureSettings", "IcpSettings", "MappingSettings", "PipelineSettings",
+           "SourceSettings"]
 
 class PipelineSettings(BaseModel):
     """The core's own settings: tracking acceptance and run control."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
     max_frames: int | None = Field(None, ge=1, description="stop after this many frames")
     min_inliers: int = Field(
@@ -61,7 +63,7 @@ class PipelineSettings(BaseModel):
 class MappingSettings(BaseModel):
     """The core's mapping settings: extra pose-graph edges, loop-closure verification, map outputs."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
     local_edges: int = Field(
         3, ge=0, description="also register each new keyframe to this many earlier ones (besides the odometry edge)"
@@ -124,3 +126,18 @@ class FeatureSettings(PluginConfig):
     mask_invalid_depth: bool = Field(True, description="detect only where depth is valid")
     max_features: int = Field(1000, ge=0, description="keep the strongest N keypoints (0: all)")
     image_scale: float = Field(1.0, gt=0, le=1.0, description="detect on an image downscaled by this factor")
+
+
+class SourceSettings(PluginConfig):
+    """What every source that reads recordings has: what to do with a frame that cannot be read."""
+
+    on_error: Literal["skip", "stop"] = Field(
+        "skip", description="a frame that cannot be read (a damaged or missing image): skip records it lost with its "
+        "reason and goes on; stop ends the run with the error"
+    )
+
+    def unreadable(self, index: int, timestamp: float, reason: str) -> UnreadableFrame:
+        """The place holder a source yields for frame ``index``, or (``on_error: stop``) the SourceError."""
+        if self.on_error == "stop":
+            raise SourceError(reason)
+        return UnreadableFrame(index, timestamp, reason)

@@ -29,7 +29,8 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict
 
-from ..core.types import Features, Matches, MotionEstimate, RegistrationResult, RGBDFrame, StampedPose
+from ..core.camera import CameraChoice
+from ..core.types import Features, Matches, MotionEstimate, RegistrationResult, RGBDFrame, StampedPose, UnreadableFrame
 
 __all__ = [
     "Backend",
@@ -50,9 +51,10 @@ F64 = NDArray[np.float64]
 
 
 class PluginConfig(BaseModel):
-    """Base of every plugin's config model: unknown keys are errors, values are immutable once validated."""
+    """Base of every plugin's config model: unknown keys are errors, NaN and infinity are refused, values are immutable
+    once validated."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 C = TypeVar("C", bound=PluginConfig)
@@ -93,6 +95,8 @@ class Source(Plugin[C]):
 
     #: a live sensor is read on demand, not ahead (it drops frames itself when the pipeline falls behind)
     live: bool = False
+    #: the camera the source uses and where it came from, once known (before the first frame at the latest)
+    camera_choice: CameraChoice | None = None
 
     @classmethod
     def probe(cls, path: Path) -> bool:
@@ -103,8 +107,9 @@ class Source(Plugin[C]):
         return False
 
     @abstractmethod
-    def frames(self) -> Iterator[RGBDFrame]:
-        """Frames in time order; raise ``SourceError`` for unreadable input."""
+    def frames(self) -> Iterator[RGBDFrame | UnreadableFrame]:
+        """Frames in time order. A frame that cannot be read is an ``UnreadableFrame`` in its place (see
+        ``SourceSettings.unreadable``); a recording that cannot be read at all raises ``SourceError``."""
 
     def __len__(self) -> int:
         """Number of frames if known in advance, else 0."""

@@ -9,18 +9,23 @@ files is ``slamkit.io.camera_files``' job.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from .errors import ConfigError
+from .errors import ConfigError, SlamkitError
 from .geometry import transform_points
 from .projection import backproject_depth, render_depth
 from .types import CameraModel
 
-__all__ = ["CAMERA_KEYS", "KINECT_DEPTH_READOUT_S", "KNOWN_CAMERAS", "DepthToColor", "camera_from_dict", "camera_to_dict"]
+__all__ = ["CAMERA_KEYS", "KINECT_DEPTH_READOUT_S", "KNOWN_CAMERAS", "CameraChoice", "DepthToColor", "camera_from_dict",
+           "camera_to_dict", "check_camera", "depth_model_text"]
+
+#: OpenCV's distortion models: (k1 k2 p1 p2), + k3, + k4 k5 k6, + s1 s2 s3 s4, + tx ty
+DISTORTION_LENGTHS = (0, 4, 5, 8, 12, 14)
 
 #: The depth readout of a Kinect v1-class sensor (PrimeSense: Kinect, Xtion): a rolling shutter read over its
 #: whole 30 Hz frame period (docs/calibration.md: how the value was checked).
@@ -68,10 +73,29 @@ def camera_from_dict(data: dict[str, Any], where: str) -> CameraModel:
         )
     except (TypeError, ValueError) as exc:
         raise ConfigError(f"{where}: camera values must be numbers ({exc})") from None
-    if cam.width <= 0 or cam.height <= 0 or cam.fx <= 0 or cam.fy <= 0 or cam.depth_scale <= 0:
-        raise ConfigError(f"{where}: camera size, focal lengths and depth_scale must be positive")
+    return check_camera(cam, where)
+
+
+def check_camera(cam: CameraModel, where: str, error: type[SlamkitError] = ConfigError) -> CameraModel:
+    """``cam`` if its values can be a real camera's, else ``error`` naming the value and ``where`` it came from."""
+    def bad(what: str) -> SlamkitError:
+        return error(f"{where}: {what}")
+
+    if not (0 < cam.width <= 16384 and 0 < cam.height <= 16384):
+        raise bad(f"the image size {cam.width}x{cam.height} is not a camera's")
+    if not (math.isfinite(cam.fx) and math.isfinite(cam.fy) and cam.fx > 0 and cam.fy > 0):
+        raise bad(f"the focal lengths fx {cam.fx}, fy {cam.fy} must be positive numbers (pixels)")
+    if not (math.isfinite(cam.cx) and math.isfinite(cam.cy) and 0 <= cam.cx <= cam.width and 0 <= cam.cy <= cam.height):
+        raise bad(f"the principal point ({cam.cx}, {cam.cy}) is not inside the {cam.width}x{cam.height} image")
+    if len(cam.distortion) not in DISTORTION_LENGTHS or not all(math.isfinite(d) for d in cam.distortion):
+        raise bad(f"{len(cam.distortion)} distortion coefficients: OpenCV takes "
+                  f"{', '.join(map(str, DISTORTION_LENGTHS[1:]))} (k1 k2 p1 p2 [k3 [k4 k5 k6 [s1 s2 s3 s4 [tx ty]]]]), or none")
+    if not (math.isfinite(cam.depth_scale) and cam.depth_scale > 0):
+        raise bad(f"depth_scale {cam.depth_scale} must be a positive number of raw units per metre")
     if not 0.0 <= cam.depth_readout_s <= 0.1:
-        raise ConfigError(f"{where}: depth_readout_s must be between 0 and 0.1 s, got {cam.depth_readout_s}")
+        raise bad(f"depth_readout_s must be between 0 and 0.1 s, got {cam.depth_readout_s}")
+    if not all(math.isfinite(g) and abs(g) < 0.5 for g in cam.disparity_gradient):
+        raise bad(f"disparity_gradient {list(cam.disparity_gradient)} is beyond +-0.5 1/m: not a calibration of a depth sensor")
     return cam
 
 
@@ -82,8 +106,6 @@ def _gradient(value: Any, where: str) -> tuple[float, float]:
         gx, gy = (float(v) for v in value)
     except (TypeError, ValueError):
         raise ConfigError(f"{where}: disparity_gradient must be two numbers [gx, gy] (1/m), got {value!r}") from None
-    if not (abs(gx) < 0.5 and abs(gy) < 0.5):
-        raise ConfigError(f"{where}: disparity_gradient {value!r} is beyond +-0.5 1/m: not a calibration of a depth sensor")
     return (gx, gy)
 
 
@@ -105,6 +127,43 @@ def camera_to_dict(cam: CameraModel) -> dict[str, Any]:
     if any(cam.disparity_gradient):
         data["disparity_gradient"] = list(cam.disparity_gradient)
     return data
+
+
+@dataclass(frozen=True, eq=False)
+class CameraChoice:
+    """The camera a source uses, where it came from (``origin``, said to the user), whether it was a ``guess`` (a
+    folder's name, a fallback), and the camera mapping it was read from (``mapping``: a camera file's content, with
+    the latency and registration keys a camera file may hold), which a run writes into its config.yaml so that the
+    config reproduces the run."""
+
+    camera: CameraModel
+    origin: str
+    guessed: bool = False
+    mapping: dict[str, Any] | None = None
+
+    def as_mapping(self) -> dict[str, Any]:
+        return dict(self.mapping) if self.mapping is not None else camera_to_dict(self.camera)
+
+    def to_record(self) -> dict[str, Any]:
+        return {"origin": self.origin, "guessed": self.guessed, "depth_model": depth_model_text(self.camera),
+                **camera_to_dict(self.camera)}
+
+    def line(self) -> str:
+        """The camera in one line, for the start of a run."""
+        c = self.camera
+        dist = f", distortion {list(c.distortion)}" if c.has_distortion else ""
+        return (f"camera: {c.width}x{c.height} fx {c.fx:g} fy {c.fy:g} cx {c.cx:g} cy {c.cy:g}{dist}, depth scale "
+                f"{c.depth_scale:g}/m; depth model: {depth_model_text(c)} ({self.origin})")
+
+
+def depth_model_text(cam: CameraModel) -> str:
+    """What the camera says of its depth beyond the pinhole: the rolling-shutter readout and the disparity gradient."""
+    parts = []
+    if cam.depth_readout_s:
+        parts.append(f"rolling shutter {cam.depth_readout_s * 1000:.1f} ms")
+    if any(cam.disparity_gradient):
+        parts.append(f"disparity gradient ({cam.disparity_gradient[0]:g}, {cam.disparity_gradient[1]:g}) 1/m")
+    return ", ".join(parts) or "none"
 
 
 @dataclass(frozen=True, eq=False)

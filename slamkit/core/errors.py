@@ -11,6 +11,7 @@ from collections.abc import Iterable
 __all__ = [
     "ConfigError",
     "DataError",
+    "OutputError",
     "PluginError",
     "RegistrationError",
     "SlamkitError",
@@ -37,6 +38,10 @@ class SourceError(SlamkitError):
 
 class DataError(SlamkitError):
     """Input data is present but unusable: a malformed trajectory, inconsistent sizes, too few samples."""
+
+
+class OutputError(SlamkitError):
+    """An output cannot be written: a folder that is a file or read-only, a full disk, a run folder already used."""
 
 
 class RegistrationError(SlamkitError):

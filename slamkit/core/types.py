@@ -9,6 +9,7 @@ Conventions carried by names:
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -24,6 +25,8 @@ __all__ = [
     "RGBDFrame",
     "RegistrationResult",
     "StampedPose",
+    "UnreadableFrame",
+    "readable",
 ]
 
 F32 = NDArray[np.float32]
@@ -221,8 +224,28 @@ class RegistrationResult:
 
 
 @dataclass(frozen=True)
+class UnreadableFrame:
+    """A frame the recording has but that cannot be read (a truncated or missing image): a source yields it in the
+    frame's place, and a run records the frame lost with ``reason`` and goes on."""
+
+    index: int
+    timestamp: float
+    reason: str
+
+
+@dataclass(frozen=True)
 class StampedPose:
     """A camera-to-world pose at a time."""
 
     timestamp: float
     T_world_cam: F64
+
+
+def readable(frames: Iterable[RGBDFrame | UnreadableFrame], skipped: list[UnreadableFrame] | None = None) -> Iterator[RGBDFrame]:
+    """The frames that could be read; the others go into ``skipped`` when it is given."""
+    for f in frames:
+        if isinstance(f, UnreadableFrame):
+            if skipped is not None:
+                skipped.append(f)
+            continue
+        yield f

@@ -22,7 +22,7 @@ from ..contract.settings import MappingSettings, PipelineSettings
 from ..contract.stages import KeyframePolicy
 from ..core.geometry import se3_inverse
 from ..core.information import chained_information
-from ..core.types import RGBDFrame
+from ..core.types import RGBDFrame, UnreadableFrame
 from .flow import FlowTracker
 from .keyframe import Edge, Keyframe, KeyframeIndex
 from .registrar import Observation, Registrar, RegistrationOutcome, failure_reason
@@ -120,6 +120,15 @@ class Tracker:
         result = self._tracked(obs, kf, outcome, rec, timed)
         rec["timings_ms"] = timings
         return result
+
+    def skip(self, frame: UnreadableFrame) -> dict[str, Any]:
+        """A frame the source could not read: it is lost (it counts towards a new segment), and the flow tracks end,
+        since the images between are missing. Its record for stats.json."""
+        self._lost_in_row += 1
+        if self.flow is not None:
+            self.flow.stop()
+        return {"index": frame.index, "timestamp": frame.timestamp, "status": "lost", "reason": frame.reason,
+                "unreadable": True, "timings_ms": {}}
 
     def _first(self, obs: Observation, rec: dict[str, Any], timings: dict[str, float]) -> FrameResult:
         if not obs.valid_depth:

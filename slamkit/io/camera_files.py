@@ -15,13 +15,15 @@ from typing import Any
 import numpy as np
 import yaml
 
-from ..core.camera import KNOWN_CAMERAS, DepthToColor, camera_from_dict, camera_to_dict
+from ..core.camera import KNOWN_CAMERAS, CameraChoice, DepthToColor, camera_from_dict, camera_to_dict
 from ..core.errors import ConfigError, unknown_message
+from ..core.text import read_yaml
 from ..core.types import CameraModel
 
 __all__ = [
     "CameraSpec",
     "camera_file_of",
+    "choose_camera",
     "load_camera_file",
     "resolve_camera",
     "resolve_depth_latency",
@@ -34,39 +36,43 @@ CameraSpec = str | dict[str, Any]
 
 
 def load_camera_file(path: Path) -> CameraModel:
-    try:
-        data = yaml.safe_load(Path(path).read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"camera file {path} does not exist") from None
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"camera file {path}: not valid YAML ({exc})") from None
+    return _from_file(path).camera
+
+
+def choose_camera(spec: CameraSpec, folder: Path | None = None) -> CameraChoice:
+    """The camera a ``source.camera`` value names, and where it came from: a known name, a camera-file path, an inline
+    mapping, or ``auto``: ``camera.yaml`` inside ``folder`` if present, else a TUM calibration whose name (or
+    ``fr1``/``fr2``/``fr3``) appears in the folder name, else the ROS default (those two are guesses)."""
+    if isinstance(spec, dict):
+        return CameraChoice(camera_from_dict(spec, "source.camera"), "source.camera, inline", mapping=spec)
+    if spec == "auto":
+        if folder is not None and (folder / "camera.yaml").exists():
+            return _from_file(folder / "camera.yaml")
+        name = folder.resolve().name if folder is not None else ""
+        for i in (1, 2, 3):
+            if f"freiburg{i}" in name.lower() or f"fr{i}" in name.lower():
+                return CameraChoice(KNOWN_CAMERAS[f"freiburg{i}"], f"the TUM freiburg{i} calibration, guessed from the "
+                                    f"folder's name {name!r}", guessed=True)
+        where = f"{folder} has no camera.yaml and no freiburg1/2/3 in its name" if folder is not None else "no camera given"
+        return CameraChoice(KNOWN_CAMERAS["ros_default"], f"the ROS default camera, guessed: {where}", guessed=True)
+    if spec in KNOWN_CAMERAS:
+        return CameraChoice(KNOWN_CAMERAS[spec], f"the {spec} calibration (source.camera)")
+    path = Path(spec)
+    if path.suffix in (".yaml", ".yml") or path.exists():
+        return _from_file(path)
+    raise ConfigError(f"source.camera: {unknown_message('camera', spec, [*KNOWN_CAMERAS, 'auto', '<file.yaml>'])}")
+
+
+def _from_file(path: Path) -> CameraChoice:
+    data = read_yaml(path, "camera file", ConfigError)
     if not isinstance(data, dict):
         raise ConfigError(f"camera file {path}: expected a mapping of camera values")
-    return camera_from_dict(data, f"camera file {path}")
+    return CameraChoice(camera_from_dict(data, f"camera file {path}"), f"camera file {path.resolve()}", mapping=data)
 
 
 def resolve_camera(spec: CameraSpec, folder: Path | None = None) -> CameraModel:
-    """A camera from a known name, a camera-file path, an inline mapping, or ``auto``.
-
-    ``auto`` takes ``camera.yaml`` inside ``folder`` if present, else a TUM calibration whose name (or
-    ``fr1``/``fr2``/``fr3``) appears in the folder name, else the ROS default.
-    """
-    if isinstance(spec, dict):
-        return camera_from_dict(spec, "source.camera")
-    if spec == "auto":
-        if folder is not None and (folder / "camera.yaml").exists():
-            return load_camera_file(folder / "camera.yaml")
-        name = folder.resolve().name.lower() if folder is not None else ""
-        for i in (1, 2, 3):
-            if f"freiburg{i}" in name or f"fr{i}" in name:
-                return KNOWN_CAMERAS[f"freiburg{i}"]
-        return KNOWN_CAMERAS["ros_default"]
-    if spec in KNOWN_CAMERAS:
-        return KNOWN_CAMERAS[spec]
-    path = Path(spec)
-    if path.suffix in (".yaml", ".yml") or path.exists():
-        return load_camera_file(path)
-    raise ConfigError(f"source.camera: {unknown_message('camera', spec, [*KNOWN_CAMERAS, 'auto', '<file.yaml>'])}")
+    """The camera of :func:`choose_camera`."""
+    return choose_camera(spec, folder).camera
 
 
 def camera_file_of(spec: CameraSpec, folder: Path | None = None) -> Path | None:
@@ -82,7 +88,7 @@ def _camera_data(spec: CameraSpec, folder: Path | None) -> dict[str, Any]:
     if isinstance(spec, dict):
         return spec
     path = camera_file_of(spec, folder)
-    data = yaml.safe_load(path.read_text()) if path is not None else None
+    data = read_yaml(path, "camera file", ConfigError) if path is not None else None
     return data if isinstance(data, dict) else {}
 
 
@@ -112,7 +118,9 @@ def resolve_depth_registration(spec: CameraSpec, color: CameraModel, folder: Pat
 
 def write_camera_key(path: Path, key: str, value: Any, camera: CameraModel) -> Path:
     """Set ``key`` in the camera file ``path``, creating it from ``camera`` (the recording's) if it is not there."""
-    data = yaml.safe_load(path.read_text()) if path.exists() else camera_to_dict(camera)
+    data = read_yaml(path, "camera file", ConfigError) if path.exists() else camera_to_dict(camera)
+    if not isinstance(data, dict):
+        raise ConfigError(f"camera file {path}: expected a mapping of camera values")
     data[key] = value
     path.write_text(yaml.safe_dump(data, sort_keys=False))
     return path

@@ -17,6 +17,7 @@ import cv2
 import numpy as np
 
 from .._version import __version__
+from ..core.camera import check_camera
 from ..core.errors import SourceError
 from ..core.geometry import quat_xyzw_from_rotation
 from ..core.types import CameraModel, RGBDFrame, StampedPose
@@ -150,10 +151,16 @@ def write_mcap(
 
 
 def camera_from_calibration(
-    msg: Any, depth_scale: float = 1000.0, depth_readout_s: float = 0.0, disparity_gradient: tuple[float, float] = (0.0, 0.0)
+    msg: Any, depth_scale: float = 1000.0, depth_readout_s: float = 0.0, disparity_gradient: tuple[float, float] = (0.0, 0.0),
+    where: str = "camera calibration",
 ) -> CameraModel:
-    K = list(msg.K) if hasattr(msg, "K") else list(msg.k)
-    D = list(msg.D) if hasattr(msg, "D") else list(msg.d)
-    dist = tuple(float(d) for d in D[:5])
-    return CameraModel(int(msg.width), int(msg.height), K[0], K[4], K[2], K[5], dist if any(dist) else (), depth_scale,
-                       depth_readout_s, disparity_gradient)
+    """The camera of a foxglove CameraCalibration or a ROS CameraInfo message; a calibration that cannot be a
+    camera's (K all zeros: an uncalibrated driver) is a SourceError naming ``where``."""
+    K = [float(k) for k in (msg.K if hasattr(msg, "K") else msg.k)]
+    D = [float(d) for d in (msg.D if hasattr(msg, "D") else msg.d)]
+    if len(K) != 9:
+        raise SourceError(f"{where}: K has {len(K)} values, not 9")
+    dist = tuple(D) if any(D) else ()
+    cam = CameraModel(int(msg.width), int(msg.height), K[0], K[4], K[2], K[5], dist, depth_scale, depth_readout_s,
+                      disparity_gradient)
+    return check_camera(cam, f"{where} (K = {K}); set source.camera to a camera file", SourceError)

@@ -1,30 +1,58 @@
 """A run's folder: every file a run writes, each as soon as what it holds is computed.
 
-- ``config.yaml``: before the first frame, the fully resolved configuration;
+- ``config.yaml``: before the first frame, the fully resolved configuration (rewritten with the camera once the
+  source says which it is);
 - ``trajectory.txt``, ``trajectory_odometry.txt``: line by line as frames are tracked (``trajectory.txt`` is
   rewritten optimized at the end);
 - ``keyframes.g2o``, ``map.ply``, ``map_segmentN.ply``, ``floorplan.png`` and ``.json``: at the end, from the
   mapper's result;
 - ``stats.json``: at the end, however the run ends.
+
+Every file written whole goes to a temporary name first and is renamed into place, so an interrupted write (a
+second Ctrl-C, a full disk) leaves the previous file or the whole new one, never half of one.
 """
 
 from __future__ import annotations
 
 import json
+import shutil
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 import cv2
 import numpy as np
+import yaml
 from numpy.typing import NDArray
 
 from ..contract.config import ResolvedConfig
+from ..core.errors import OutputError
 from ..mapping.graph import PoseGraph
 from ..mapping.mapper import MapResult
 from ..mapping.voxel_map import VoxelMap
 from .trajectory import TrajectoryWriter
 
-__all__ = ["RunOutputs", "write_ply"]
+__all__ = ["RUN_FILES", "RunOutputs", "replacing", "write_ply"]
+
+#: what a run writes (a folder holding any of them holds a run); ``map_segment*.ply`` too
+RUN_FILES = ("config.yaml", "stats.json", "trajectory.txt", "trajectory_odometry.txt", "keyframes.g2o", "map.ply",
+             "floorplan.png", "floorplan.json")
+
+
+@contextmanager
+def replacing(path: Path) -> Iterator[Path]:
+    """A temporary path beside ``path`` to write to; renamed onto ``path`` when the block ends without an error (and
+    wrote something). A failed write (a full disk) leaves ``path`` as it was and raises OutputError."""
+    tmp = path.with_name(f".{path.stem}.partial{path.suffix}")  # the suffix stays: writers choose the format by it
+    try:
+        yield tmp
+        if tmp.exists():
+            tmp.replace(path)
+    except OSError as exc:
+        raise OutputError(f"{path} could not be written ({exc.strerror or exc}); the previous file, if any, is kept") from None
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def write_ply(path: Path, points: NDArray[np.float64], colors_bgr: NDArray[np.uint8]) -> None:
@@ -34,35 +62,73 @@ def write_ply(path: Path, points: NDArray[np.float64], colors_bgr: NDArray[np.ui
     v = np.empty(len(points), dtype=[("x", "f4"), ("y", "f4"), ("z", "f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1")])
     v["x"], v["y"], v["z"] = points[:, 0], points[:, 1], points[:, 2]
     v["red"], v["green"], v["blue"] = colors_bgr[:, 2], colors_bgr[:, 1], colors_bgr[:, 0]
-    PlyData([PlyElement.describe(v, "vertex")], byte_order="<").write(str(path))
+    with replacing(path) as tmp:
+        PlyData([PlyElement.describe(v, "vertex")], byte_order="<").write(str(tmp))
 
 
 def _write_map(path: Path, vmap: VoxelMap) -> None:
     write_ply(path, vmap.points, vmap.colors_bgr)
 
 
-class RunOutputs:
-    """The files of one run in ``folder`` (created if missing)."""
+def _write_text(path: Path, text: str) -> None:
+    with replacing(path) as tmp:
+        tmp.write_text(text)
 
-    def __init__(self, folder: Path) -> None:
+
+class RunOutputs:
+    """The files of one run in ``folder``. A folder that holds a run already is refused unless ``overwrite``, which
+    clears that run's files first (so nothing of the old run stays beside the new one)."""
+
+    def __init__(self, folder: Path, overwrite: bool = False) -> None:
         self.folder = Path(folder)
-        self.folder.mkdir(parents=True, exist_ok=True)
+        self._prepare(overwrite)
         self._trajectory: TrajectoryWriter | None = None
         self._odometry: TrajectoryWriter | None = None
 
-    def write_config(self, config: ResolvedConfig) -> None:
-        config.dump(self.folder / "config.yaml")
+    def _prepare(self, overwrite: bool) -> None:
+        f = self.folder
+        if f.exists() and not f.is_dir():
+            raise OutputError(f"output folder {f} is a file; choose another -o")
+        try:
+            f.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise OutputError(f"output folder {f} cannot be made ({exc.strerror or exc}); choose another -o") from None
+        old = [p for p in (*(f / n for n in RUN_FILES), *f.glob("map_segment*.ply")) if p.exists()]
+        if old and not overwrite:
+            raise OutputError(f"output folder {f} holds a run already ({old[0].name}); choose another -o, or pass "
+                              "--overwrite to replace it")
+        try:
+            for p in old:
+                shutil.rmtree(p) if p.is_dir() else p.unlink()
+            probe = f / ".slamkit-write-test"
+            probe.write_text("")
+            probe.unlink()
+        except OSError as exc:
+            raise OutputError(f"output folder {f} is not writable ({exc.strerror or exc}); choose another -o") from None
+
+    def write_config(self, config: ResolvedConfig, camera: dict[str, Any] | None = None) -> None:
+        """The resolved config; ``camera`` (the source's camera mapping, once known) replaces ``source.camera``."""
+        data = config.to_dict()
+        if camera is not None and isinstance(data.get("source"), dict) and "camera" in data["source"]:
+            data["source"]["camera"] = camera
+        _write_text(self.folder / "config.yaml", yaml.safe_dump(data, sort_keys=False))
 
     def open_trajectories(self) -> None:
-        self._trajectory = TrajectoryWriter(self.folder / "trajectory.txt")
-        self._odometry = TrajectoryWriter(self.folder / "trajectory_odometry.txt")
+        try:
+            self._trajectory = TrajectoryWriter(self.folder / "trajectory.txt")
+            self._odometry = TrajectoryWriter(self.folder / "trajectory_odometry.txt")
+        except OSError as exc:
+            raise OutputError(f"the trajectories in {self.folder} cannot be written ({exc.strerror or exc})") from None
 
     def tracked(self, stamp: float, T_world_cam: NDArray[np.float64]) -> None:
         """A tracked frame's odometry pose, into both trajectories (``trajectory.txt`` is replaced by the optimized
         poses at the end, when the mapping succeeds)."""
         assert self._trajectory is not None and self._odometry is not None
-        self._trajectory.write(stamp, T_world_cam)
-        self._odometry.write(stamp, T_world_cam)
+        try:
+            self._trajectory.write(stamp, T_world_cam)
+            self._odometry.write(stamp, T_world_cam)
+        except OSError as exc:
+            raise OutputError(f"the trajectories in {self.folder} cannot be written ({exc.strerror or exc})") from None
 
     def close_trajectories(self) -> None:
         for writer in (self._trajectory, self._odometry):
@@ -72,26 +138,26 @@ class RunOutputs:
     def write_map(self, result: MapResult, graph: PoseGraph) -> None:
         """The optimized trajectory, the pose graph, the maps and the floor plan; ``result.summary`` learns the
         graph file's name."""
-        with TrajectoryWriter(self.folder / "trajectory.txt") as traj:
+        with replacing(self.folder / "trajectory.txt") as tmp, TrajectoryWriter(tmp) as traj:
             for stamp, T in result.frames:
                 traj.write(stamp, T)
-        saved = graph.save(self.folder / "keyframes.g2o")
-        result.summary["graph_file"] = saved.name if saved else None
+        with replacing(self.folder / "keyframes.g2o") as tmp:
+            saved = graph.save(tmp)  # None: the backend writes no graph file
+        result.summary["graph_file"] = "keyframes.g2o" if saved else None
         for g, part in result.apart.items():
             _write_map(self.folder / f"map_segment{g}.ply", part)
         if len(result.map):
             _write_map(self.folder / "map.ply", result.map)
         if result.floorplan is not None:
             img, meta = result.floorplan
-            cv2.imwrite(str(self.folder / "floorplan.png"), img)
-            (self.folder / "floorplan.json").write_text(json.dumps(meta, indent=1))
+            with replacing(self.folder / "floorplan.png") as tmp:
+                if not cv2.imwrite(str(tmp), img):
+                    raise OSError("OpenCV could not write the PNG")
+            _write_text(self.folder / "floorplan.json", json.dumps(meta, indent=1))
 
     def write_stats(self, doc: dict[str, Any]) -> None:
-        """``stats.json``, written to a temporary name and renamed, so it is whole or the previous one."""
-        path = self.folder / "stats.json"
-        tmp = path.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(doc, indent=1, default=_json_default))
-        tmp.replace(path)
+        """``stats.json``, whole or the previous one."""
+        _write_text(self.folder / "stats.json", json.dumps(doc, indent=1, default=_json_default))
 
 
 def _json_default(value: Any) -> Any:

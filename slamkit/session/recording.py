@@ -53,8 +53,8 @@ class Recording:
     def overrides(self) -> list[str]:
         """The config overrides that open this recording."""
         out = [] if self.source is None else [f"source.type={self.source}"]
-        if self.path is not None:
-            out.append(f"source.path={json.dumps(str(self.path))}")
+        if self.path is not None:  # absolute: the run's config.yaml then reproduces it from any folder
+            out.append(f"source.path={json.dumps(str(self.path.resolve()))}")
         return [*out, *self.options]
 
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import queue
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -20,9 +20,10 @@ from numpy.typing import NDArray
 from .._version import __version__
 from ..contract.config import ResolvedConfig
 from ..contract.stages import Backend, PlaceRecognizer, Sink
+from ..core.camera import CameraChoice
 from ..core.errors import SlamkitError
 from ..core.evaluation import absolute_trajectory_error, evaluate
-from ..core.types import RGBDFrame, StampedPose
+from ..core.types import RGBDFrame, StampedPose, UnreadableFrame
 from ..frontend.registrar import Registrar
 from ..frontend.tracker import FrameResult, Tracker
 from ..io.outputs import RunOutputs
@@ -40,13 +41,13 @@ class Prefetcher:
 
     _END = object()
 
-    def __init__(self, frames: Iterator[RGBDFrame], depth: int = 4) -> None:
+    def __init__(self, frames: Iterator[RGBDFrame | UnreadableFrame], depth: int = 4) -> None:
         self._q: queue.Queue[Any] = queue.Queue(maxsize=depth)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, args=(frames,), name="slamkit-reader", daemon=True)
         self._thread.start()
 
-    def _run(self, frames: Iterator[RGBDFrame]) -> None:
+    def _run(self, frames: Iterator[RGBDFrame | UnreadableFrame]) -> None:
         try:
             timed = timed_frames(frames)
             while not self._stop.is_set():
@@ -68,13 +69,13 @@ class Prefetcher:
     def __iter__(self) -> Prefetcher:
         return self
 
-    def __next__(self) -> RGBDFrame:
+    def __next__(self) -> RGBDFrame | UnreadableFrame:
         item = self._q.get()
         if item is self._END:
             raise StopIteration
         if isinstance(item, BaseException):
             raise item
-        frame: RGBDFrame = item
+        frame: RGBDFrame | UnreadableFrame = item
         return frame
 
     def close(self) -> None:
@@ -82,26 +83,31 @@ class Prefetcher:
         self._thread.join(timeout=5)
 
 
-def timed_frames(frames: Iterator[RGBDFrame]) -> Iterator[RGBDFrame]:
+def timed_frames(frames: Iterator[RGBDFrame | UnreadableFrame]) -> Iterator[RGBDFrame | UnreadableFrame]:
     """The frames, each stamped with the milliseconds it took to read and decode (``meta["decode_ms"]``)."""
     while True:
         t0 = time.perf_counter()
         frame = next(frames, None)
         if frame is None:
             return
-        frame.meta["decode_ms"] = (time.perf_counter() - t0) * 1e3
+        if isinstance(frame, RGBDFrame):
+            frame.meta["decode_ms"] = (time.perf_counter() - t0) * 1e3
         yield frame
 
 
 class Run:
-    """One run of a configured pipeline into ``output``: ``process`` each frame in time order, then
-    ``finish``. The resolved config is written first."""
+    """One run of a configured pipeline into ``output``: ``process`` each frame in time order, then ``finish``. The
+    resolved config is written first; a folder that holds a run already is refused unless ``overwrite``. ``log``
+    receives what a user should read at once (the camera, a guess about it)."""
 
-    def __init__(self, config: ResolvedConfig, output: Path) -> None:
+    def __init__(self, config: ResolvedConfig, output: Path, overwrite: bool = False,
+                 log: Callable[[str], None] | None = None) -> None:
         self.config = config
-        self.outputs = RunOutputs(output)
+        self.log: Callable[[str], None] = log or (lambda line: None)
+        self.outputs = RunOutputs(output, overwrite)
         self.outputs.write_config(config)
         self.result = RunResult(Path(output))
+        self.camera: CameraChoice | None = None
         self.records: list[dict[str, Any]] = []
         self.sinks: list[Sink[Any]] = config.build_all("sinks", Sink)
         self._t_start = time.perf_counter()
@@ -119,6 +125,25 @@ class Run:
         self.tracker = Tracker.from_config(c, index=self.mapper.store)
         for sink in self.sinks:
             sink.open(self.outputs.folder)
+
+    def note_camera(self, choice: CameraChoice | None) -> None:
+        """The source's camera, once it is known: said to the user (a guess as a warning), recorded in stats.json,
+        and written into config.yaml, so that the config reproduces the run."""
+        if choice is None or self.camera is not None:
+            return
+        self.camera = choice
+        self.log(choice.line())
+        if choice.guessed:
+            self.log(f"warning: the camera is a guess ({choice.origin}); give the recording a camera.yaml, or "
+                     "--set source.camera=FILE (docs/guide/own-data.md)")
+        self.outputs.write_config(self.config, choice.as_mapping())
+
+    def skip(self, frame: UnreadableFrame) -> None:
+        """A frame the source could not read: recorded lost with its reason (the sinks see only frames)."""
+        assert self.tracker is not None, "start() first"
+        self.records.append(self.tracker.skip(frame))
+        self.result.lost += 1
+        self.result.frames += 1
 
     def process(self, frame: RGBDFrame, wait_ms: float = 0.0) -> FrameResult:
         """Track one frame (``wait_ms``: how long the caller waited for it) and hand it to the mapper and sinks."""
@@ -208,6 +233,7 @@ class Run:
             "interrupted": s.interrupted,
             "error": s.error,
             "stage_ms": s.stage_ms,
+            "camera": self.camera.to_record() if self.camera is not None else None,
             "evaluation": s.evaluation,
             "mapping": s.mapping,
             "per_frame": records,

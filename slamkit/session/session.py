@@ -10,9 +10,12 @@ result.poses[0].T_world_cam, result.stats["evaluation"]["ate"]["rmse_m"]
 from __future__ import annotations
 
 import itertools
+import signal
 import sys
+import threading
 import time
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from contextlib import contextmanager
 from datetime import datetime
 from pathlib import Path
 from typing import Any
@@ -22,7 +25,7 @@ from ..contract.registry import PluginCatalog
 from ..contract.stages import Source
 from ..core.errors import SlamkitError, SourceError
 from ..core.sensor import apply_depth_model
-from ..core.types import RGBDFrame, StampedPose
+from ..core.types import RGBDFrame, StampedPose, UnreadableFrame, readable
 from ..frontend.registrar import Registrar
 from .recording import Recording, open_recording
 from .result import RunResult
@@ -78,24 +81,26 @@ class Session:
         return Registrar.from_config(self.config)
 
     def frames(self, limit: int | None = None, depth_model: bool = True) -> Iterator[RGBDFrame]:
-        """The recording's first ``limit`` frames (all: None), with the camera's depth model applied unless
+        """The recording's first ``limit`` readable frames (all: None), with the camera's depth model applied unless
         ``depth_model`` is False; the source is closed when the iteration ends."""
         source = self.source()
         try:
-            for f in itertools.islice(source.frames(), limit):
+            for f in itertools.islice(readable(source.frames()), limit):
                 yield apply_depth_model(f) if depth_model else f
         finally:
             source.close()
 
     def frames_by_index(self, indices: Sequence[int], depth_model: bool = True) -> list[RGBDFrame]:
         """The recording's frames ``indices`` (in that order), with the camera's depth model applied unless
-        ``depth_model`` is False; an index the recording does not have is an error."""
+        ``depth_model`` is False; an index the recording does not have, or cannot read, is an error."""
         wanted = set(indices)
         found: dict[int, RGBDFrame] = {}
         source = self.source()
         try:
             for f in source.frames():
                 if f.index in wanted:
+                    if isinstance(f, UnreadableFrame):
+                        raise SourceError(f"frame {f.index} cannot be read: {f.reason}")
                     found[f.index] = apply_depth_model(f) if depth_model else f
                 if len(found) == len(wanted) or f.index > max(wanted):
                     break
@@ -103,74 +108,109 @@ class Session:
             source.close()
         missing = [i for i in indices if i not in found]
         if missing:
-            name = self.recording.name if self.recording is not None else "the recording"
-            raise SourceError(f"{name} has no frame {missing[0]} (it has {len(source) or 'fewer'} frames)")
+            raise SourceError(f"{self._name} has no frame {missing[0]} (it has {len(source) or 'fewer'} frames)")
         return [found[i] for i in indices]
 
-    def start(self, output: str | Path) -> Run:
+    @property
+    def _name(self) -> str:
+        return self.recording.name if self.recording is not None else "the recording"
+
+    def start(self, output: str | Path, overwrite: bool = False) -> Run:
         """A run into ``output`` fed by the caller, frame by frame (a network stream): ``process`` each frame,
         then ``finish``."""
-        run = Run(self.config, Path(output))
+        run = Run(self.config, Path(output), overwrite)
         run.start()
         return run
 
-    def run(self, output: str | Path | None = None, progress: bool | None = None) -> RunResult:
+    def run(self, output: str | Path | None = None, progress: bool | None = None, overwrite: bool = False,
+            log: Callable[[str], None] | None = None) -> RunResult:
         """Run the pipeline over the recording into ``output`` (default ``runs/<time>``); the outputs are on disk
-        however the run ends (an error is raised after they are written)."""
+        however the run ends (an error is raised after they are written). ``overwrite`` replaces a run already in
+        ``output``; ``log`` receives the lines a user should read at once (the camera, warnings)."""
         out = Path(output) if output is not None else default_output_dir()
-        run = Run(self.config, out)
+        run = Run(self.config, out, overwrite, log)
         source = self.source()
-        prefetcher: Prefetcher | None = None
-        bar = None
         try:
             run.start()
-            show = self.config.pipeline.progress if progress is None else progress
-            limit = self.config.pipeline.max_frames
-            bar = _progress(source, limit) if show else None
-            frames, prefetcher = self._frames(source, limit)
-            while limit is None or run.result.frames < limit:
-                t0 = time.perf_counter()
-                frame = next(frames, None)
-                if frame is None:
-                    break
-                run.process(frame, (time.perf_counter() - t0) * 1e3)
-                if bar is not None:
-                    bar.update(1)
-                    bar.set_postfix(lost=run.result.lost, refresh=False)
+            run.note_camera(source.camera_choice)
+            self._feed(run, source, self.config.pipeline.progress if progress is None else progress)
         except KeyboardInterrupt:
             run.result.interrupted = True
         except SlamkitError as exc:
             run.result.error = str(exc)
             raise
         finally:
+            with _finishing():
+                self._finish(run, source)
+        if run.result.frames == 0 and not run.result.interrupted:
+            raise SourceError(f"{self._name}: no frame to process (an empty recording, or its images were not found; "
+                              "for an MCAP file, name its topics with source.color_topic and source.depth_topic)")
+        return run.result
+
+    def _feed(self, run: Run, source: Source[Any], show: bool) -> None:
+        """Every frame of the source into the run, read ahead in a thread (a live sensor: on demand; with
+        ``pipeline.preload``: all decoded first, so that processing has the cores alone)."""
+        limit = self.config.pipeline.max_frames
+        prefetcher = None
+        if source.live:
+            frames = iter(source.frames())
+        elif self.config.pipeline.preload:
+            frames = iter(list(itertools.islice(timed_frames(iter(source.frames())), limit)))
+        else:
+            frames = prefetcher = Prefetcher(iter(source.frames()))
+        bar = _progress(source, limit) if show else None
+        try:
+            while limit is None or run.result.frames < limit:
+                t0 = time.perf_counter()
+                frame = next(frames, None)
+                if frame is None:
+                    break
+                if isinstance(frame, UnreadableFrame):
+                    run.skip(frame)
+                else:
+                    run.process(frame, (time.perf_counter() - t0) * 1e3)
+                    run.note_camera(source.camera_choice)
+                if bar is not None:
+                    bar.update(1)
+                    bar.set_postfix(lost=run.result.lost, refresh=False)
+        finally:
             if prefetcher is not None:
                 prefetcher.close()
             if bar is not None:
                 bar.close()
-            self._finish(run, source)
-        return run.result
 
-    def _frames(self, source: Source[Any], limit: int | None) -> tuple[Iterator[RGBDFrame], Prefetcher | None]:
-        """The source's frames: read on demand from a live sensor (it drops frames itself), decoded up front with
-        ``pipeline.preload`` (processing alone on the cores), else decoded ahead in a reader thread."""
-        if source.live:
-            return iter(source.frames()), None
-        if self.config.pipeline.preload:
-            return iter(list(itertools.islice(timed_frames(iter(source.frames())), limit))), None
-        prefetcher = Prefetcher(iter(source.frames()))
-        return prefetcher, prefetcher
-
-    @staticmethod
-    def _finish(run: Run, source: Source[Any]) -> None:
-        gt: list[StampedPose] | None
+    def _finish(self, run: Run, source: Source[Any]) -> None:
+        gt: list[StampedPose] | None = None
         try:
             gt = source.ground_truth()
-        except SlamkitError:
-            gt = None
+        except SlamkitError as exc:  # the run is scored without it, and says why
+            run.log(f"warning: no ATE: the ground truth cannot be read ({exc})")
+            run.result.evaluation = {"error": f"ground truth: {exc}"}
         try:
             run.finish(gt)
         finally:
             source.close()
+
+
+@contextmanager
+def _finishing() -> Iterator[None]:
+    """While the outputs are written, Ctrl-C and SIGTERM wait: a second signal would leave them half written."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    said: list[int] = []
+
+    def wait(signum: int, _frame: Any) -> None:
+        if not said:
+            print("slamkit: finishing: the outputs are being written", file=sys.stderr)
+            said.append(signum)
+
+    saved = {sig: signal.signal(sig, wait) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, handler in saved.items():
+            signal.signal(sig, handler)
 
 
 def _progress(source: Source[Any], limit: int | None) -> Any:

@@ -17,6 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..core.errors import DataError
+from ..core.text import read_text
 from ..core.types import CameraModel, RGBDFrame
 
 __all__ = [
@@ -275,7 +276,7 @@ def edge_alignment_px(
 def load_table(path: Path) -> tuple[F64, F64]:
     """Two columns ``measured true`` (metres; comma or space separated, # comments, optional header)."""
     rows: list[list[float]] = []
-    for no, line in enumerate(Path(path).read_text().splitlines(), 1):
+    for no, line in enumerate(read_text(path, "measurement table").splitlines(), 1):
         s = line.split("#")[0].strip()
         if not s:
             continue

@@ -19,10 +19,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from ..contract.registry import PluginCatalog
 from ..core.errors import ConfigError, SlamkitError
+from ..core.text import read_yaml
 from ..session.recording import open_recording
 from ..session.result import stats_row
 from ..session.session import Session
@@ -52,10 +51,7 @@ def parse_vary(specs: Iterable[str]) -> list[Variant]:
 
 def load_study(path: Path) -> list[Variant]:
     """A study file: ``variants: {name: [KEY=VALUE, ...], ...}``."""
-    try:
-        data = yaml.safe_load(Path(path).read_text())
-    except (OSError, yaml.YAMLError) as exc:
-        raise ConfigError(f"study file {path}: {exc}") from None
+    data = read_yaml(path, "study file", ConfigError)
     if not isinstance(data, dict) or not isinstance(data.get("variants"), dict):
         raise ConfigError(f"study file {path}: expected a mapping 'variants: {{name: [KEY=VALUE, ...]}}'")
     return [Variant(str(k), tuple(str(o) for o in (v or []))) for k, v in data["variants"].items()]

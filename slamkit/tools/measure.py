@@ -7,11 +7,11 @@ import json
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from ..core.errors import DataError, SourceError
 from ..core.geometry import transform_points
 from ..core.projection import lift_pixels
+from ..core.text import read_yaml
 from ..io.trajectory import read_tum
 from ..mapping.floorplan import polygon_area_m2
 from ..session.session import Session
@@ -76,10 +76,7 @@ def accuracy_study(run: Path, study: Path) -> list[str]:
 
     Accuracy per object is 100 (1 - |measured - real| / real) percent.
     """
-    try:
-        data = yaml.safe_load(Path(study).read_text())
-    except (OSError, yaml.YAMLError) as exc:
-        raise DataError(f"study file {study}: {exc}") from None
+    data = read_yaml(study, "study file")
     objects = (data or {}).get("objects") if isinstance(data, dict) else None
     if not isinstance(objects, list) or not objects:
         raise DataError(f"study file {study}: expected 'objects:' with a list of lengths or areas")
