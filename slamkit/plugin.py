@@ -75,7 +75,7 @@ from .core.types import (
     UnreadableFrame,
 )
 from .io.camera_files import CameraSpec, choose_camera, resolve_camera, resolve_depth_latency, resolve_depth_registration
-from .io.images import decode_image, image_size
+from .io.images import ImageSizeError, decode_image, image_size
 from .io.mcap_format import CALIBRATION_TOPIC, COLOR_TOPIC, DEPTH_TOPIC, GT_TOPIC, camera_from_calibration
 from .io.trajectory import read_tum
 
@@ -98,6 +98,7 @@ __all__ = [
     "FeatureSettings",
     "Features",
     "IcpSettings",
+    "ImageSizeError",
     "KeyframePolicy",
     "Matcher",
     "Matches",

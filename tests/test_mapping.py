@@ -192,7 +192,7 @@ def test_measure_command_prints_lengths_and_areas(loop_run, capsys):
     assert main(["measure", str(out), "--pixels", "0", "40,120", "280,120"]) == 0
     assert "length:" in capsys.readouterr().out
     assert main(["measure", str(out), "--area", "1,1", "2,2"]) == 2
-    assert "at least 3 polygon corners" in capsys.readouterr().err
+    assert "a polygon needs at least 3 corners" in capsys.readouterr().err
 
 
 def test_accuracy_study_against_exact_synthetic_lengths(tmp_path, capsys):

@@ -41,6 +41,33 @@ def test_tum_folder_and_its_recording_give_the_same_trajectory(small_tum, record
     assert stats["evaluation"]["ate"]["n_pairs"] == 12  # ground truth travelled in the recording
 
 
+def _replays_as_its_folder(folder, tmp_path):
+    """The folder and its lossless recording run to the same trajectory file (both stamp frames by their depth)."""
+    rec = tmp_path / "rec.mcap"
+    assert main(["record", str(folder), "--out", str(rec), "--color-format", "png", "-q"]) == 0
+    assert main(["run", str(folder), "-o", str(tmp_path / "folder"), "-q"]) == 0
+    assert main(["run", str(rec), "-o", str(tmp_path / "mcap"), "-q"]) == 0
+    a, b = ((tmp_path / d / "trajectory.txt").read_text() for d in ("folder", "mcap"))
+    assert a.splitlines()[1:] and a == b
+
+
+def test_a_recording_with_colour_and_depth_stamps_apart_replays_as_its_folder(small_tum, tmp_path):
+    import shutil
+
+    folder = tmp_path / "apart"
+    shutil.copytree(small_tum, folder)
+    lines = (folder / "depth.txt").read_text().splitlines()
+    shifted = [f"{float(t) + 0.012:.6f} {name}" for t, name in (line.split() for line in lines if not line.startswith("#"))]
+    (folder / "depth.txt").write_text("\n".join(shifted) + "\n")  # depth stamped 12 ms after colour, as a Kinect does
+    _replays_as_its_folder(folder, tmp_path)
+
+
+def test_a_recording_of_a_real_sequence_replays_as_its_folder(tmp_path):
+    from conftest import real_sequence
+
+    _replays_as_its_folder(real_sequence("tum_fr1_xyz_head150"), tmp_path)
+
+
 def test_frames_round_trip(small_tum, recorded):
     tum = list(Session.open(small_tum).source().frames())
     src = _source(recorded)
@@ -110,13 +137,18 @@ def test_truncated_file_keeps_the_frames_before_the_damage(recorded, tmp_path, c
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(data[: int(len(data) * 0.6)])
     out = tmp_path / "run"
-    assert main(["run", str(cut), "-o", str(out), "-q"]) == 2
+    assert main(["run", str(cut), "-o", str(out), "-q"]) == 0  # the frames before the cut are a run
     err = capsys.readouterr().err.strip()
-    assert "cut.mcap: damaged or unreadable after frame" in err and len(err.splitlines()) == 1
+    assert "cut.mcap: damaged or cut short after frame" in err and len(err.splitlines()) == 1
     stats = json.loads((out / "stats.json").read_text())
-    assert 2 <= stats["frames"] < 12
+    assert 2 <= stats["frames"] < 12 and any("cut short" in w for w in stats["warnings"])
     t, _ = read_tum(out / "trajectory.txt")
     assert len(t) == stats["tracked"]
+    # source.on_error=stop: the damage ends the run, in one line, with the frames before it on disk
+    assert main(["run", str(cut), "-o", str(tmp_path / "stop"), "-q", "--set", "source.on_error=stop"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "cut.mcap: damaged or cut short after frame" in err and len(err.splitlines()) == 1
+    assert json.loads((tmp_path / "stop" / "stats.json").read_text())["frames"] == stats["frames"]
 
 
 def test_bad_crc_is_reported(recorded, tmp_path):
@@ -125,8 +157,11 @@ def test_bad_crc_is_reported(recorded, tmp_path):
     data[mid : mid + 64] = bytes(64)  # zero a stretch inside a compressed chunk
     bad = tmp_path / "crc.mcap"
     bad.write_bytes(bytes(data))
-    with pytest.raises(SourceError, match="crc.mcap: damaged or unreadable"):
-        list(_source(bad).frames())
+    src = _source(bad)
+    frames = list(src.frames())
+    assert 0 < len(frames) < 12 and any("crc.mcap: damaged or cut short" in w for w in src.warnings), src.warnings
+    with pytest.raises(SourceError, match="crc.mcap: damaged or cut short"):
+        list(_source(bad, "source.on_error=stop").frames())
 
 
 def test_not_an_mcap_file(tmp_path):
@@ -149,8 +184,10 @@ def test_missing_calibration_and_wrong_topic(small_tum, tmp_path):
     rec.close()
     with pytest.raises(SourceError, match="no calibration before frame 0"):
         list(_source(out).frames())
-    frames_ok = list(_source(out, "source.camera=ros_default").frames())
-    assert len(frames_ok) == 3 and frames_ok[0].camera.fx == 525.0
+    frames_ok = list(_source(out, f"source.camera={small_tum / 'camera.yaml'}").frames())
+    assert len(frames_ok) == 3 and frames_ok[0].camera.fx == 262.5
+    with pytest.raises(SourceError, match="do not fit the camera .*the camera 640x480"):  # a camera of another size is wrong
+        list(_source(out, "source.camera=ros_default").frames())
     with pytest.raises(SourceError, match="no topic '/nope'"):
         _source(out, "source.color_topic=/nope")
 
@@ -201,12 +238,11 @@ bool do_rectify
 """
 
 
-@pytest.mark.parametrize("depth_encoding", ["16UC1", "32FC1"])
-def test_ros2_bag_with_sensor_msgs(small_tum, tmp_path, depth_encoding):
+def _ros2_bag(small_tum, out, depth_encoding="16UC1", n=4):
+    """A ROS 2 bag of the folder's first ``n`` frames: sensor_msgs Image (rgb8, and the depth) and CameraInfo."""
     from mcap_ros2.writer import Writer
 
-    frames = list(Session.open(small_tum).source().frames())[:4]
-    out = tmp_path / "ros2.mcap"
+    frames = list(Session.open(small_tum).source().frames())[:n]
     with open(out, "wb") as fh:
         w = Writer(fh)
         img = w.register_msgdef("sensor_msgs/msg/Image", IMAGE_MSG)
@@ -235,6 +271,13 @@ def test_ros2_bag_with_sensor_msgs(small_tum, tmp_path, depth_encoding):
                 "header": header, "height": cam.height, "width": cam.width, "encoding": depth_encoding,
                 "is_bigendian": 0, "step": step, "data": d.tobytes()}, log_time=t_ns + 3_000_000)
         w.finish()
+    return frames
+
+
+@pytest.mark.parametrize("depth_encoding", ["16UC1", "32FC1"])
+def test_ros2_bag_with_sensor_msgs(small_tum, tmp_path, depth_encoding):
+    out = tmp_path / "ros2.mcap"
+    frames = _ros2_bag(small_tum, out, depth_encoding)
     src = _source(out)
     assert src.topics["color"] == "/camera/color/image_raw" and src.topics["depth"] == "/camera/depth/image_rect_raw"
     got = list(src.frames())
@@ -242,6 +285,32 @@ def test_ros2_bag_with_sensor_msgs(small_tum, tmp_path, depth_encoding):
     assert np.array_equal(got[0].color, frames[0].color)
     np.testing.assert_allclose(got[0].depth_m, frames[0].depth_m, atol=0.0006)
     assert got[0].camera.fx == pytest.approx(frames[0].camera.fx)
+    assert "no depth model recorded" in src.camera_choice.origin  # and the run says so at its start
+
+
+@pytest.mark.parametrize("kept", [0.5, 0.9, 0.99])
+def test_a_ros2_bag_cut_short_gives_its_frames_without_topics_named(small_tum, tmp_path, kept):
+    """A bag cut while recording has no summary: its topics come from the channel records in its data."""
+    out = tmp_path / "ros2.mcap"
+    _ros2_bag(small_tum, out, n=12)
+    cut = tmp_path / "cut.mcap"
+    data = out.read_bytes()
+    cut.write_bytes(data[: int(len(data) * kept)])
+    src = _source(cut)
+    assert src.topics["depth"] == "/camera/depth/image_rect_raw"
+    got = [f for f in src.frames() if hasattr(f, "color")]
+    assert len(got) >= int(12 * kept) - 2, len(got)
+    assert any("cut short" in w for w in src.warnings) or len(got) == 12
+
+
+def test_a_depth_model_joins_a_ros2_bags_calibration(small_tum, tmp_path):
+    out = tmp_path / "ros2.mcap"
+    frames = _ros2_bag(small_tum, out)
+    src = _source(out, "source.depth_model=freiburg1")
+    cam = next(iter(src.frames())).camera
+    assert cam.fx == pytest.approx(frames[0].camera.fx)  # the recorded intrinsics
+    assert cam.depth_readout_s == pytest.approx(1 / 30) and cam.disparity_gradient == (0.0299, -0.0017)  # the model's
+    assert "freiburg1" in src.camera_choice.origin
 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])

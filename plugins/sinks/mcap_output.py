@@ -8,13 +8,20 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from pydantic import Field
+from pydantic import Field, field_validator
 
 from slamkit.plugin import PluginConfig, PluginRegistry, RGBDFrame, Sink, frame_points, hookimpl, quat_xyzw_from_rotation, transform_points
 
 
 class McapOutputConfig(PluginConfig):
     file: str = Field("run.mcap", description="file name inside the run folder")
+
+    @field_validator("file")
+    @classmethod
+    def _inside_the_run(cls, name: str) -> str:
+        if not name or Path(name).name != name or name in (".", ".."):
+            raise ValueError(f"{name!r} is not a plain file name: a sink writes inside the run folder only")
+        return name
     cloud_voxel_m: float = Field(0.03, gt=0, description="voxel size of the keyframe clouds")
     clouds: bool = Field(True, description="write a PointCloud per keyframe")
 

@@ -2,14 +2,11 @@
 
 from __future__ import annotations
 
-from collections import deque
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
-import cv2
 import numpy as np
-from numpy.typing import NDArray
 from pydantic import Field
 from scipy.spatial.transform import Rotation
 
@@ -18,87 +15,93 @@ from slamkit.plugin import (
     COLOR_TOPIC,
     DEPTH_TOPIC,
     GT_TOPIC,
+    CameraChoice,
+    CameraModel,
     CameraSpec,
-    PluginConfig,
+    DepthToColor,
+    ImageSizeError,
     PluginRegistry,
     RGBDFrame,
     Source,
     SourceError,
+    SourceSettings,
     StampedPose,
+    UnreadableFrame,
+    associate,
     camera_from_calibration,
+    choose_camera,
     hookimpl,
-    resolve_camera,
     resolve_depth_latency,
     resolve_depth_registration,
     se3,
 )
 
-
-def _stamp_s(msg: Any, log_time_ns: int) -> float:
-    ts = getattr(msg, "timestamp", None)
-    if ts is None:
-        ts = getattr(getattr(msg, "header", None), "stamp", None)
-        if ts is not None:
-            return float(ts.sec + ts.nanosec * 1e-9)
-        return log_time_ns * 1e-9
-    return float(ts.seconds + ts.nanos * 1e-9)
+from .mcap_decode import choose_topics, decode_color, decode_depth_m, read_channels, read_metadata, stamp_s
 
 
-def decode_color(msg: Any) -> NDArray[np.uint8]:
-    fmt = getattr(msg, "format", None)
-    if fmt is not None:  # CompressedImage (foxglove or ROS)
-        img = cv2.imdecode(np.frombuffer(bytes(msg.data), np.uint8), cv2.IMREAD_COLOR)
-        if img is None:
-            raise ValueError(f"colour image ({fmt}) cannot be decoded")
-        return np.asarray(img, np.uint8)
-    enc = msg.encoding.lower()
-    h, w = int(msg.height), int(msg.width)
-    buf = np.frombuffer(bytes(msg.data), np.uint8)
-    step = int(msg.step)
-    if enc in ("rgb8", "bgr8"):
-        img = buf.reshape(h, step)[:, : w * 3].reshape(h, w, 3)
-        return np.ascontiguousarray(img[..., ::-1]) if enc == "rgb8" else img.copy()
-    if enc in ("mono8", "8uc1"):
-        return np.asarray(cv2.cvtColor(buf.reshape(h, step)[:, :w], cv2.COLOR_GRAY2BGR), np.uint8)
-    raise ValueError(f"colour encoding {msg.encoding!r} is not supported (rgb8, bgr8, mono8, jpeg, png)")
-
-
-def decode_depth_m(msg: Any, units_per_m: float = 1000.0) -> NDArray[np.float32]:
-    """Depth in metres from 16UC1/mono16 or 16-bit PNG (``units_per_m``; REP 118: millimetres) or 32FC1 (metres)."""
-    fmt = getattr(msg, "format", None)
-    if fmt is not None:
-        raw = cv2.imdecode(np.frombuffer(bytes(msg.data), np.uint8), cv2.IMREAD_UNCHANGED)
-        if raw is None or raw.dtype != np.uint16 or raw.ndim != 2:
-            raise ValueError(f"depth CompressedImage ({fmt}) is not a 16-bit single-channel PNG")
-        depth: NDArray[np.float32] = raw.astype(np.float32) * np.float32(1.0 / units_per_m)  # as the TUM source does
-        return depth
-    enc = msg.encoding.lower()
-    h, w, step = int(msg.height), int(msg.width), int(msg.step)
-    big = bool(getattr(msg, "is_bigendian", False))
-    if enc in ("16uc1", "mono16"):
-        arr = np.frombuffer(bytes(msg.data), ">u2" if big else "<u2").reshape(h, step // 2)[:, :w]
-        return np.asarray(arr.astype(np.float32) * np.float32(1.0 / units_per_m), np.float32)
-    if enc == "32fc1":
-        arr = np.frombuffer(bytes(msg.data), ">f4" if big else "<f4").reshape(h, step // 4)[:, :w]
-        out = arr.astype(np.float32)
-        out[~np.isfinite(out)] = 0
-        return out
-    raise ValueError(f"depth encoding {msg.encoding!r} is not supported (16UC1, mono16, 32FC1, 16-bit PNG)")
-
-
-class McapConfig(PluginConfig):
+class McapConfig(SourceSettings):
     path: Path | None = Field(None, description="the .mcap file (set from RECORDING)")
     color_topic: str | None = Field(None, description=f"default: {COLOR_TOPIC} or the first colour image topic")
     depth_topic: str | None = Field(None, description=f"default: {DEPTH_TOPIC} or the first depth image topic")
     calibration_topic: str | None = Field(None, description=f"default: {CALIBRATION_TOPIC} or a CameraInfo topic")
-    ground_truth_topic: str = Field(GT_TOPIC)
-    camera: CameraSpec | None = Field(None, description="override the recorded calibration")
+    ground_truth_topic: str = Field(GT_TOPIC, description="FrameTransform poses of the camera (camera-to-world)")
+    camera: CameraSpec | None = Field(None, description="a camera instead of the recorded calibration (a preset, a file)")
+    depth_model: CameraSpec | None = Field(
+        None, description="a preset or camera file whose depth model (rolling-shutter readout, disparity gradient, depth "
+        "latency) goes with the recorded calibration: a ROS 2 bag records none (freiburg1 for a TUM sequence)"
+    )
     max_dt: float = Field(0.02, gt=0, description="max colour/depth timestamp difference (s)")
+    timestamp: Literal["depth", "rgb"] = Field(
+        "depth", description="stamp each frame with its depth image's capture time or its colour image's stamp, as the "
+        "tum source does (a recording of a TUM folder replays as the folder)"
+    )
     depth_latency_s: float | None = Field(
         None, ge=-0.1, le=0.1, description="depth images were taken this long before their stamps, on the colour "
         "stamps' clock (`slamkit calibrate latency` measures it); colour and depth are paired by capture time "
         "(default: the camera file's depth_latency_s, else 0)"
     )
+
+
+class _Damaged(Exception):
+    """The file cannot be read on from here (its message says why)."""
+
+
+class _Pairing:
+    """Colour and depth images paired as the tum source pairs a folder's lists: by nearest capture time within
+    ``max_dt``, the closest pairs first over the whole recording (``associate``), from a first pass over the
+    stamps; the second pass hands out each pair as soon as both its images have come."""
+
+    def __init__(self, colour_stamps: list[float], depth_captures: list[float], max_dt: float) -> None:
+        tc, td = np.asarray(colour_stamps), np.asarray(depth_captures)
+        oc, od = np.argsort(tc, kind="stable"), np.argsort(td, kind="stable")
+        i, j = associate(tc[oc], td[od], max_dt)
+        self.pairs = sorted(zip(oc[i].tolist(), od[j].tolist()))  # (colour, depth) arrival numbers, colour order
+        self.wanted_c = {c for c, _ in self.pairs}
+        self.wanted_d = {d for _, d in self.pairs}
+        self.colors: dict[int, tuple[float, Any]] = {}
+        self.depths: dict[int, tuple[float, Any]] = {}
+        self.n_colors = self.n_depths = 0
+        self._next = 0
+
+    def add_color(self, t: float, msg: Any) -> None:
+        if self.n_colors in self.wanted_c:
+            self.colors[self.n_colors] = (t, msg)
+        self.n_colors += 1
+
+    def add_depth(self, t: float, msg: Any) -> None:
+        if self.n_depths in self.wanted_d:
+            self.depths[self.n_depths] = (t, msg)
+        self.n_depths += 1
+
+    def ready(self) -> Iterator[tuple[float, Any, float, Any]]:
+        """(colour stamp, colour message, depth capture time, depth message) of the next pairs whose images came."""
+        while self._next < len(self.pairs):
+            c, d = self.pairs[self._next]
+            if c not in self.colors or d not in self.depths:
+                return
+            (t_c, msg_c), (t_d, msg_d) = self.colors.pop(c), self.depths.pop(d)
+            self._next += 1
+            yield t_c, msg_c, t_d, msg_d
 
 
 class McapSource(Source[McapConfig]):
@@ -122,158 +125,137 @@ class McapSource(Source[McapConfig]):
             if fh.read(8)[:5] != b"\x89MCAP":
                 raise SourceError(f"{self.path} is not an MCAP file (bad magic); re-record it")
         self._gt: list[StampedPose] = []
-        self.metadata = self._read_metadata()
-        self.depth_scale = float(self.metadata.get("depth_scale", 1000.0))
-        self.depth_readout_s = float(self.metadata.get("depth_readout_s", 0.0))  # the recorded camera's shutter
-        try:  # and its depth calibration
-            gx, gy = (float(v) for v in self.metadata.get("disparity_gradient", "0 0").split())
+        self._read_one = False
+        self.metadata = read_metadata(self.path)
+        try:
+            self.depth_scale = float(self.metadata.get("depth_scale", 1000.0))
+            self.depth_readout_s = float(self.metadata.get("depth_readout_s", 0.0))  # the recorded camera's shutter
+            gx, gy = (float(v) for v in self.metadata.get("disparity_gradient", "0 0").split())  # and depth calibration
         except ValueError:
-            raise SourceError(f"{self.path}: metadata disparity_gradient {self.metadata['disparity_gradient']!r} is "
-                              "not two numbers; re-record it") from None
+            raise SourceError(f"{self.path}: its slamkit metadata is damaged ({self.metadata}); re-record it") from None
         self.disparity_gradient = (gx, gy)
-        self.topics = self._choose_topics()
+        self.topics = {**choose_topics(self.path, read_channels(self.path), c.color_topic, c.depth_topic,
+                                       c.calibration_topic), "gt": c.ground_truth_topic}
+        self._model = choose_camera(c.depth_model) if c.depth_model is not None else None
+        self._reg: DepthToColor | None = None
+        spec = c.camera if c.camera is not None else c.depth_model
+        self._latency = c.depth_latency_s if c.depth_latency_s is not None else (
+            resolve_depth_latency(spec) if spec is not None else 0.0)
+        if c.camera is not None:
+            self.camera_choice = choose_camera(c.camera)
+            # a camera file with depth_camera + T_color_depth: depth comes from its own camera (7-Scenes style)
+            self._reg = resolve_depth_registration(c.camera, self.camera_choice.camera)
 
-    def _reader(self, fh: Any, streaming: bool = True) -> Any:
-        """Streaming (record by record, so everything before a damaged spot is read) or seeking (summary)."""
-        from mcap.reader import NonSeekingReader, SeekingReader
+    def _calibration(self, msg: Any, topic: str) -> None:
+        """The recorded calibration becomes the camera, with the recording's depth model or ``depth_model``'s."""
+        readout, gradient = self.depth_readout_s, self.disparity_gradient
+        if self._model is not None:
+            readout, gradient = self._model.camera.depth_readout_s, self._model.camera.disparity_gradient
+            model = f"the depth model of {self._model.origin}"
+        elif self.metadata:
+            model = "the depth model in its slamkit metadata"
+        else:
+            model = "no depth model recorded (source.depth_model=PRESET or a camera file adds one)"
+        cam = camera_from_calibration(msg, self.depth_scale, readout, gradient, f"{self.path}: {topic}")
+        self.camera_choice = CameraChoice(cam, f"the recording's calibration on {topic}, {model}")
+
+    def frames(self) -> Iterator[RGBDFrame | UnreadableFrame]:
+        c, topics = self.config, self.topics
+        pairing, damage = self._pairing(), None
+        index = 0
+        try:
+            for topic, t, decoded in self._messages([t for t in topics.values() if t]):
+                if topic == topics["color"]:
+                    pairing.add_color(t, decoded)
+                elif topic == topics["depth"]:
+                    pairing.add_depth(t - self._latency, decoded)  # its capture time
+                elif topic == topics["calibration"] and self.camera_choice is None:
+                    self._calibration(decoded, topic)
+                elif topic == topics["gt"]:
+                    self._gt.append(_transform_pose(decoded))
+                if self.camera_choice is None:
+                    continue  # a frame's calibration may come after its images
+                for pair in pairing.ready():
+                    yield self._frame(index, *pair)
+                    index += 1
+        except _Damaged as exc:
+            damage = f"{self.path}: damaged or cut short after frame {index - 1} ({exc})" if index else \
+                f"{self.path}: damaged or cut short before the first frame ({exc})"
+        for pair in pairing.ready():  # pairs still waiting for a calibration
+            yield self._frame(index, *pair)
+            index += 1
+        if damage is not None and not index:
+            raise SourceError(damage)
+        if damage is not None:
+            if c.on_error == "stop":
+                raise SourceError(damage)
+            self.warnings.append(f"{damage}; the frames before it were read")
+
+    def _pairing(self) -> _Pairing:
+        """The first pass: every colour and depth stamp (up to any damage), paired."""
+        stamps: dict[str, list[float]] = {self.topics["color"] or "": [], self.topics["depth"] or "": []}
+        try:
+            for topic, t, _ in self._messages(list(stamps)):
+                stamps[topic].append(t)
+        except _Damaged:  # the second pass says where the damage is
+            pass
+        colour, depth = (stamps[self.topics[k] or ""] for k in ("color", "depth"))
+        return _Pairing(colour, [t - self._latency for t in depth], self.config.max_dt)
+
+    def _messages(self, topics: list[str]) -> Iterator[tuple[str, float, Any]]:
+        """(topic, stamp, decoded message) of ``topics`` in the file's order, up to any damage (``_Damaged``)."""
+        try:
+            with open(self.path, "rb") as fh:
+                for _s, channel, message, decoded in self._reader(fh).iter_decoded_messages(topics=topics,
+                                                                                           log_time_order=False):
+                    yield channel.topic, stamp_s(decoded, message.log_time), decoded
+        except SourceError:
+            raise
+        except Exception as exc:  # truncated chunk, bad CRC, unknown schema: what came before it stands
+            first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+            raise _Damaged(f"{type(exc).__name__}: {first}") from None
+
+    def _frame(self, index: int, t_c: float, msg_c: Any, t_d: float, msg_d: Any) -> RGBDFrame | UnreadableFrame:
+        if self.camera_choice is None:
+            raise SourceError(f"{self.path}: no calibration before frame {index} (topic {self.topics['calibration']}); "
+                              "set source.camera")
+        cam: CameraModel = self.camera_choice.camera
+        stamp = t_d if self.config.timestamp == "depth" else t_c
+        depth_cam = self._reg.depth_camera if self._reg is not None else cam
+        try:
+            color = decode_color(msg_c, (cam.width, cam.height))
+            depth = decode_depth_m(msg_d, self.depth_scale, (depth_cam.width, depth_cam.height))
+            if self._reg is not None:
+                depth = self._reg.apply(depth)
+            if color.shape[:2] != (cam.height, cam.width) or depth.shape != (cam.height, cam.width):
+                raise ImageSizeError(f"colour {color.shape[1]}x{color.shape[0]} and depth {depth.shape[1]}x"
+                                     f"{depth.shape[0]}, the camera {cam.width}x{cam.height}")
+        except ImageSizeError as exc:
+            misfit = f"{self.path}: frame {index}: the images do not fit the camera ({exc}; {self.camera_choice.origin})"
+            if not self._read_one:  # nothing of the recording fits the camera: the camera is wrong, not a frame
+                raise SourceError(f"{misfit}; set source.camera") from None
+            return self.config.unreadable(index, stamp, misfit)
+        except ValueError as exc:
+            return self.config.unreadable(index, stamp, f"{self.path}: frame {index} at t={t_c:.6f}: {exc}")
+        self._read_one = True
+        return RGBDFrame(index, stamp, color, depth, cam, {"mcap": str(self.path)}, t_c, t_d + self._latency)
+
+    def _reader(self, fh: Any) -> Any:
+        """Record by record, so that everything before a damaged spot is read."""
+        from mcap.reader import NonSeekingReader
         from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoders
         from mcap_ros2.decoder import DecoderFactory as Ros2Decoders
 
-        cls = NonSeekingReader if streaming else SeekingReader
-        return cls(fh, validate_crcs=True, decoder_factories=[ProtobufDecoders(), Ros2Decoders()])
-
-    def _read_metadata(self) -> dict[str, str]:
-        """slamkit's metadata record: written before the first message, so found even in a cut file."""
-        from mcap.records import Message, Metadata
-        from mcap.stream_reader import StreamReader
-
-        try:
-            with open(self.path, "rb") as fh:
-                for record in StreamReader(fh, skip_magic=False).records:
-                    if isinstance(record, Metadata) and record.name == "slamkit":
-                        return dict(record.metadata)
-                    if isinstance(record, Message):
-                        break
-        except Exception:
-            pass
-        return {}
-
-    def _choose_topics(self) -> dict[str, str | None]:
-        """Topics from config, else slamkit's defaults, else the first matching ROS 2 topics."""
-        c = self.config
-        channels: dict[str, str] = {}
-        try:
-            with open(self.path, "rb") as fh:
-                summary = self._reader(fh, streaming=False).get_summary()
-                if summary is not None:
-                    for ch in summary.channels.values():
-                        channels[ch.topic] = summary.schemas[ch.schema_id].name if ch.schema_id in summary.schemas else ""
-        except Exception:
-            summary = None  # a file without a summary (cut off while recording): fall back to the defaults
-        if summary is None:
-            channels = {}
-
-        def pick(explicit: str | None, default: str, want: tuple[str, ...], hint: str) -> str | None:
-            if explicit:
-                if channels and explicit not in channels:
-                    raise SourceError(f"{self.path}: no topic {explicit!r} (topics: {', '.join(sorted(channels))})")
-                return explicit
-            if not channels or default in channels:
-                return default
-            for topic, schema in sorted(channels.items()):
-                if schema.endswith(want) and hint in topic:
-                    return topic
-            for topic, schema in sorted(channels.items()):
-                if schema.endswith(want):
-                    return topic
-            return None
-
-        img = ("Image", "CompressedImage", "RawImage")
-        color = pick(c.color_topic, COLOR_TOPIC, img, "color") or pick(None, COLOR_TOPIC, img, "rgb")
-        depth = pick(c.depth_topic, DEPTH_TOPIC, img, "depth")
-        calib = pick(c.calibration_topic, CALIBRATION_TOPIC, ("CameraCalibration", "CameraInfo"), "color")
-        if color is None or depth is None or color == depth:
-            raise SourceError(
-                f"{self.path}: cannot tell the colour and depth topics apart (topics: {', '.join(sorted(channels))}); "
-                "set source.color_topic and source.depth_topic"
-            )
-        return {"color": color, "depth": depth, "calibration": calib, "gt": c.ground_truth_topic}
-
-    def frames(self) -> Iterator[RGBDFrame]:
-        c = self.config
-        cam = resolve_camera(c.camera) if c.camera is not None else None
-        # a camera file with depth_camera + T_color_depth: depth comes from its own camera (7-Scenes style)
-        reg = resolve_depth_registration(c.camera, cam) if c.camera is not None and cam is not None else None
-        latency = c.depth_latency_s if c.depth_latency_s is not None else (
-            resolve_depth_latency(c.camera) if c.camera is not None else 0.0)
-        colors: deque[tuple[float, Any]] = deque()
-        depths: deque[tuple[float, Any]] = deque()
-        index = 0
-        topics = [t for t in self.topics.values() if t]
-        last_depth_t = -np.inf
-
-        def emit(final: bool) -> Iterator[RGBDFrame]:
-            nonlocal index
-            while colors and (final or colors[0][0] + c.max_dt < last_depth_t):
-                t_c, msg_c = colors.popleft()
-                while depths and depths[0][0] < t_c - c.max_dt:
-                    depths.popleft()
-                if not depths:
-                    continue
-                k = int(np.argmin([abs(t - t_c) for t, _ in depths]))
-                if abs(depths[k][0] - t_c) > c.max_dt:
-                    continue
-                t_d, msg_d = depths[k]
-                del depths[k]
-                if cam is None:
-                    raise SourceError(f"{self.path}: no calibration before frame {index} (topic "
-                                      f"{self.topics['calibration']}); set source.camera")
-                try:
-                    color = decode_color(msg_c)
-                    depth = decode_depth_m(msg_d, self.depth_scale)
-                except ValueError as exc:
-                    raise SourceError(f"{self.path}: frame {index} at t={t_c:.6f}: {exc}") from None
-                if reg is not None:
-                    depth = reg.apply(depth)
-                if color.shape[:2] != depth.shape:
-                    raise SourceError(f"{self.path}: frame {index}: colour {color.shape[1]}x{color.shape[0]} and depth "
-                                      f"{depth.shape[1]}x{depth.shape[0]} differ in size")
-                yield RGBDFrame(index, t_c, color, depth, cam, {"mcap": str(self.path)}, t_c, t_d + latency)
-                index += 1
-
-        try:
-            with open(self.path, "rb") as fh:
-                for _schema, channel, message, decoded in self._reader(fh).iter_decoded_messages(topics=topics, log_time_order=False):
-                    topic = channel.topic
-                    t = _stamp_s(decoded, message.log_time)
-                    if topic == self.topics["color"]:
-                        colors.append((t, decoded))
-                    elif topic == self.topics["depth"]:
-                        t -= latency  # its capture time
-                        depths.append((t, decoded))
-                        last_depth_t = max(last_depth_t, t)
-                    elif topic == self.topics["calibration"] and cam is None:
-                        cam = camera_from_calibration(decoded, self.depth_scale, self.depth_readout_s, self.disparity_gradient,
-                                                      f"{self.path}: {topic}")
-                    elif topic == self.topics["gt"]:
-                        self._gt.append(_transform_pose(decoded))
-                        continue
-                    yield from emit(False)
-        except SourceError:
-            raise
-        except Exception as exc:  # truncated chunk, bad CRC, unknown schema...
-            where = f" after frame {index - 1}" if index else " before the first frame"
-            first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
-            raise SourceError(f"{self.path}: damaged or unreadable{where} ({type(exc).__name__}: {first})") from None
-        yield from emit(True)
+        return NonSeekingReader(fh, validate_crcs=True, decoder_factories=[ProtobufDecoders(), Ros2Decoders()])
 
     def ground_truth(self) -> list[StampedPose] | None:
         if not self._gt:  # also readable before or without iterating the frames
             try:
                 with open(self.path, "rb") as fh:
-                    for _s, _c, _m, decoded in self._reader(fh).iter_decoded_messages(topics=[self.topics["gt"]], log_time_order=False):
+                    for _s, _c, _m, decoded in self._reader(fh).iter_decoded_messages(topics=[self.topics["gt"]],
+                                                                                     log_time_order=False):
                         self._gt.append(_transform_pose(decoded))
-            except Exception:
+            except Exception:  # a damaged file: the poses before the damage
                 pass
         return sorted(self._gt, key=lambda p: p.timestamp) or None
 

@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 from pathlib import Path
 from typing import Any
 
-from ..core.evaluation import evaluate, scan_time_offset
+from ..core.errors import DataError
+from ..core.evaluation import MAX_SCAN_OFFSET_S, evaluate, scan_time_offset
 from ..io.trajectory import read_tum
 
 
@@ -29,11 +31,16 @@ def register(sub: Any) -> None:
 def main(args: argparse.Namespace) -> int:
     t_est, T_est = read_tum(Path(args.estimate))
     t_gt, T_gt = read_tum(Path(args.groundtruth))
+    if not math.isfinite(args.offset):
+        raise DataError(f"--offset {args.offset}: not a number of seconds")
+    if args.scan_offset and not (math.isfinite(args.scan_offset) and 0 < args.scan_offset <= MAX_SCAN_OFFSET_S):
+        raise DataError(f"--scan-offset {args.scan_offset}: the range must be positive and at most {MAX_SCAN_OFFSET_S} s "
+                        "(a sensor's latency is milliseconds; a larger lag means the clocks differ: use --offset)")
     t_est = t_est + args.offset
     result = evaluate(t_est, T_est, t_gt, T_gt, max_dt=args.max_dt, with_scale=args.sim3)
     result["offset_s"] = args.offset
     scan: list[tuple[float, float]] = []
-    if args.scan_offset:
+    if args.scan_offset:  # 0: no scan
         scan = scan_time_offset(t_est, T_est, t_gt, T_gt, args.scan_offset, max_dt=args.max_dt)
         result["offset_scan"] = [{"offset_s": round(o, 4), "ate_rmse_m": e} for o, e in scan]
     if args.json:

@@ -7,8 +7,10 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from ..core.errors import OutputError
 from ..core.types import UnreadableFrame, readable
 from ..io.mcap_format import write_mcap
+from ..io.outputs import replacing
 from ..io.tum_folder import write_tum_folder
 from ._common import add_config_options, open_session, require
 
@@ -42,6 +44,7 @@ def main(args: argparse.Namespace) -> int:
     require(args.recording is not None or any(o.startswith("source.type=") for o in args.set),
             "record needs a RECORDING or --set source.type=NAME (see `slamkit plugins --kind source`)")
     session = open_session(args.recording, args)
+    out = _output(Path(args.out), Path(args.recording) if args.recording else None)
     source = session.source()
     skipped: list[UnreadableFrame] = []
     try:
@@ -49,15 +52,28 @@ def main(args: argparse.Namespace) -> int:
 
         frames = tqdm(readable(source.frames(), skipped), total=len(source) or None, unit="frame", file=sys.stderr,
                       leave=False, disable=args.quiet)
-        out = Path(args.out)
         if out.suffix.lower() == ".mcap":
-            n = write_mcap(frames, out, source.ground_truth(), color_format=args.color_format,
-                           depth_format=args.depth_format, source_name=session.source_name).frames
+            with replacing(out) as tmp:  # a failed recording leaves no half-written file
+                n = write_mcap(frames, tmp, source.ground_truth(), color_format=args.color_format,
+                               depth_format=args.depth_format, source_name=session.source_name).frames
         else:
             n = write_tum_folder(frames, out, source.ground_truth())
+    except OSError as exc:
+        raise OutputError(f"{out} cannot be written ({exc.strerror or exc})") from None
     finally:
         source.close()
     print(f"wrote {n} frames to {args.out}")
     for f in skipped:
         print(f"left out frame {f.index}: {f.reason}")
     return 0
+
+
+def _output(out: Path, recording: Path | None) -> Path:
+    """Where a recording may be written: not over its input, and in a folder that exists."""
+    if recording is not None:
+        src, dst = recording.resolve(), out.resolve()
+        if dst == src or src in dst.parents:
+            raise OutputError(f"--out {out} would write into the recording it reads ({recording}); choose another --out")
+    if not out.parent.is_dir():
+        raise OutputError(f"--out {out}: the folder {out.parent} does not exist")
+    return out

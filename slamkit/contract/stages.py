@@ -98,6 +98,11 @@ class Source(Plugin[C]):
     #: the camera the source uses and where it came from, once known (before the first frame at the latest)
     camera_choice: CameraChoice | None = None
 
+    def __init__(self, config: C | None = None) -> None:
+        super().__init__(config)
+        #: what the user should be told of the recording (damage, gaps), said when the run ends
+        self.warnings: list[str] = []
+
     @classmethod
     def probe(cls, path: Path) -> bool:
         """Whether this source can open the recording at ``path`` (used to detect RECORDING's kind).

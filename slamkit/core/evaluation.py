@@ -9,6 +9,7 @@ rotation (deg).
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -21,6 +22,8 @@ from .geometry import interpolate_poses, quat_xyzw_from_rotation
 __all__ = ["AteResult", "absolute_trajectory_error", "associate", "evaluate", "scan_time_offset"]
 
 F64 = NDArray[np.float64]
+#: the widest stamp-offset scan (s)
+MAX_SCAN_OFFSET_S = 1.0
 
 
 def associate(
@@ -75,7 +78,13 @@ def _evo_trajectory(t: NDArray[np.float64], T: NDArray[np.float64]) -> Any:
     return PoseTrajectory3D(positions_xyz=T[:, :3, 3], orientations_quat_wxyz=q[:, [3, 0, 1, 2]], timestamps=np.asarray(t))
 
 
+def _check_max_dt(max_dt: float) -> None:
+    if not (math.isfinite(max_dt) and max_dt > 0):
+        raise DataError(f"the association tolerance {max_dt} s must be a positive number of seconds (TUM: 0.02)")
+
+
 def _synced(t_est: F64, T_est: F64, t_gt: F64, T_gt: F64, max_dt: float, min_pairs: int) -> tuple[Any, Any]:
+    _check_max_dt(max_dt)
     from evo.core import sync
 
     order = np.argsort(t_gt)
@@ -123,7 +132,12 @@ def scan_time_offset(
     ground truth's clock disagree (driver latency, an unsynchronized mocap) by about that much, and the ATE at
     offset 0 carries velocity times that lag. The ground truth is interpolated at the shifted stamps (linear
     in position, slerp in rotation; only between samples at most ``max_dt`` from the stamp), so that steps
-    finer than its sampling interval still count. Benchmarks report the ATE at offset 0, by association."""
+    finer than its sampling interval still count. Benchmarks report the ATE at offset 0, by association. An offset
+    at which fewer than half of the poses meet the ground truth is left out (its ATE would be of a few poses)."""
+    if not (math.isfinite(max_offset) and 0 < max_offset <= MAX_SCAN_OFFSET_S):
+        raise DataError(f"the offset scan's range {max_offset} s must be positive and at most {MAX_SCAN_OFFSET_S} s "
+                        "(a sensor's latency is milliseconds; a larger lag means the clocks differ: use --offset)")
+    _check_max_dt(max_dt)
     order = np.argsort(t_gt)
     tg, Tg = np.asarray(t_gt, np.float64)[order], np.asarray(T_gt, np.float64)[order]
     n = round(max_offset / step)
@@ -133,7 +147,7 @@ def scan_time_offset(
         t = np.asarray(t_est, np.float64) + shift
         j = np.clip(np.searchsorted(tg, t), 1, len(tg) - 1)
         ok = (t >= tg[0]) & (t <= tg[-1]) & (np.minimum(t - tg[j - 1], tg[j] - t) <= max_dt)
-        if ok.sum() < 3:
+        if ok.sum() < max(3, len(t) / 2):
             continue
         ref = _evo_trajectory(t[ok], interpolate_poses(tg, Tg, t[ok]))
         est = _evo_trajectory(t[ok], np.asarray(T_est)[ok])
@@ -146,9 +160,14 @@ def _ate(ref: Any, est: Any, with_scale: bool, n_estimated: int) -> AteResult:
     import copy
 
     from evo.core import metrics
+    from evo.core.geometry import GeometryException
 
     aligned = copy.deepcopy(est)
-    aligned.align(ref, correct_scale=with_scale)
+    try:
+        aligned.align(ref, correct_scale=with_scale)
+    except GeometryException as exc:
+        raise DataError(f"the trajectories cannot be aligned ({exc}): the poses must span more than a line (a "
+                        "trajectory that stands still has no ATE)") from None
     ape = metrics.APE(metrics.PoseRelation.translation_part)
     ape.process_data((ref, aligned))
     s = ape.get_all_statistics()

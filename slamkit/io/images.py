@@ -10,11 +10,15 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["decode_image", "image_size"]
+__all__ = ["ImageSizeError", "decode_image", "image_size"]
 
 _PNG = b"\x89PNG\r\n\x1a\n"
 #: JPEG start-of-frame markers (baseline, progressive, lossless...); C4, C8 and CC are not frames
 _SOF = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}
+
+
+class ImageSizeError(ValueError):
+    """An image whose header gives another size than the camera's."""
 
 
 def image_size(data: bytes) -> tuple[int, int] | None:
@@ -46,10 +50,10 @@ def image_size(data: bytes) -> tuple[int, int] | None:
 
 def decode_image(data: bytes, flags: int, expect: tuple[int, int] | None = None) -> NDArray[Any]:
     """A PNG or JPEG image decoded with OpenCV (``cv2.IMREAD_*`` ``flags``). Its header is checked against ``expect``
-    (width, height) before decoding; a size that differs, or bytes that do not decode, raise ValueError."""
+    (width, height) before decoding: a size that differs raises ImageSizeError, bytes that do not decode ValueError."""
     size = image_size(data)
     if expect is not None and size is not None and size != expect:
-        raise ValueError(f"the image is {size[0]}x{size[1]}, the camera {expect[0]}x{expect[1]}")
+        raise ImageSizeError(f"the image is {size[0]}x{size[1]}, the camera {expect[0]}x{expect[1]}")
     img = cv2.imdecode(np.frombuffer(data, np.uint8), flags)
     if img is None:
         raise ValueError("not a readable image (damaged, cut short, or not PNG/JPEG)")

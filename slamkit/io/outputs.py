@@ -35,9 +35,10 @@ from .trajectory import TrajectoryWriter
 
 __all__ = ["RUN_FILES", "RunOutputs", "replacing", "write_ply"]
 
-#: what a run writes (a folder holding any of them holds a run); ``map_segment*.ply`` too
+#: what a run writes (a folder holding any of them holds a run); ``map_segment*.ply`` too, and run.mcap is the
+#: mcap_output sink's default
 RUN_FILES = ("config.yaml", "stats.json", "trajectory.txt", "trajectory_odometry.txt", "keyframes.g2o", "map.ply",
-             "floorplan.png", "floorplan.json")
+             "floorplan.png", "floorplan.json", "run.mcap")
 
 
 @contextmanager

@@ -35,6 +35,7 @@ class RunResult:
     stage_ms: dict[str, dict[str, float]] = field(default_factory=dict)
     evaluation: dict[str, Any] | None = None
     mapping: dict[str, Any] | None = None
+    warnings: list[str] = field(default_factory=list)
 
     @property
     def fps(self) -> float:
@@ -62,6 +63,9 @@ class RunResult:
             if "ate_in_map" in self.evaluation:
                 m = self.evaluation["ate_in_map"]
                 out.append(f"ATE of the frames in the map alone: {m['rmse_m'] * 100:.2f} cm over {m['n_pairs']} poses")
+        elif self.evaluation and "error" in self.evaluation:
+            out.append(f"no ATE: {self.evaluation['error']}")
+        out += [f"warning: {w}" for w in self.warnings]
         if self.error:
             out.append(f"stopped on error: {self.error}")
         out.append(f"outputs in {self.output_dir}")

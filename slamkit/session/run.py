@@ -134,9 +134,14 @@ class Run:
         self.camera = choice
         self.log(choice.line())
         if choice.guessed:
-            self.log(f"warning: the camera is a guess ({choice.origin}); give the recording a camera.yaml, or "
-                     "--set source.camera=FILE (docs/guide/own-data.md)")
+            self.warn(f"the camera is a guess ({choice.origin}); give the recording a camera.yaml, or --set "
+                      "source.camera=FILE (docs/guide/own-data.md)")
         self.outputs.write_config(self.config, choice.as_mapping())
+
+    def warn(self, text: str) -> None:
+        """Something the user must know: said now, and kept in stats.json."""
+        self.result.warnings.append(text)
+        self.log(f"warning: {text}")
 
     def skip(self, frame: UnreadableFrame) -> None:
         """A frame the source could not read: recorded lost with its reason (the sinks see only frames)."""
@@ -234,6 +239,7 @@ class Run:
             "error": s.error,
             "stage_ms": s.stage_ms,
             "camera": self.camera.to_record() if self.camera is not None else None,
+            "warnings": s.warnings,
             "evaluation": s.evaluation,
             "mapping": s.mapping,
             "per_frame": records,

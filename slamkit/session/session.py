@@ -184,8 +184,10 @@ class Session:
         try:
             gt = source.ground_truth()
         except SlamkitError as exc:  # the run is scored without it, and says why
-            run.log(f"warning: no ATE: the ground truth cannot be read ({exc})")
+            run.warn(f"no ATE: the ground truth cannot be read ({exc})")
             run.result.evaluation = {"error": f"ground truth: {exc}"}
+        for text in source.warnings:
+            run.warn(text)
         try:
             run.finish(gt)
         finally:

@@ -4,14 +4,17 @@ areas of floor-plan regions, each printed with its unit."""
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from ..core.errors import DataError, SourceError
 from ..core.geometry import transform_points
 from ..core.projection import lift_pixels
-from ..core.text import read_yaml
+from ..core.text import read_text, read_yaml
 from ..io.trajectory import read_tum
 from ..mapping.floorplan import polygon_area_m2
 from ..session.session import Session
@@ -19,14 +22,70 @@ from ..session.session import Session
 __all__ = ["accuracy_study", "measure", "parse_point", "world_points"]
 
 
-def parse_point(text: str, n: int, what: str) -> np.ndarray:
+def parse_point(text: str, n: int, what: str) -> NDArray[np.float64]:
+    """``n`` comma-separated finite numbers."""
     try:
-        vals = [float(v) for v in text.split(",")]
+        vals = [float(v) for v in str(text).split(",")]
     except ValueError:
         raise DataError(f"{what} {text!r}: expected {n} comma-separated numbers") from None
-    if len(vals) != n:
-        raise DataError(f"{what} {text!r}: expected {n} comma-separated numbers, got {len(vals)}")
-    return np.asarray(vals)
+    return _numbers(vals, n, f"{what} {text!r}")
+
+
+def _numbers(value: Any, n: int, what: str) -> NDArray[np.float64]:
+    try:
+        arr = np.asarray(value, np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        raise DataError(f"{what}: expected {n} numbers, got {value!r}") from None
+    if arr.size != n:
+        raise DataError(f"{what}: expected {n} numbers, got {arr.size}")
+    if not np.all(np.isfinite(arr)):
+        raise DataError(f"{what}: {value!r} is not {n} finite numbers")
+    return arr
+
+
+def _positive(value: Any, what: str) -> float:
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise DataError(f"{what} {value!r} is not a number") from None
+    if not (math.isfinite(x) and x > 0):
+        raise DataError(f"{what} {value!r} must be a positive number")
+    return x
+
+
+def _frame_index(value: Any, what: str) -> int:
+    try:
+        if isinstance(value, bool) or float(value) != int(value) or int(value) < 0:
+            raise ValueError
+        return int(value)
+    except (TypeError, ValueError, OverflowError):
+        raise DataError(f"{what}: frame {value!r} is not a frame index (0, 1, 2...)") from None
+
+
+def _floorplan(run: Path) -> dict[str, Any]:
+    """The run's floor plan's metadata (cell size and image size in pixels)."""
+    path = run / "floorplan.json"
+    if not path.exists():
+        raise DataError(f"{run} has no floorplan.json (it is written by runs with a map)")
+    try:
+        meta = json.loads(read_text(path, "floor plan"))
+        _positive(meta["cell_m"], "cell_m")
+        int(meta["width_px"]), int(meta["height_px"])
+    except (ValueError, KeyError, TypeError):
+        raise DataError(f"{path} is not a slamkit floor plan's metadata; rerun the run") from None
+    return dict(meta)
+
+
+def _plan_area(poly: NDArray[np.float64], plan: dict[str, Any], what: str) -> float:
+    """The area (m^2) of a polygon of floor-plan pixels, which must lie on the plan."""
+    if len(poly) < 3:
+        raise DataError(f"{what}: a polygon needs at least 3 corners, got {len(poly)}")
+    w, h = int(plan["width_px"]), int(plan["height_px"])
+    outside = (poly[:, 0] < 0) | (poly[:, 0] > w) | (poly[:, 1] < 0) | (poly[:, 1] > h)
+    if outside.any():
+        c = poly[int(np.argmax(outside))]
+        raise DataError(f"{what}: corner {c[0]:g},{c[1]:g} is outside the {w}x{h} floor plan")
+    return polygon_area_m2(poly, float(plan["cell_m"]))
 
 
 def world_points(run: Path, refs: list[tuple[int, tuple[float, float]]]) -> np.ndarray:
@@ -50,6 +109,9 @@ def world_points(run: Path, refs: list[tuple[int, tuple[float, float]]]) -> np.n
         j = int(np.argmin(np.abs(t - frame.timestamp)))
         if abs(t[j] - frame.timestamp) > 1e-4:
             raise DataError(f"frame {index} has no pose in {run / 'trajectory.txt'} (it was not tracked)")
+        cam = frame.camera
+        if not (0 <= uv[0] <= cam.width - 1 and 0 <= uv[1] <= cam.height - 1):
+            raise DataError(f"pixel {uv[0]:g},{uv[1]:g} is outside frame {index}'s {cam.width}x{cam.height} image")
         p = lift_pixels(np.asarray([uv], np.float32), frame.depth_m, frame.camera)
         if not np.isfinite(p).all():
             raise DataError(f"pixel {uv[0]:g},{uv[1]:g} of frame {index} has no depth; pick another")
@@ -84,35 +146,46 @@ def accuracy_study(run: Path, study: Path) -> list[str]:
     for i, obj in enumerate(objects):
         if not isinstance(obj, dict) or ("length_m" not in obj) == ("area_m2" not in obj):
             raise DataError(f"study file {study}: object {i} needs exactly one of length_m or area_m2")
+        what = f"study file {study}: {obj.get('name', f'object {i}')}"
+        _positive(obj.get("length_m", obj.get("area_m2")), f"{what}: the real size")
         if "length_m" in obj:
-            for end in ("a", "b"):
-                e = obj.get(end) or {}
-                if "pixel" in e:
-                    refs.append((int(e["frame"]), (float(e["pixel"][0]), float(e["pixel"][1]))))
-                elif "point" not in e:
-                    raise DataError(f"study file {study}: object {obj.get('name', i)}: {end} needs pixel+frame or point")
+            refs += _ends(obj, what)
     pts = iter(world_points(run, refs)) if refs else iter(())
-    cell = None
+    plan = None
     lines, acc = [], []
     for i, obj in enumerate(objects):
         name = obj.get("name", f"object {i}")
         if "length_m" in obj:
-            ends = [np.asarray(obj[e]["point"], float) if "point" in obj[e] else next(pts) for e in ("a", "b")]
+            ends = [_numbers(obj[e]["point"], 3, f"{name}: point {e}") if "point" in obj[e] else next(pts) for e in ("a", "b")]
             measured, real, unit = float(np.linalg.norm(ends[0] - ends[1])), float(obj["length_m"]), "m"
         else:
-            if cell is None:
-                meta = run / "floorplan.json"
-                if not meta.exists():
-                    raise DataError(f"{run} has no floorplan.json for the area of {name}")
-                cell = json.loads(meta.read_text())["cell_m"]
-            measured = polygon_area_m2(np.asarray(obj["polygon_px"], float), cell)
-            real, unit = float(obj["area_m2"]), "m^2"
+            plan = plan or _floorplan(run)
+            corners = obj.get("polygon_px")
+            if not isinstance(corners, list):
+                raise DataError(f"study file {study}: {name}: polygon_px must be a list of [col, row] corners")
+            poly = np.stack([_numbers(c, 2, f"{name}: a corner") for c in corners]) if corners else np.zeros((0, 2))
+            measured, real, unit = _plan_area(poly, plan, f"{name}"), float(obj["area_m2"]), "m^2"
         a = 100.0 * (1.0 - abs(measured - real) / real)
         acc.append(a)
         lines.append(f"{name}: measured {measured:.4f} {unit}, real {real:.4f} {unit}, error {measured - real:+.4f} {unit}, "
                      f"accuracy {a:.2f} %")
     lines.append(f"overall: {len(acc)} objects, mean accuracy {np.mean(acc):.2f} %, worst {np.min(acc):.2f} %")
     return lines
+
+
+def _ends(obj: dict[str, Any], what: str) -> list[tuple[int, tuple[float, float]]]:
+    """The (frame, pixel) ends of a length, checked; ends given as world points are read later."""
+    refs = []
+    for end in ("a", "b"):
+        e = obj.get(end)
+        if not isinstance(e, dict) or not ("pixel" in e or "point" in e):
+            raise DataError(f"{what}: end {end} needs a pixel and its frame, or a world point")
+        if "pixel" in e:
+            u, v = _numbers(e["pixel"], 2, f"{what}: end {end}'s pixel")
+            refs.append((_frame_index(e.get("frame"), f"{what}: end {end}"), (float(u), float(v))))
+        else:
+            _numbers(e["point"], 3, f"{what}: end {end}'s point")
+    return refs
 
 
 def measure(
@@ -125,17 +198,11 @@ def measure(
         a, b = (parse_point(p, 3, "point") for p in length)
         out.append(f"length: {np.linalg.norm(a - b):.4f} m")
     if pixels:
-        p = _pixel_points(run, int(pixels[0]), pixels[1:])
+        p = _pixel_points(run, _frame_index(pixels[0], "--pixels"), pixels[1:])
         out.append(f"length: {np.linalg.norm(p[0] - p[1]):.4f} m (frame {pixels[0]}, pixels {pixels[1]} to {pixels[2]})")
     if area:
-        meta_path = run / "floorplan.json"
-        if not meta_path.exists():
-            raise DataError(f"{run} has no floorplan.json (it is written by runs with a map)")
-        if len(area) < 3:
-            raise DataError(f"an area needs at least 3 polygon corners, got {len(area)}")
-        meta = json.loads(meta_path.read_text())
         poly = np.stack([parse_point(p, 2, "floor-plan pixel") for p in area])
-        out.append(f"area: {polygon_area_m2(poly, meta['cell_m']):.4f} m^2")
+        out.append(f"area: {_plan_area(poly, _floorplan(run), '--area'):.4f} m^2")
     if not out:
         raise DataError("nothing to measure: give --length, --pixels, --area or --study")
     return out
