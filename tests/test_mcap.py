@@ -151,7 +151,7 @@ def test_truncated_file_keeps_the_frames_before_the_damage(recorded, tmp_path, c
     assert json.loads((tmp_path / "stop" / "stats.json").read_text())["frames"] == stats["frames"]
 
 
-def test_bad_crc_is_reported(recorded, tmp_path):
+def test_a_damaged_chunk_costs_only_its_own_frames(recorded, tmp_path):
     data = bytearray(recorded.read_bytes())
     mid = len(data) // 2
     data[mid : mid + 64] = bytes(64)  # zero a stretch inside a compressed chunk
@@ -159,8 +159,10 @@ def test_bad_crc_is_reported(recorded, tmp_path):
     bad.write_bytes(bytes(data))
     src = _source(bad)
     frames = list(src.frames())
-    assert 0 < len(frames) < 12 and any("crc.mcap: damaged or cut short" in w for w in src.warnings), src.warnings
-    with pytest.raises(SourceError, match="crc.mcap: damaged or cut short"):
+    whole = [f.timestamp for f in _source(recorded).frames()]
+    assert 0 < len(frames) < 12 and frames[-1].timestamp == whole[-1]  # the frames after the damaged chunk are read
+    assert [w for w in src.warnings if "crc.mcap: the messages logged from" in w and "are damaged" in w], src.warnings
+    with pytest.raises(SourceError, match="crc.mcap: the messages logged from .* are damaged"):
         list(_source(bad, "source.on_error=stop").frames())
 
 

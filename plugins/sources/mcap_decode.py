@@ -3,6 +3,7 @@ was cut short before the summary), slamkit's metadata, the choice of topics, and
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -12,7 +13,8 @@ from numpy.typing import NDArray
 
 from slamkit.plugin import CALIBRATION_TOPIC, COLOR_TOPIC, DEPTH_TOPIC, SourceError, decode_image
 
-__all__ = ["choose_topics", "decode_color", "decode_depth_m", "read_channels", "read_metadata", "stamp_s"]
+__all__ = ["Damaged", "choose_topics", "decode_color", "decode_depth_m", "read_channels", "read_messages", "read_metadata",
+           "stamp_s"]
 
 #: records read from a file without a summary before its channel list is taken as whole
 CHANNEL_SCAN_RECORDS = 20000
@@ -29,6 +31,87 @@ def stamp_s(msg: Any, log_time_ns: int) -> float:
             return float(ts.sec + ts.nanosec * 1e-9)
         return log_time_ns * 1e-9
     return float(ts.seconds + ts.nanos * 1e-9)
+
+
+class Damaged(Exception):
+    """The file cannot be read on from here (its message says why)."""
+
+
+def read_messages(path: Path, topics: list[str], damage: list[str]) -> Iterator[tuple[str, float, Any]]:
+    """(topic, stamp, decoded message or None where it cannot be decoded) of ``topics`` in the file's order.
+
+    Record by record, so that everything before a damaged spot is read; a chunk whose contents are damaged (its
+    CRC) is passed over, said in ``damage``, and what follows it is read; damage to the record stream itself
+    (a file cut short, a broken record header) ends it with ``Damaged``."""
+    from mcap.records import Channel, Chunk, Footer, Message, Schema
+    from mcap.stream_reader import StreamReader, breakup_chunk
+    from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoders
+    from mcap_ros2.decoder import DecoderFactory as Ros2Decoders
+
+    factories = [ProtobufDecoders(), Ros2Decoders()]
+    schemas, channels = _summary_records(path)  # the summary repeats them: a damaged first chunk loses no channel
+    decoders: dict[int, Any] = {}
+
+    def decoder(channel: Channel) -> Any:
+        if channel.id not in decoders:
+            schema = schemas.get(channel.schema_id)
+            found = (f.decoder_for(channel.message_encoding, schema) for f in factories)
+            decoders[channel.id] = next((d for d in found if d is not None), None)
+            if decoders[channel.id] is None:
+                raise SourceError(f"{path}: topic {channel.topic} is {channel.message_encoding} "
+                                  f"{schema.name if schema else 'without a schema'}, which slamkit cannot decode")
+        return decoders[channel.id]
+
+    def message(record: Message) -> tuple[str, float, Any] | None:
+        channel = channels.get(record.channel_id)
+        if channel is None or channel.topic not in topics:
+            return None
+        try:
+            decoded = decoder(channel)(record.data)
+        except SourceError:
+            raise
+        except Exception:  # a damaged message: its frame is lost, the rest is read
+            return channel.topic, record.log_time * 1e-9, None
+        return channel.topic, stamp_s(decoded, record.log_time), decoded
+
+    with open(path, "rb") as fh:
+        stream = StreamReader(fh, skip_magic=False, emit_chunks=True, record_size_limit=path.stat().st_size)
+        records = iter(stream.records)
+        while True:
+            try:
+                record = next(records, None)
+            except Exception as exc:  # truncated or broken record: what came before it stands
+                first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+                raise Damaged(f"{type(exc).__name__}: {first}") from None
+            if record is None or isinstance(record, Footer):
+                return
+            inner: list[Any] = [record]
+            if isinstance(record, Chunk):
+                try:
+                    inner = breakup_chunk(record, validate_crc=True)
+                except Exception as exc:
+                    damage.append(f"the messages logged from {record.message_start_time * 1e-9:.6f} to "
+                                  f"{record.message_end_time * 1e-9:.6f} s are damaged ({type(exc).__name__}) and lost")
+                    continue
+            for rec in inner:
+                if isinstance(rec, Schema):
+                    schemas[rec.id] = rec
+                elif isinstance(rec, Channel):
+                    channels[rec.id] = rec
+                elif isinstance(rec, Message) and (out := message(rec)) is not None:
+                    yield out
+
+
+def _summary_records(path: Path) -> tuple[dict[int, Any], dict[int, Any]]:
+    """The schemas and channels of the file's summary section (none when it has none or it is damaged)."""
+    from mcap.reader import SeekingReader
+
+    try:
+        with open(path, "rb") as fh:
+            summary = SeekingReader(fh, validate_crcs=True).get_summary()
+    except Exception:  # cut short or damaged: the records declare them
+        return {}, {}
+    return (dict(summary.schemas), dict(summary.channels)) if summary is not None else ({}, {})
 
 
 def read_metadata(path: Path) -> dict[str, str]:
@@ -52,7 +135,6 @@ def read_channels(path: Path) -> dict[str, str]:
     """Topic -> schema name of every channel, as the records themselves declare them (the first
     ``CHANNEL_SCAN_RECORDS`` records, so a file cut short before its summary, or with a damaged summary, still
     says what it holds); the summary's only where the records declare none."""
-    from mcap.reader import SeekingReader
     from mcap.records import Channel, Schema
     from mcap.stream_reader import StreamReader
 
@@ -71,15 +153,8 @@ def read_channels(path: Path) -> dict[str, str]:
         pass
     if channels:
         return {topic: schemas.get(sid, "") for topic, sid in channels.items()}
-    try:
-        with open(path, "rb") as fh:
-            summary = SeekingReader(fh, validate_crcs=True).get_summary()
-        if summary is not None:
-            return {ch.topic: summary.schemas[ch.schema_id].name if ch.schema_id in summary.schemas else ""
-                    for ch in summary.channels.values()}
-    except Exception:  # no summary either
-        pass
-    return {}
+    schemas_, channels_ = _summary_records(path)
+    return {ch.topic: schemas_[ch.schema_id].name if ch.schema_id in schemas_ else "" for ch in channels_.values()}
 
 
 def choose_topics(path: Path, channels: dict[str, str], color_topic: str | None, depth_topic: str | None,

@@ -36,7 +36,7 @@ from slamkit.plugin import (
     se3,
 )
 
-from .mcap_decode import choose_topics, decode_color, decode_depth_m, read_channels, read_metadata, stamp_s
+from .mcap_decode import Damaged, choose_topics, decode_color, decode_depth_m, read_channels, read_messages, read_metadata
 
 
 class McapConfig(SourceSettings):
@@ -60,10 +60,6 @@ class McapConfig(SourceSettings):
         "stamps' clock (`slamkit calibrate latency` measures it); colour and depth are paired by capture time "
         "(default: the camera file's depth_latency_s, else 0)"
     )
-
-
-class _Damaged(Exception):
-    """The file cannot be read on from here (its message says why)."""
 
 
 class _Pairing:
@@ -161,14 +157,16 @@ class McapSource(Source[McapConfig]):
 
     def frames(self) -> Iterator[RGBDFrame | UnreadableFrame]:
         c, topics = self.config, self.topics
-        pairing, damage = self._pairing(), None
+        pairing, end, lost = self._pairing(), None, list[str]()
         index = 0
         try:
-            for topic, t, decoded in self._messages([t for t in topics.values() if t]):
+            for topic, t, decoded in read_messages(self.path, [t for t in topics.values() if t], lost):
                 if topic == topics["color"]:
                     pairing.add_color(t, decoded)
                 elif topic == topics["depth"]:
                     pairing.add_depth(t - self._latency, decoded)  # its capture time
+                elif decoded is None:
+                    continue
                 elif topic == topics["calibration"] and self.camera_choice is None:
                     self._calibration(decoded, topic)
                 elif topic == topics["gt"]:
@@ -178,42 +176,32 @@ class McapSource(Source[McapConfig]):
                 for pair in pairing.ready():
                     yield self._frame(index, *pair)
                     index += 1
-        except _Damaged as exc:
-            damage = f"{self.path}: damaged or cut short after frame {index - 1} ({exc})" if index else \
+                if lost and c.on_error == "stop":
+                    raise SourceError(f"{self.path}: {lost[0]}")
+        except Damaged as exc:
+            end = f"{self.path}: damaged or cut short after frame {index - 1} ({exc})" if index else \
                 f"{self.path}: damaged or cut short before the first frame ({exc})"
         for pair in pairing.ready():  # pairs still waiting for a calibration
             yield self._frame(index, *pair)
             index += 1
-        if damage is not None and not index:
-            raise SourceError(damage)
-        if damage is not None:
-            if c.on_error == "stop":
-                raise SourceError(damage)
-            self.warnings.append(f"{damage}; the frames before it were read")
+        if not index and (end is not None or lost):
+            raise SourceError(end or f"{self.path}: {lost[0]}; no frame could be read")
+        if end is not None and c.on_error == "stop":
+            raise SourceError(end)
+        self.warnings.extend(f"{self.path}: {what}" for what in lost)
+        if end is not None:
+            self.warnings.append(f"{end}; the frames before it were read")
 
     def _pairing(self) -> _Pairing:
         """The first pass: every colour and depth stamp (up to any damage), paired."""
         stamps: dict[str, list[float]] = {self.topics["color"] or "": [], self.topics["depth"] or "": []}
         try:
-            for topic, t, _ in self._messages(list(stamps)):
+            for topic, t, _ in read_messages(self.path, list(stamps), []):
                 stamps[topic].append(t)
-        except _Damaged:  # the second pass says where the damage is
+        except Damaged:  # the second pass says where the damage is
             pass
         colour, depth = (stamps[self.topics[k] or ""] for k in ("color", "depth"))
         return _Pairing(colour, [t - self._latency for t in depth], self.config.max_dt)
-
-    def _messages(self, topics: list[str]) -> Iterator[tuple[str, float, Any]]:
-        """(topic, stamp, decoded message) of ``topics`` in the file's order, up to any damage (``_Damaged``)."""
-        try:
-            with open(self.path, "rb") as fh:
-                for _s, channel, message, decoded in self._reader(fh).iter_decoded_messages(topics=topics,
-                                                                                           log_time_order=False):
-                    yield channel.topic, stamp_s(decoded, message.log_time), decoded
-        except SourceError:
-            raise
-        except Exception as exc:  # truncated chunk, bad CRC, unknown schema: what came before it stands
-            first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
-            raise _Damaged(f"{type(exc).__name__}: {first}") from None
 
     def _frame(self, index: int, t_c: float, msg_c: Any, t_d: float, msg_d: Any) -> RGBDFrame | UnreadableFrame:
         if self.camera_choice is None:
@@ -222,6 +210,10 @@ class McapSource(Source[McapConfig]):
         cam: CameraModel = self.camera_choice.camera
         stamp = t_d if self.config.timestamp == "depth" else t_c
         depth_cam = self._reg.depth_camera if self._reg is not None else cam
+        if msg_c is None or msg_d is None:
+            which = "colour" if msg_c is None else "depth"
+            return self.config.unreadable(index, stamp, f"{self.path}: frame {index} at t={t_c:.6f}: its {which} "
+                                                        "message is damaged")
         try:
             color = decode_color(msg_c, (cam.width, cam.height))
             depth = decode_depth_m(msg_d, self.depth_scale, (depth_cam.width, depth_cam.height))
@@ -240,22 +232,13 @@ class McapSource(Source[McapConfig]):
         self._read_one = True
         return RGBDFrame(index, stamp, color, depth, cam, {"mcap": str(self.path)}, t_c, t_d + self._latency)
 
-    def _reader(self, fh: Any) -> Any:
-        """Record by record, so that everything before a damaged spot is read."""
-        from mcap.reader import NonSeekingReader
-        from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoders
-        from mcap_ros2.decoder import DecoderFactory as Ros2Decoders
-
-        return NonSeekingReader(fh, validate_crcs=True, decoder_factories=[ProtobufDecoders(), Ros2Decoders()])
-
     def ground_truth(self) -> list[StampedPose] | None:
         if not self._gt:  # also readable before or without iterating the frames
             try:
-                with open(self.path, "rb") as fh:
-                    for _s, _c, _m, decoded in self._reader(fh).iter_decoded_messages(topics=[self.topics["gt"]],
-                                                                                     log_time_order=False):
+                for _t, _s, decoded in read_messages(self.path, [self.topics["gt"] or ""], []):
+                    if decoded is not None:
                         self._gt.append(_transform_pose(decoded))
-            except Exception:  # a damaged file: the poses before the damage
+            except Damaged:  # the poses before the damage
                 pass
         return sorted(self._gt, key=lambda p: p.timestamp) or None
 

@@ -52,7 +52,7 @@ def main(args: argparse.Namespace) -> int:
           f"median {a['median_m'] * 100:.2f}, max {a['max_m'] * 100:.2f} cm")
     for key, s in result["rpe"].items():
         if "error" in s:
-            print(f"RPE {key}: {s['error']}")
+            print(f"RPE {key.replace('_', ' ')}: {s['error']}")
             continue
         scale, unit = (100.0, "cm") if key.endswith("_m") else (1.0, "deg")
         print(f"RPE {key.replace('_', ' ')}: RMSE {s['rmse'] * scale:.3f} {unit}, median {s['median'] * scale:.3f} {unit}")

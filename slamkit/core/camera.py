@@ -76,10 +76,11 @@ def camera_from_dict(data: dict[str, Any], where: str) -> CameraModel:
     return check_camera(cam, where)
 
 
-def check_camera(cam: CameraModel, where: str, error: type[SlamkitError] = ConfigError) -> CameraModel:
-    """``cam`` if its values can be a real camera's, else ``error`` naming the value and ``where`` it came from."""
+def check_camera(cam: CameraModel, where: str, error: type[SlamkitError] = ConfigError, remedy: str = "") -> CameraModel:
+    """``cam`` if its values can be a real camera's, else ``error`` naming the value, ``where`` it came from and
+    the ``remedy``."""
     def bad(what: str) -> SlamkitError:
-        return error(f"{where}: {what}")
+        return error(f"{where}: {what}" + (f"; {remedy}" if remedy else ""))
 
     if not (0 < cam.width <= 16384 and 0 < cam.height <= 16384):
         raise bad(f"the image size {cam.width}x{cam.height} is not a camera's")

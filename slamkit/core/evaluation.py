@@ -196,6 +196,10 @@ def evaluate(
     for label, delta, unit in (("per_frame", 1, Unit.frames), ("per_second", per_second, Unit.frames)):
         for part, rel in (("translation_m", metrics.PoseRelation.translation_part),
                           ("rotation_deg", metrics.PoseRelation.rotation_angle_deg)):
+            if delta >= est.num_poses:
+                out.setdefault("rpe", {})[f"{label}_{part}"] = {
+                    "error": f"not measured: {est.num_poses} matched poses do not span {delta} frame(s)"}
+                continue
             rpe = metrics.RPE(rel, delta=delta, delta_unit=unit, all_pairs=False)
             try:
                 rpe.process_data((ref, est))

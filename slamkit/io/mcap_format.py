@@ -38,6 +38,10 @@ def _stamp(msg_ts: Any, t: float) -> None:
     msg_ts.nanos = round((t - sec) * 1e9) % 1_000_000_000
 
 
+#: uncompressed bytes per chunk: about one VGA frame (colour and depth)
+CHUNK_BYTES = 256 * 1024
+
+
 def _ns(t: float) -> int:
     return round(t * 1e9)
 
@@ -57,7 +61,8 @@ class McapRecorder:
 
         self.path = Path(path)
         self._fh = open(self.path, "wb")
-        self._writer: Any = Writer(self._fh)
+        # small chunks: a damaged chunk costs the frame or two in it, not the recording's first megabyte
+        self._writer: Any = Writer(self._fh, chunk_size=CHUNK_BYTES)
         self.color_format, self.depth_format, self.jpeg_quality = color_format, depth_format, jpeg_quality
         self._meta = {"slamkit_version": __version__, "source": source_name, "color_format": color_format,
                       "depth_format": depth_format}
@@ -163,4 +168,4 @@ def camera_from_calibration(
     dist = tuple(D) if any(D) else ()
     cam = CameraModel(int(msg.width), int(msg.height), K[0], K[4], K[2], K[5], dist, depth_scale, depth_readout_s,
                       disparity_gradient)
-    return check_camera(cam, f"{where} (K = {K}); set source.camera to a camera file", SourceError)
+    return check_camera(cam, f"{where} (K = {K})", SourceError, remedy="set source.camera to a camera file")
