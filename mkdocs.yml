@@ -20,6 +20,7 @@ nav:
   - Architecture: architecture.md
   - Calibration: calibration.md
   - Recording format: recording_format.md
+  - Reliability: reliability.md
   - Benchmarks:
       - Overview: benchmarks/index.md
       - Pipeline: benchmarks/pipeline.md
