@@ -14,6 +14,7 @@ nav:
       - Running slamkit: guide/running.md
       - Your own data: guide/own-data.md
       - Configuration: guide/configuration.md
+      - Comparing variants: guide/comparing.md
       - From Python: guide/python.md
       - Commands: guide/commands.md
   - Writing a plugin: plugins.md
@@ -31,6 +32,8 @@ nav:
       - Keyframe memory: benchmarks/keyframe_memory.md
       - Registration: benchmarks/registration.md
       - Recording: benchmarks/recording.md
+      - The thesis's ICP study: benchmarks/thesis_study.md
+      - Comparisons on Ray: benchmarks/ray.md
   - Research notes: research.md
   - API reference:
       - slamkit: reference/slamkit.md

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Regenerate every table in docs/benchmarks/ (about 30 minutes on a 2-core machine; run it on an idle machine,
+# Regenerate every table in docs/benchmarks/ (about an hour on a 2-core machine; run it on an idle machine,
 # the milliseconds depend on it). Needs the TUM excerpts in ../shared/data.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -19,3 +19,5 @@ python benchmarks/scaling.py --frames 150 450 --set keyframes.type=every_frame -
     --title "Keyframe memory: a keyframe on every frame" --write docs/benchmarks/keyframe_memory.md
 python benchmarks/registration.py --write docs/benchmarks/registration.md
 python benchmarks/recording.py --write docs/benchmarks/recording.md
+python benchmarks/thesis_study.py --write docs/benchmarks/thesis_study.md --screenshot docs/assets/compare_report.png
+python benchmarks/ray_workers.py --write docs/benchmarks/ray.md

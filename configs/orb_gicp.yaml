@@ -2,6 +2,7 @@
 features:
   type: orb
   max_features: 1500
+  image_scale: 1.0   # ORB on the full-size image (a change of type keeps the default SIFT's half size)
 matcher:
   type: flann
   ratio: 0.8

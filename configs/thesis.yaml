@@ -23,3 +23,10 @@ registration:
   type: irls
   kernel: tukey
   metric: point_to_point
+  # IRLS's own scale: 2 cm voxels of every second pixel, 30 iterations to 1e-5 m / rad (a change of type keeps
+  # the default section's sampling, which is chosen for VGICP)
+  voxel_m: 0.02
+  pixel_stride: 2
+  max_iterations: 30
+  translation_eps_m: 1.0e-5
+  rotation_eps_rad: 1.0e-5

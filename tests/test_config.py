@@ -32,10 +32,31 @@ def test_file_merges_over_defaults_and_overrides_win(catalog, tmp_path):
     assert reg.info.name == "irls" and reg.config.kernel == "huber"
 
 
-def test_changing_type_drops_the_old_plugins_keys(catalog):
-    # the default registration section carries voxel_m; kiss_icp also has it, but orb has no contrast_threshold
-    cfg = load_config(None, ["source.type=synthetic", "features.type=orb"], catalog)
-    assert cfg.stage("features").info.name == "orb"
+def test_a_change_of_type_keeps_what_applies_to_the_new_plugin(catalog, tmp_path):
+    # the defaults' shared ICP settings carry over; their VGICP-only key (method) is the old plugin's and goes
+    reg = load_config(None, ["source.type=synthetic", "registration.type=irls"], catalog).stage("registration")
+    assert reg.info.name == "irls" and (reg.config.voxel_m, reg.config.pixel_stride, reg.config.max_iterations) == (0.03, 4, 15)
+    feat = load_config(None, ["source.type=synthetic", "features.type=orb"], catalog).stage("features")
+    assert feat.info.name == "orb" and feat.config.image_scale == 0.5 and not hasattr(feat.config, "contrast_threshold")
+    base = _write(tmp_path, "registration:\n  voxel_m: 0.05\n")
+    for overrides in (["registration.type=irls"], ["registration.type=gicp"]):
+        assert load_config(base, overrides, catalog).stage("registration").config.voxel_m == 0.05
+    assert load_config(None, ["registration.voxel_m=0.05", "registration.type=irls"], catalog).stage(
+        "registration").config.voxel_m == 0.05
+    whole = load_config(None, ["registration.voxel_m=0.05", "registration={type: irls, kernel: huber}"], catalog)
+    assert whole.stage("registration").config.voxel_m == 0.05 and whole.stage("registration").config.kernel == "huber"
+
+
+def test_a_key_the_new_plugin_lacks_is_an_error_naming_it_and_where_it_was_set(catalog, tmp_path):
+    base = _write(tmp_path, "registration:\n  type: gicp\n  method: GICP\n")
+    with pytest.raises(ConfigError, match=rf"{base}: registration.method does not apply to registration 'irls' "
+                                          r"\(set by --set registration.type=irls\)"):
+        load_config(base, ["registration.type=irls"], catalog)
+    with pytest.raises(ConfigError, match=r"--set registration.kernel=huber: registration.kernel does not apply to "
+                                          r"registration 'gicp'"):
+        load_config(None, ["registration.type=irls", "registration.kernel=huber", "registration.type=gicp"], catalog)
+    with pytest.raises(ConfigError, match=r"preprocess.0.max_m does not apply"):
+        load_config(None, ["preprocess.0.max_m=3.0", "preprocess.0.type=bilateral"], catalog)
 
 
 def test_unknown_key_names_file_key_and_valid_keys(catalog, tmp_path):

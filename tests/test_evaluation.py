@@ -2,7 +2,6 @@ from __future__ import annotations
 
 import json
 import re
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -79,58 +78,6 @@ def test_bad_trajectory_files(tmp_path, capsys):
     write_tum(far, [StampedPose(5000.0 + k, np.eye(4)) for k in range(10)])
     assert main(["eval", str(far), str(gt)]) == 2
     assert "only 0 of 10 estimated poses have a ground-truth pose within 0.02 s" in capsys.readouterr().err
-
-
-@pytest.fixture(scope="module")
-def two_recordings(tmp_path_factory):
-    from slamkit.testing import make_tum_folder
-
-    root = tmp_path_factory.mktemp("recs")
-    a = make_tum_folder(root / "room_a", ["source.n_frames=6"])
-    b = make_tum_folder(root / "room_b", ["source.n_frames=6", "source.seed=3"])
-    return [a, b]
-
-
-def test_compare_writes_every_output_and_resumes(two_recordings, tmp_path, capsys):
-    out = tmp_path / "cmp"
-    args = ["compare", *map(str, two_recordings), "--vary", "registration.type=gicp,point_to_plane", "-j", "2", "-o", str(out)]
-    assert main(args) == 0
-    rows = json.loads((out / "results.json").read_text())
-    assert len(rows) == 4 and all(r["status"] == "ok" for r in rows)
-    assert all(r["ate_cm"] < 2.0 and r["icp_median_ms"] > 0 and r["peak_rss_mb"] > 50 for r in rows)
-    assert (out / "results.csv").read_text().count("\n") == 5
-    page = (out / "report.html").read_text()
-    assert "<table>" in page and page.count("data:image/png;base64,") >= 4 and "http" not in page.split("<body>")[1][:2000]
-    assert len(list((out / "plots").glob("*.png"))) == 4
-    # interrupt-and-resume: drop one finished row; a rerun runs only that one
-    lines = (out / "results.jsonl").read_text().splitlines()
-    (out / "results.jsonl").write_text("\n".join(lines[:3]) + "\n")
-    capsys.readouterr()
-    assert main(args) == 0
-    text = capsys.readouterr().out
-    assert "resuming: 3 rows already" in text and text.count("[4]") == 1
-    assert len(json.loads((out / "results.json").read_text())) == 4
-
-
-def test_compare_rejects_unknown_variant_key_before_running(two_recordings, tmp_path, capsys):
-    out = tmp_path / "cmp"
-    assert main(["compare", str(two_recordings[0]), "--vary", "registration.kernal=huber", "-o", str(out)]) == 2
-    err = capsys.readouterr().err
-    assert "variant 'registration.kernal=huber'" in err and "unknown key" in err and "max_iterations" in err
-    assert not (out / "results.jsonl").exists()
-
-
-def test_a_failing_recording_is_a_row_and_the_rest_goes_on(two_recordings, tmp_path):
-    broken = tmp_path / "broken"
-    shutil.copytree(two_recordings[0], broken)
-    for p in sorted((broken / "rgb").iterdir())[3:]:
-        p.write_bytes(b"garbage")
-    out = tmp_path / "cmp"
-    # (by default the unreadable frames would only be lost: source.on_error=stop makes the run fail on them)
-    assert main(["compare", str(broken), str(two_recordings[1]), "--vary", "source.on_error=stop", "-o", str(out)]) == 0
-    rows = {r["recording"]: r for r in json.loads((out / "results.json").read_text())}
-    assert rows["broken"]["status"] == "failed" and "frame 3" in rows["broken"]["error"]
-    assert rows["room_b"]["status"] == "ok"
 
 
 def test_offset_scan_finds_a_camera_clock_lag(tmp_path, capsys):

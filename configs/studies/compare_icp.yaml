@@ -1,6 +1,7 @@
-# The thesis's ICP study on any recording, plus the modern variants:
-#   slamkit compare ../shared/data/tum_fr1_xyz_head150 --study configs/studies/compare_icp.yaml -o runs/icp
-# Every variant gets the same SIFT / ratio-test / 3D-RANSAC initial alignment (the thesis's point).
+# Every ICP variant on the default pipeline:
+#   slamkit compare ../shared/data/tum_fr1_xyz_head150 --study configs/studies/compare_icp.yaml --starts 0 20 40 60 -o runs/icp
+# Every variant gets the default's SIFT / ratio-test / 3D-RANSAC initial alignment and its depth sampling (the
+# registration section's shared settings); only the ICP changes. The thesis's own study: configs/studies/thesis.yaml.
 variants:
   point_to_point_random: [registration.type=point_to_point_random]
   point_to_point_matched: [registration.type=point_to_point_matched]

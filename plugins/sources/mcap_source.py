@@ -99,6 +99,11 @@ class _Pairing:
             self._next += 1
             yield t_c, msg_c, t_d, msg_d
 
+    def wanted(self, start: int, stride: int) -> bool:
+        """Whether the pair just handed out is one of the frames from ``start`` every ``stride``-th."""
+        n = self._next - 1
+        return n >= start and (n - start) % stride == 0
+
 
 class McapSource(Source[McapConfig]):
     """MCAP replay: slamkit recordings (foxglove schemas) and ROS 2 sensor_msgs Image/CompressedImage/CameraInfo."""
@@ -174,16 +179,20 @@ class McapSource(Source[McapConfig]):
                 if self.camera_choice is None:
                     continue  # a frame's calibration may come after its images
                 for pair in pairing.ready():
-                    yield self._frame(index, *pair)
-                    index += 1
+                    if pairing.wanted(c.start, c.stride):
+                        yield self._frame(index, *pair)
+                        index += 1
                 if lost and c.on_error == "stop":
                     raise SourceError(f"{self.path}: {lost[0]}")
         except Damaged as exc:
             end = f"{self.path}: damaged or cut short after frame {index - 1} ({exc})" if index else \
                 f"{self.path}: damaged or cut short before the first frame ({exc})"
         for pair in pairing.ready():  # pairs still waiting for a calibration
-            yield self._frame(index, *pair)
-            index += 1
+            if pairing.wanted(c.start, c.stride):
+                yield self._frame(index, *pair)
+                index += 1
+        if not index and end is None and not lost and c.start:
+            raise SourceError(f"{self.path}: source.start={c.start} is past the end (it has {len(pairing.pairs)} frames)")
         if not index and (end is not None or lost):
             raise SourceError(end or f"{self.path}: {lost[0]}; no frame could be read")
         if end is not None and c.on_error == "stop":

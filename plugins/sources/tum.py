@@ -58,8 +58,6 @@ class TumConfig(SourceSettings):
         "auto", description="freiburg1|freiburg2|freiburg3|ros_default|auto|camera.yaml path|mapping"
     )
     max_dt: float = Field(0.02, gt=0, description="max colour/depth timestamp difference (s)")
-    start: int = Field(0, ge=0, description="first associated frame to use")
-    stride: int = Field(1, ge=1, description="use every n-th frame")
     timestamp: Literal["depth", "rgb"] = Field(
         "depth", description="stamp each frame with its depth image's capture time or its colour image's stamp "
         "(they differ by up to max_dt)"

@@ -26,7 +26,7 @@ from .registry import PluginCatalog, PluginInfo
 from .settings import SETTINGS, MappingSettings, PipelineSettings
 from .stages import Plugin, PluginConfig, Source
 
-__all__ = ["ResolvedConfig", "StageSpec", "default_config", "load_config", "parse_override"]
+__all__ = ["ResolvedConfig", "StageSpec", "default_config", "effective_config", "load_config", "parse_override"]
 
 S = TypeVar("S", bound=Plugin[Any])
 
@@ -113,13 +113,6 @@ def default_config() -> dict[str, Any]:
     return data
 
 
-def _merge_section(base: Any, new: Any) -> Any:
-    """A stage section that keeps its plugin type is merged key by key; a new type replaces it whole."""
-    if isinstance(base, dict) and isinstance(new, dict) and new.get("type", base.get("type")) == base.get("type"):
-        return {**base, **new}
-    return copy.deepcopy(new)
-
-
 def parse_override(text: str) -> tuple[list[str], Any]:
     """``a.b.0.c=value`` -> (["a", "b", "0", "c"], value parsed as YAML)."""
     key, sep, value = text.partition("=")
@@ -130,37 +123,6 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     except yaml.YAMLError:
         parsed = value
     return key.strip().split("."), parsed
-
-
-def _descend(node: Any, part: str, path: list[str], i: int, text: str) -> Any:
-    if isinstance(node, list):
-        try:
-            return node[int(part)]
-        except (ValueError, IndexError):
-            raise ConfigError(f"--set {text}: {'.'.join(path[: i + 1])} is not an index of the list") from None
-    if isinstance(node, dict):
-        if node.get(part) is None:
-            node[part] = {}
-        return node[part]
-    raise ConfigError(f"--set {text}: {'.'.join(path[:i])} is not a section")
-
-
-def _apply_override(raw: dict[str, Any], path: list[str], value: Any, text: str) -> None:
-    node: Any = raw
-    for i, part in enumerate(path[:-1]):
-        node = _descend(node, part, path, i, text)
-    last = path[-1]
-    if isinstance(node, list):
-        try:
-            node[int(last)] = value
-        except (ValueError, IndexError):
-            raise ConfigError(f"--set {text}: {last} is not an index of the list") from None
-    elif isinstance(node, dict):
-        if last == "type" and node.get("type") not in (None, value):
-            node.clear()  # a different plugin: the old plugin's keys do not apply
-        node[last] = value
-    else:
-        raise ConfigError(f"--set {text}: {'.'.join(path[:-1])} is not a section")
 
 
 def _format_validation(err: ValidationError, prefix: str) -> str:
@@ -211,32 +173,130 @@ def _resolve_kind(catalog: PluginCatalog, kind: StageKind, value: Any, where: st
     return (_resolve_stage(catalog, kind, value, where, kind.name),)
 
 
-def _merged(path: Path | None, overrides: Sequence[str]) -> tuple[dict[str, Any], str]:
-    """Defaults <- file <- ``--set`` overrides, as a raw mapping, and where it came from (for messages)."""
-    raw = default_config()
-    sections = [*KINDS, *SETTINGS]
-    where = "defaults"
-    if path is not None:
-        where = str(path)
-        for key, value in _read_yaml(Path(path)).items():
-            if key not in sections:
-                raise ConfigError(f"{where}: {unknown_message('section', str(key), sections)}")
-            raw[key] = _merge_section(raw.get(key), value)
-    for text in overrides:
+class _Layers:
+    """Defaults <- file <- ``--set`` overrides, merged into one raw mapping, with where each stage key came from.
+
+    A stage section that names another plugin keeps the keys the new plugin also has (the settings every ICP
+    variant or feature extractor shares, and any other key of the same name), so that a variant changes only
+    what it names. A key the new plugin does not have is dropped if it came from the packaged defaults (the old
+    plugin's own defaults) and is an error if the user gave it."""
+
+    def __init__(self, catalog: PluginCatalog) -> None:
+        self.catalog = catalog
+        self.raw = default_config()
+        self.origin: dict[str, str] = {}  # "registration.voxel_m" -> "BASE.yaml" or "--set ..." (defaults: absent)
+        self.where = "defaults"
+
+    def file(self, path: Path) -> None:
+        self.where = str(path)
+        for key, value in _read_yaml(path).items():
+            if key not in SECTIONS:
+                raise ConfigError(f"{path}: {unknown_message('section', str(key), SECTIONS)}")
+            self._section(str(key), value, str(path))
+
+    def override(self, text: str) -> None:
         keys, value = parse_override(text)
-        if keys[0] not in sections:
-            raise ConfigError(f"--set {text}: {unknown_message('section', keys[0], sections)}")
+        if keys[0] not in SECTIONS:
+            raise ConfigError(f"--set {text}: {unknown_message('section', keys[0], SECTIONS)}")
+        self.where = f"{self.where} + --set" if "--set" not in self.where else self.where
         if len(keys) == 1:
-            raw[keys[0]] = value
+            self._section(keys[0], value, f"--set {text}")
+            return
+        node: Any = self.raw
+        for i, part in enumerate(keys[:-1]):
+            node = _descend(node, part, keys, i, text)
+        label, last = ".".join(keys[:-1]), keys[-1]
+        if isinstance(node, list):
+            try:
+                node[int(last)] = value
+            except (ValueError, IndexError):
+                raise ConfigError(f"--set {text}: {last} is not an index of the list") from None
+            return
+        if not isinstance(node, dict):
+            raise ConfigError(f"--set {text}: {label} is not a section")
+        if last == "type" and keys[0] in KINDS and node.get("type") not in (None, value):
+            kept = self._retyped(keys[0], label, node, value, f"--set {text}")
+            node.clear()
+            node.update(kept)
+        node[last] = value
+        self.origin[f"{label}.{last}"] = f"--set {text}"
+
+    def _section(self, name: str, value: Any, origin: str) -> None:
+        """A whole section from a file or ``--set SECTION=...``: a stage section of the same plugin is merged key by
+        key, one of another plugin keeps what applies to it; lists and the rest replace what was there."""
+        base, given = self.raw.get(name), value
+        if name in KINDS and isinstance(base, dict) and isinstance(value, dict):
+            if value.get("type", base.get("type")) != base.get("type"):
+                base = self._retyped(name, name, base, value["type"], origin)
+            value = {**base, **value}
         else:
-            _apply_override(raw, keys, value, text)
-        where = f"{where} + --set" if "--set" not in where else where
-    return raw, where
+            self._forget(name)
+        self.raw[name] = copy.deepcopy(value)
+        for key in _keys(given, name):
+            self.origin[key] = origin
+
+    def _retyped(self, kind: str, label: str, node: dict[str, Any], new: Any, origin: str) -> dict[str, Any]:
+        """The keys of stage section ``label`` that apply to plugin ``new`` (``origin`` names it)."""
+        try:
+            fields = self.catalog.get(kind, str(new)).cls.Config.model_fields
+        except PluginError:
+            return {}  # resolving names the unknown plugin
+        kept = {}
+        for key, value in node.items():
+            given = self.origin.pop(f"{label}.{key}", None)
+            if key == "type" or key in fields:
+                kept[key] = value
+                if given is not None:
+                    self.origin[f"{label}.{key}"] = given
+            elif given is not None:
+                raise ConfigError(f"{given}: {label}.{key} does not apply to {kind} {new!r} (set by {origin}); remove "
+                                  f"it, or set it with the type it belongs to (keys of {new}: {', '.join(fields)})")
+        return kept
+
+    def _forget(self, name: str) -> None:
+        for key in [k for k in self.origin if k == name or k.startswith(f"{name}.")]:
+            del self.origin[key]
+
+
+#: every section a pipeline config may have
+SECTIONS = [*KINDS, *SETTINGS]
+
+
+def _keys(value: Any, prefix: str) -> list[str]:
+    """The dotted keys of a stage section (a list's items by index), to remember where each came from."""
+    if isinstance(value, dict):
+        return [f"{prefix}.{k}" for k in value]
+    if isinstance(value, list):
+        return [key for i, item in enumerate(value) for key in _keys(item, f"{prefix}.{i}")]
+    return []
+
+
+def _descend(node: Any, part: str, path: list[str], i: int, text: str) -> Any:
+    if isinstance(node, list):
+        try:
+            return node[int(part)]
+        except (ValueError, IndexError):
+            raise ConfigError(f"--set {text}: {'.'.join(path[: i + 1])} is not an index of the list") from None
+    if isinstance(node, dict):
+        if node.get(part) is None:
+            node[part] = {}
+        return node[part]
+    raise ConfigError(f"--set {text}: {'.'.join(path[:i])} is not a section")
+
+
+def _merged(path: Path | None, overrides: Sequence[str], catalog: PluginCatalog) -> tuple[dict[str, Any], str]:
+    """Defaults <- file <- ``--set`` overrides, as a raw mapping, and where it came from (for messages)."""
+    layers = _Layers(catalog)
+    if path is not None:
+        layers.file(Path(path))
+    for text in overrides:
+        layers.override(text)
+    return layers.raw, layers.where
 
 
 def load_config(path: Path | None, overrides: Sequence[str], catalog: PluginCatalog) -> ResolvedConfig:
     """Defaults <- file <- ``--set`` overrides, then every stage validated against its plugin's model."""
-    raw, where = _merged(path, overrides)
+    raw, where = _merged(path, overrides, catalog)
     stages = {kind.name: _resolve_kind(catalog, kind, raw.get(kind.name), where) for kind in STAGE_KINDS}
     settings: dict[str, Any] = {}
     for name, model in SETTINGS.items():
@@ -249,3 +309,18 @@ def load_config(path: Path | None, overrides: Sequence[str], catalog: PluginCata
     if not stages["features"] and not stages["registration"]:
         raise ConfigError(f"{where}: features and registration are both off; nothing would estimate motion")
     return ResolvedConfig(stages, settings["pipeline"], settings["mapping"])
+
+
+def effective_config(catalog: PluginCatalog, kind: str, name: str) -> PluginConfig | None:
+    """The config plugin ``name`` of ``kind`` runs with when a pipeline names it on top of the packaged defaults
+    (``--set KIND.type=NAME``: the defaults' shared settings kept); None where that does not resolve alone."""
+    stage_kind = KINDS[kind]
+    try:
+        if stage_kind.many:
+            listed = [item for item in default_config().get(kind) or [] if isinstance(item, dict) and item.get("type") == name]
+            raw = listed[0] if listed else {"type": name}
+            return _resolve_stage(catalog, stage_kind, raw, "defaults", kind).config
+        spec = load_config(None, [f"{kind}.type={name}"], catalog).stage(kind)
+    except ConfigError:
+        return None
+    return spec.config if spec is not None else None

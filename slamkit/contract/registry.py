@@ -35,7 +35,9 @@ class PluginInfo:
     cls: type[Plugin[Any]]
     origin: str  # distribution (package) that registered it
 
-    def describe(self) -> dict[str, Any]:
+    def describe(self, effective: PluginConfig | None = None) -> dict[str, Any]:
+        """The plugin and its config fields: each one's type, class default, description and, given ``effective``
+        (what a run uses), its ``value`` there."""
         fields = {}
         for fname, f in self.cls.Config.model_fields.items():
             default = None if f.is_required() else f.get_default(call_default_factory=True)
@@ -45,6 +47,8 @@ class PluginInfo:
                 "required": f.is_required(),
                 "description": f.description or "",
             }
+            if effective is not None:
+                fields[fname]["value"] = _jsonable(getattr(effective, fname))
         return {
             "kind": self.kind,
             "name": self.name,

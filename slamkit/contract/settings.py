@@ -129,7 +129,11 @@ class FeatureSettings(PluginConfig):
 
 
 class SourceSettings(PluginConfig):
-    """What every source that reads recordings has: what to do with a frame that cannot be read."""
+    """What every source that reads recordings has: where to start, which frames to take, and what to do with a
+    frame that cannot be read."""
+
+    start: int = Field(0, ge=0, description="first frame to use (frames count from 0 at the first colour/depth pair)")
+    stride: int = Field(1, ge=1, description="use every n-th frame from start")
 
     on_error: Literal["skip", "stop"] = Field(
         "skip", description="a frame that cannot be read (a damaged or missing image): skip records it lost with its "
