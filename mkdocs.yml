@@ -15,6 +15,7 @@ nav:
       - Your own data: guide/own-data.md
       - Configuration: guide/configuration.md
       - Comparing variants: guide/comparing.md
+      - Streaming to a server: guide/streaming.md
       - From Python: guide/python.md
       - Commands: guide/commands.md
   - Writing a plugin: plugins.md
@@ -34,6 +35,7 @@ nav:
       - Recording: benchmarks/recording.md
       - The thesis's ICP study: benchmarks/thesis_study.md
       - Comparisons on Ray: benchmarks/ray.md
+      - Streaming to a server: benchmarks/network.md
   - Research notes: research.md
   - API reference:
       - slamkit: reference/slamkit.md

@@ -21,3 +21,4 @@ python benchmarks/registration.py --write docs/benchmarks/registration.md
 python benchmarks/recording.py --write docs/benchmarks/recording.md
 python benchmarks/thesis_study.py --write docs/benchmarks/thesis_study.md --screenshot docs/assets/compare_report.png
 python benchmarks/ray_workers.py --write docs/benchmarks/ray.md
+python benchmarks/network.py --write docs/benchmarks/network.md

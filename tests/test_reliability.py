@@ -199,9 +199,9 @@ def test_sigterm_ends_a_run_like_ctrl_c_with_every_file_whole(tmp_path):
 
 
 def test_signals_wait_while_the_outputs_are_written(capsys):
-    from slamkit.session.session import _finishing
+    from slamkit.session.session import finishing
 
-    with _finishing():
+    with finishing():
         os.kill(os.getpid(), signal.SIGINT)  # a second Ctrl-C: said, and otherwise waits
         os.kill(os.getpid(), signal.SIGTERM)
     assert "the outputs are being written" in capsys.readouterr().err

@@ -36,6 +36,8 @@ class RunResult:
     evaluation: dict[str, Any] | None = None
     mapping: dict[str, Any] | None = None
     warnings: list[str] = field(default_factory=list)
+    #: a run fed over the network (slamkit serve): the robot, its stream and what the network cost
+    stream: dict[str, Any] | None = None
 
     @property
     def fps(self) -> float:

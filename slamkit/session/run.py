@@ -242,5 +242,6 @@ class Run:
             "warnings": s.warnings,
             "evaluation": s.evaluation,
             "mapping": s.mapping,
+            **({"stream": s.stream} if s.stream is not None else {}),
             "per_frame": records,
         }

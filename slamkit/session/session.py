@@ -31,7 +31,7 @@ from .recording import Recording, open_recording
 from .result import RunResult
 from .run import Prefetcher, Run, timed_frames
 
-__all__ = ["Session", "default_output_dir", "run"]
+__all__ = ["Session", "default_output_dir", "finishing", "run"]
 
 
 def default_output_dir(root: Path = Path("runs")) -> Path:
@@ -140,7 +140,7 @@ class Session:
             run.result.error = str(exc)
             raise
         finally:
-            with _finishing():
+            with finishing():
                 self._finish(run, source)
         if run.result.frames == 0 and not run.result.interrupted:
             raise SourceError(f"{self._name}: no frame to process (an empty recording, or its images were not found; "
@@ -195,7 +195,7 @@ class Session:
 
 
 @contextmanager
-def _finishing() -> Iterator[None]:
+def finishing() -> Iterator[None]:
     """While the outputs are written, Ctrl-C and SIGTERM wait: a second signal would leave them half written."""
     if threading.current_thread() is not threading.main_thread():
         yield

@@ -1,0 +1,1 @@
+"""Robot-to-server mapping over Zenoh: ``slamkit stream`` on the robot, ``slamkit serve`` on the server."""

@@ -1,0 +1,275 @@
+"""The server's side: one run per robot, fed by the frames it streams, each pose sent back to it.
+
+Every robot has its own worker thread and queue, so a slow robot does not hold up another, and the Zenoh
+callbacks only queue bytes (decoding and tracking happen in the worker). A robot's stream is one run, written to
+``OUTPUT/NAME/`` (a later stream of the same robot, after that one ended: ``OUTPUT/NAME.2/`` and so on, so nothing is
+overwritten). A robot that disconnects and comes back continues its run: the frames it could not send are a gap,
+counted, and tracking relocalizes. A message that cannot be read is logged with the robot's name and skipped.
+"""
+
+from __future__ import annotations
+
+import json
+import queue
+import threading
+import time
+import uuid
+from collections import OrderedDict
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ..contract.config import ResolvedConfig
+from ..core.camera import CameraChoice
+from ..core.errors import SlamkitError
+from ..core.types import CameraModel
+from ..session.run import Run
+from .transport import SERVER_KEY, key
+from .wire import WireError, check_robot_name, decode_frame, pose_reply, read_camera, read_header, read_json
+
+__all__ = ["RobotRun", "Server"]
+
+#: messages waiting per robot; a robot's window is far smaller, so only a flood from one fills it
+QUEUE = 64
+
+
+@dataclass
+class _Counts:
+    frames: int = 0
+    tracked: int = 0
+    lost: int = 0
+    gap_frames: int = 0  # sequence numbers that never arrived (dropped by the robot, or lost on the way)
+    duplicates: int = 0
+    skipped: int = 0  # messages that could not be read
+    server_dropped: int = 0
+    disconnects: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        return dict(self.__dict__)
+
+
+@dataclass
+class RobotRun:
+    """A robot's current stream and its run."""
+
+    name: str
+    stream: str
+    run: Run
+    folder: Path
+    source: str = ""
+    last_seq: int = -1
+    counts: _Counts = field(default_factory=_Counts)
+    replies: OrderedDict[int, bytes] = field(default_factory=OrderedDict)
+
+
+class _Robot:
+    """A robot known to the server: its queue, its worker, and its current run (None between streams)."""
+
+    def __init__(self, server: Server, name: str) -> None:
+        self.server, self.name = server, name
+        self.queue: queue.Queue[tuple[str, bytes]] = queue.Queue(maxsize=QUEUE)
+        self.current: RobotRun | None = None
+        self.cameras: dict[str, CameraModel] = {}
+        self.source = ""
+        self.streams = 0
+        self.alive = False
+        self.idle_since = time.monotonic()
+        self._pub = server.z.declare_publisher(key(name, "pose"))
+        self.thread = threading.Thread(target=self._loop, name=f"slamkit-robot-{name}", daemon=True)
+        self.thread.start()
+
+    def offer(self, kind: str, payload: bytes) -> None:
+        """Queue a message (called from Zenoh's threads: no work here); a full queue drops its oldest frame."""
+        while True:
+            try:
+                self.queue.put_nowait((kind, payload))
+                return
+            except queue.Full:
+                try:
+                    self.queue.get_nowait()
+                    if self.current is not None:
+                        self.current.counts.server_dropped += 1
+                except queue.Empty:
+                    pass
+
+    def _loop(self) -> None:
+        while True:
+            try:
+                kind, payload = self.queue.get(timeout=1.0)
+            except queue.Empty:
+                self._check_idle()
+                continue
+            if kind == "stop":
+                self._finish("the server stops")
+                return
+            try:
+                {"frame": self._frame, "camera": self._camera, "end": self._end}[kind](payload)
+            except SlamkitError as exc:  # a message that cannot be read: said, and skipped
+                if self.current is not None:
+                    self.current.counts.skipped += 1
+                self.server.log(f"{self.name}: {kind} message skipped: {exc}")
+            except Exception as exc:  # never the server's end: this robot's run stops, the others go on
+                self.server.log(f"{self.name}: error: {type(exc).__name__}: {exc}; its run is finished")
+                self._finish(f"error: {exc}")
+
+    def _camera(self, payload: bytes) -> None:
+        cam_id, cam, data = read_camera(payload)
+        self.cameras[cam_id] = cam
+        self.source = str(data.get("source", ""))
+
+    def _frame(self, payload: bytes) -> None:
+        header = read_header(payload)
+        current = self.current
+        if current is None or header.stream != current.stream:
+            if current is not None:
+                self._finish("the robot started another stream")
+            current = self._open(header.stream)
+            current.last_seq = header.seq - 1  # a run counts the gaps inside it, from its first frame
+        if header.seq <= current.last_seq:  # sent again after a reconnect: answer as before
+            current.counts.duplicates += 1
+            if header.seq in current.replies:
+                self._pub.put(current.replies[header.seq])
+            return
+        current.counts.gap_frames += header.seq - current.last_seq - 1
+        current.last_seq = header.seq
+        cam = self._camera_of(header.camera)
+        frame = decode_frame(payload, header, cam)
+        run = current.run
+        run.note_camera(CameraChoice(cam, f"sent by robot {self.name}: {self.source or 'its source'}"))
+        result = run.process(frame)
+        c = current.counts
+        c.frames += 1
+        c.tracked += result.tracked
+        c.lost += not result.tracked
+        reply = pose_reply(current.stream, header.seq, frame, result.T_world_cam, result.record, c.as_dict())
+        current.replies[header.seq] = reply
+        while len(current.replies) > 256:
+            current.replies.popitem(last=False)
+        self._pub.put(reply)
+
+    def _camera_of(self, cam_id: str) -> CameraModel:
+        """The camera a frame names, asked of the robot when its camera message was missed."""
+        if cam_id not in self.cameras:
+            for reply in self.server.z.get(key(self.name, "camera"), timeout=2.0):
+                if reply.ok is not None:
+                    self._camera(reply.ok.payload.to_bytes())
+        if cam_id not in self.cameras:
+            raise WireError(f"frame of camera {cam_id}, which the robot did not send")
+        return self.cameras[cam_id]
+
+    def _open(self, stream: str) -> RobotRun:
+        self.streams += 1
+        folder = self.server.folder_for(self.name)
+        run = Run(self.server.config, folder, log=lambda line: self.server.log(f"{self.name}: {line}"))
+        run.start()
+        self.current = RobotRun(self.name, stream, run, folder, self.source)
+        self.server.log(f"{self.name}: stream {stream} -> {folder}")
+        return self.current
+
+    def _end(self, payload: bytes) -> None:
+        data = read_json(payload, "end message")
+        current = self.current
+        if current is not None and data.get("stream") == current.stream:
+            self._finish("the robot ended its stream")
+
+    def _finish(self, why: str) -> None:
+        current, self.current = self.current, None
+        if current is None:
+            return
+        run = current.run
+        run.result.stream = {"robot": self.name, "stream": current.stream, "source": current.source,
+                             "ended": why, **current.counts.as_dict()}
+        result = run.finish()
+        summary = {"final": True, "stream": current.stream, "run": str(current.folder), "frames": result.frames,
+                   "tracked": result.tracked, "lost": result.lost, "mapping_error": result.mapping_failed,
+                   **current.counts.as_dict()}
+        self._pub.put(json.dumps(summary).encode())
+        self.server.log(f"{self.name}: run finished ({why}): {result.frames} frames, {result.tracked} tracked, "
+                        f"{current.counts.gap_frames} never arrived -> {current.folder}")
+
+    def _check_idle(self) -> None:
+        if self.current is not None and not self.alive and time.monotonic() - self.idle_since > self.server.idle_timeout_s:
+            self._finish(f"the robot was away {self.server.idle_timeout_s:g} s")
+
+    def presence(self, alive: bool) -> None:
+        if alive == self.alive:
+            return
+        self.alive = alive
+        self.idle_since = time.monotonic()
+        if self.current is not None:
+            if not alive:
+                self.current.counts.disconnects += 1
+            self.server.log(f"{self.name}: {'back' if alive else 'disconnected; its run waits for it'}")
+
+    def close(self) -> None:
+        self._pub.undeclare()
+
+
+class Server:
+    """Serves robots over an open Zenoh ``session``: runs of ``config`` into ``output``; ``log`` gets the lines a
+    server operator reads (a robot's stream starts or ends, a message skipped)."""
+
+    def __init__(self, session: Any, config: ResolvedConfig, output: Path, log: Callable[[str], None] = print,
+                 idle_timeout_s: float = 300.0) -> None:
+        self.z, self.config, self.output = session, config, Path(output)
+        self._log_lock = threading.Lock()
+        self._say = log
+        self.idle_timeout_s = idle_timeout_s
+        self.robots: dict[str, _Robot] = {}
+        self._refused: set[str] = set()
+        self._lock = threading.Lock()
+        self.output.mkdir(parents=True, exist_ok=True)
+        self._subs = [session.declare_subscriber(f"slamkit/*/{what}", self._on(what))
+                      for what in ("frame", "camera", "end")]
+        self._presence = session.liveliness().declare_subscriber("slamkit/*/alive", self._on_presence, history=True)
+        self._token = session.liveliness().declare_token(f"{SERVER_KEY}/{uuid.uuid4().hex[:12]}")
+
+    def log(self, line: str) -> None:
+        with self._log_lock:  # robots' threads say things at once
+            self._say(line)
+
+    def folder_for(self, name: str) -> Path:
+        folder, n = self.output / name, 1
+        while folder.exists() and any(folder.iterdir()):
+            n += 1
+            folder = self.output / f"{name}.{n}"
+        return folder
+
+    def _robot(self, key_expr: str) -> _Robot | None:
+        name = key_expr.split("/")[1]
+        with self._lock:
+            robot = self.robots.get(name)
+            if robot is None:
+                try:
+                    check_robot_name(name)
+                except SlamkitError as exc:
+                    if name not in self._refused:
+                        self._refused.add(name)
+                        self.log(f"refused: {exc}")
+                    return None
+                robot = self.robots[name] = _Robot(self, name)
+            return robot
+
+    def _on(self, what: str) -> Callable[[Any], None]:
+        def callback(sample: Any) -> None:
+            robot = self._robot(str(sample.key_expr))
+            if robot is not None:
+                robot.offer(what, sample.payload.to_bytes())
+        return callback
+
+    def _on_presence(self, sample: Any) -> None:
+        robot = self._robot(str(sample.key_expr))
+        if robot is not None:
+            robot.presence(str(sample.kind).endswith("PUT"))
+
+    def close(self) -> None:
+        """Finish every robot's run (its outputs written) and leave the network."""
+        for entity in (*self._subs, self._presence, self._token):
+            entity.undeclare()
+        robots = list(self.robots.values())
+        for robot in robots:
+            robot.offer("stop", b"")
+        for robot in robots:
+            robot.thread.join()
+            robot.close()

@@ -1,0 +1,132 @@
+"""Zenoh sessions for the robot and the server, and the keys they use.
+
+The server is a Zenoh peer that listens where it is told (``--listen``, 127.0.0.1 unless told otherwise); a robot
+is a Zenoh client that connects to it and opens no port. Multicast scouting is off on both, so neither talks to
+anything it was not pointed at. A Zenoh configuration file (``--zenoh-config``, JSON5) is the base when given:
+TLS, routers, and anything else Zenoh can do; the options here are set on top of it.
+
+Keys, for a robot ``NAME``: ``slamkit/NAME/frame`` (frames), ``slamkit/NAME/camera`` (the camera, put once per stream
+and answered on request), ``slamkit/NAME/end`` (the stream ended), ``slamkit/NAME/pose`` (the server's replies),
+``slamkit/NAME/alive`` (the robot's liveliness token); ``slamkit/_server/ID`` (the server's).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from ..core.errors import ConfigError, SlamkitError
+
+__all__ = ["Credentials", "NetworkError", "key", "open_zenoh", "zenoh_module"]
+
+SERVER_KEY = "slamkit/_server"
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+
+
+class NetworkError(SlamkitError):
+    """The network is not what the command needs (no server there, a port in use, refused credentials)."""
+
+
+def key(robot: str, what: str) -> str:
+    return f"slamkit/{robot}/{what}"
+
+
+@dataclass(frozen=True)
+class Credentials:
+    """Zenoh user/password authentication: a robot's ``user`` and ``password``; a server's ``users_file`` (one
+    ``user:password`` per line, Zenoh's dictionary file)."""
+
+    user: str | None = None
+    password: str | None = None
+    users_file: Path | None = None
+
+    @classmethod
+    def for_robot(cls, user: str | None, password_file: str | None, env_password: str | None) -> Credentials:
+        if user is None:
+            return cls()
+        password = env_password
+        if password_file is not None:
+            try:
+                password = Path(password_file).read_text(encoding="utf-8").strip()
+            except (OSError, UnicodeDecodeError) as exc:
+                raise ConfigError(f"{password_file}: cannot read the password ({exc})") from None
+        if not password:
+            raise ConfigError(f"--user {user} needs a password: --password-file FILE or SLAMKIT_PASSWORD")
+        return cls(user, password)
+
+    @classmethod
+    def for_server(cls, users_file: str | None) -> Credentials:
+        if users_file is None:
+            return cls()
+        path = Path(users_file)
+        try:
+            lines = [ln for ln in path.read_text(encoding="utf-8").splitlines() if ln.strip()]
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ConfigError(f"{path}: cannot read the users file ({exc})") from None
+        if not lines or any(":" not in ln for ln in lines):
+            raise ConfigError(f"{path}: a users file holds one 'user:password' per line")
+        return cls(users_file=path.resolve())
+
+    def zenoh(self) -> dict[str, Any] | None:
+        auth: dict[str, Any] = {}
+        if self.user is not None:
+            auth.update(user=self.user, password=self.password)
+        if self.users_file is not None:
+            auth["dictionary_file"] = str(self.users_file)
+        return auth or None
+
+
+def zenoh_module() -> Any:
+    try:
+        import zenoh
+    except ImportError:
+        raise ConfigError("streaming needs Zenoh: pip install 'slamkit[stream]'") from None
+    return zenoh
+
+
+def _config(mode: str, listen: list[str] | None, connect: list[str] | None, credentials: Credentials,
+            config_file: str | None, timeout_s: float) -> Any:
+    zenoh = zenoh_module()
+    if config_file is not None:
+        try:
+            cfg = zenoh.Config.from_file(config_file)
+        except Exception as exc:  # zenoh raises its own ZError for a missing or invalid file
+            raise ConfigError(f"{config_file}: not a Zenoh configuration ({exc})") from None
+    else:
+        cfg = zenoh.Config()
+    values: dict[str, Any] = {"mode": mode, "scouting/multicast/enabled": False, "scouting/gossip/enabled": False}
+    if listen is not None:
+        values["listen/endpoints"] = listen
+    if connect is not None:
+        values["connect/endpoints"] = connect
+        values["connect/timeout_ms"] = round(timeout_s * 1000)
+        values["connect/exit_on_failure"] = True
+        # a client comes back within a second of its server: the gap is what the robot's buffer must hold
+        values["connect/retry"] = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}
+    auth = credentials.zenoh()
+    if auth is not None:
+        values["transport/auth/usrpwd"] = auth
+    for name, value in values.items():
+        try:
+            cfg.insert_json5(name, json.dumps(value))
+        except Exception as exc:
+            raise ConfigError(f"Zenoh setting {name} = {value!r}: {exc}") from None
+    return cfg
+
+
+def open_zenoh(mode: str, *, listen: list[str] | None = None, connect: list[str] | None = None,
+               credentials: Credentials = Credentials(), config_file: str | None = None, timeout_s: float = 5.0) -> Any:
+    """A Zenoh session: a ``peer`` that listens on ``listen``, or a ``client`` that connects to ``connect`` within
+    ``timeout_s`` (not there, or refused: a NetworkError that says so)."""
+    zenoh = zenoh_module()
+    cfg = _config(mode, listen, connect, credentials, config_file, timeout_s)
+    try:
+        return zenoh.open(cfg)
+    except Exception as exc:  # zenoh.ZError: a port in use, nothing listening, credentials refused
+        text = str(exc).split(" at /")[0]
+        if connect is not None:
+            raise NetworkError(f"cannot connect to {', '.join(connect)} within {timeout_s:g} s: no slamkit serve "
+                               f"there, or it refused this robot's user/password ({text})") from None
+        raise NetworkError(f"cannot listen on {', '.join(listen or ['(config file)'])}: {text}") from None

@@ -1,0 +1,314 @@
+"""slamkit stream / slamkit serve over Zenoh, on loopback: the wire format, the robot's sender, and real servers
+and robots in subprocesses (issue 22)."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import slamkit
+from slamkit.core.errors import ConfigError
+from slamkit.network.robot import Sender, StreamReport, _Item
+from slamkit.network.wire import WireError, check_robot_name, decode_frame, encode_frame, read_header
+
+pytest.importorskip("zenoh")
+
+SLAMKIT = [sys.executable, "-m", "slamkit.cli"]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def sample_frames(n: int = 3) -> list[slamkit.RGBDFrame]:
+    return list(slamkit.Session.open(slamkit.open_recording()).frames(limit=n, depth_model=False))
+
+
+# -- the wire format --------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(("color", "depth"), [("png", "png"), ("png", "zstd"), ("jpeg", "png")])
+def test_a_frame_round_trips(color: str, depth: str) -> None:
+    frame = sample_frames(1)[0]
+    payload = encode_frame(frame, "s1", 7, 123.5, color, depth)  # type: ignore[arg-type]
+    header = read_header(payload)
+    assert (header.seq, header.index, header.stream, header.captured) == (7, frame.index, "s1", 123.5)
+    back = decode_frame(payload, header, frame.camera)
+    assert back.timestamp == frame.timestamp and back.stamps == frame.stamps
+    assert np.array_equal(back.depth_m, frame.depth_m)  # depth is lossless in both encodings
+    if color == "png":
+        assert np.array_equal(back.color, frame.color)
+    else:
+        rmse = np.sqrt(np.mean((back.color.astype(float) - frame.color.astype(float)) ** 2))
+        assert 20 * np.log10(255 / rmse) > 30  # dB: JPEG at quality 90 on a noisy image
+
+
+def test_a_damaged_or_foreign_message_is_a_wire_error() -> None:
+    frame = sample_frames(1)[0]
+    payload = encode_frame(frame, "s1", 0, 0.0)
+    for bad in (b"", b"hello", payload[:6], payload[:40], payload[:-1], payload + b"x",
+                payload[:8] + b"[" + payload[9:]):
+        with pytest.raises(WireError):
+            read_header(bad)
+    header = read_header(payload)
+    flipped = bytearray(payload)
+    flipped[len(payload) - header.depth_bytes - header.color_bytes + 20] ^= 0xFF  # inside the colour PNG
+    with pytest.raises(WireError):
+        decode_frame(bytes(flipped), header, frame.camera)
+
+
+@pytest.mark.parametrize("name", ["../x", "a/b", "", "-r", "_server", "r*", "x" * 65, "r 1", "r1.2"])
+def test_robot_names_cannot_leave_the_output_folder(name: str) -> None:
+    with pytest.raises(ConfigError):
+        check_robot_name(name)
+    assert check_robot_name("robot_7-a") == "robot_7-a"
+
+
+# -- the robot's sender, without a network ---------------------------------------------------------------------
+
+
+def _sender(reliable: bool, window: int = 2, buffer_s: float = 0.25) -> tuple[Sender, list[bytes], StreamReport]:
+    sent: list[bytes] = []
+    report = StreamReport()
+    return Sender(sent.append, reliable, window, buffer_s, report), sent, report
+
+
+def _item(seq: int) -> _Item:
+    return _Item(seq, str(seq).encode(), time.time(), seq / 30)
+
+
+def _settle(sent: list[bytes], n: int) -> None:
+    deadline = time.monotonic() + 5
+    while len(sent) < n and time.monotonic() < deadline:
+        time.sleep(0.01)
+    time.sleep(0.05)
+
+
+def test_live_the_latest_frame_wins_while_the_server_is_slow() -> None:
+    sender, sent, report = _sender(reliable=False)
+    sender.server_changed(True)
+    for seq in range(6):  # the server answers none: two in flight, then each new frame replaces the one waiting
+        sender.submit(_item(seq))
+    _settle(sent, 2)
+    assert sent == [b"0", b"1"] and report.dropped_latest == 3
+    sender.answered(1)  # 0 and 1 answered (0 counted unanswered): the latest waiting frame goes
+    _settle(sent, 3)
+    assert sent[-1] == b"5" and report.unanswered == 1
+    sender.close()
+
+
+def test_live_frames_wait_for_an_absent_server_up_to_the_buffer_then_the_oldest_go() -> None:
+    sender, sent, report = _sender(reliable=False, window=4, buffer_s=0.25)
+    for seq in range(12):  # 0.4 s of frames at 30/s while no server is there: the 0.25 s newest are kept
+        sender.submit(_item(seq))
+    assert sent == [] and report.dropped_buffer == 4
+    sender.server_changed(True)
+    _settle(sent, 4)
+    assert sent == [b"4", b"5", b"6", b"7"]
+    sender.close()
+
+
+def test_reliable_frames_unanswered_when_the_server_went_are_sent_again() -> None:
+    sender, sent, report = _sender(reliable=True, window=3)
+    sender.server_changed(True)
+    for seq in range(3):
+        sender.submit(_item(seq))
+    _settle(sent, 3)
+    sender.answered(0)
+    sender.server_changed(False)
+    sender.server_changed(True)  # a restarted server: 1 and 2 again, in order
+    _settle(sent, 5)
+    assert sent == [b"0", b"1", b"2", b"1", b"2"] and report.resent == 2 and report.server_gaps == 1
+    assert report.dropped == 0
+    sender.close()
+
+
+# -- servers and robots in subprocesses --------------------------------------------------------------------------
+
+
+def _serve(port: int, out: Path, *extra: str) -> subprocess.Popen[str]:
+    proc = subprocess.Popen([*SLAMKIT, "serve", "--listen", f"tcp/127.0.0.1:{port}", "-o", str(out), *extra],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    assert proc.stdout is not None
+    line = proc.stdout.readline()
+    assert "listening" in line, line
+    return proc
+
+
+def _stop(proc: subprocess.Popen[str]) -> str:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+    out, _ = proc.communicate(timeout=60)
+    return out
+
+
+def _stream(port: int, robot: str, *extra: str, timeout: float = 120) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([*SLAMKIT, "stream", "--to", f"tcp/127.0.0.1:{port}", "--robot", robot, "-q", *extra],
+                          capture_output=True, text=True, timeout=timeout, env={**os.environ, "SLAMKIT_PASSWORD": ""})
+
+
+def test_two_reliable_robots_get_the_offline_run(tmp_path: Path) -> None:
+    port = free_port()
+    server = _serve(port, tmp_path / "srv")
+    try:
+        robots = [subprocess.Popen([*SLAMKIT, "stream", "--to", f"tcp/127.0.0.1:{port}", "--robot", name, "--reliable",
+                                    "--rate", "0", "-q"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                  for name in ("r1", "r2")]
+        outputs = [p.communicate(timeout=180)[0] for p in robots]
+        assert [p.returncode for p in robots] == [0, 0], outputs
+    finally:
+        log = _stop(server)
+    offline = slamkit.run(output=tmp_path / "offline")
+    expected = (tmp_path / "offline" / "trajectory.txt").read_text()
+    for name in ("r1", "r2"):
+        assert (tmp_path / "srv" / name / "trajectory.txt").read_text() == expected, log
+        stats = json.loads((tmp_path / "srv" / name / "stats.json").read_text())
+        assert stats["stream"]["robot"] == name and stats["frames"] == offline.frames
+        assert stats["stream"]["gap_frames"] == 0 and "sent by robot" in stats["camera"]["origin"]
+    assert "20 poses back (20 tracked" in outputs[0]
+
+
+def test_a_server_killed_and_restarted_mid_stream(tmp_path: Path) -> None:
+    port = free_port()
+    out = tmp_path / "srv"
+    server = _serve(port, out)
+    robot = subprocess.Popen([*SLAMKIT, "stream", "--to", f"tcp/127.0.0.1:{port}", "--robot", "r1", "--buffer", "0.3",
+                              "--report", str(tmp_path / "report.json"), "--set", "source.type=synthetic",
+                              "--set", "source.n_frames=120", "--set", "source.width=160", "--set", "source.height=120"],
+                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    time.sleep(3.0)  # the robot streams at 30 frames/s
+    server.kill()
+    server.wait()
+    time.sleep(1.5)  # away longer than the robot's buffer
+    server = _serve(port, out)
+    try:
+        text = robot.communicate(timeout=120)[0]
+    finally:
+        log = _stop(server)
+    assert robot.returncode == 0, text + log
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert report["server_gaps"] == 1 and report["dropped_buffer"] > 0, report
+    assert report["sent"] + report["dropped"] == 120, report
+    assert "while the server was away" in text and f"{report['dropped_buffer']} while the server was away" in text
+    # the first server's run keeps what it wrote; the run after the restart is the next folder
+    assert (out / "r1" / "trajectory_odometry.txt").stat().st_size > 0
+    resumed = json.loads((out / "r1.2" / "stats.json").read_text())
+    assert resumed["frames"] == report["final"]["frames"] > 0 and resumed["stream"]["robot"] == "r1"
+
+
+def test_bad_names_and_wrong_credentials_are_refused(tmp_path: Path) -> None:
+    port = free_port()
+    users = tmp_path / "users.txt"
+    users.write_text("r1:right-one\n")
+    (tmp_path / "pw").write_text("right-one\n")
+    (tmp_path / "bad").write_text("wrong\n")
+    server = _serve(port, tmp_path / "srv", "--users", str(users))
+    try:
+        named = _stream(port, "../x")
+        assert named.returncode == 2 and "robot name '../x'" in named.stderr and "Traceback" not in named.stderr
+        wrong = _stream(port, "r1", "--user", "r1", "--password-file", str(tmp_path / "bad"), "--timeout", "2")
+        assert wrong.returncode == 2 and "refused this robot's user/password" in wrong.stderr, wrong.stderr
+        assert "Traceback" not in wrong.stderr and len(wrong.stderr.strip().splitlines()) == 1
+        nobody = _stream(port, "r1", "--timeout", "2")
+        assert nobody.returncode == 2
+        right = _stream(port, "r1", "--user", "r1", "--password-file", str(tmp_path / "pw"), "--reliable", "--rate", "0",
+                        "--set", "pipeline.max_frames=4")
+        assert right.returncode == 0, right.stdout + right.stderr
+    finally:
+        _stop(server)
+    assert json.loads((tmp_path / "srv" / "r1" / "stats.json").read_text())["frames"] == 4
+    assert not (tmp_path / "x").exists()
+
+
+def test_a_malformed_message_is_skipped_and_a_robot_that_comes_back_continues(tmp_path: Path) -> None:
+    """In process: a server, and a Zenoh client that plays a robot by hand."""
+    from slamkit.network.server import Server
+    from slamkit.network.transport import key, open_zenoh
+    from slamkit.network.wire import camera_message
+
+    port = free_port()
+    lines: list[str] = []
+    z_server = open_zenoh("peer", listen=[f"tcp/127.0.0.1:{port}"])
+    server = Server(z_server, slamkit.Session.open(None).config, tmp_path / "srv", log=lines.append)
+    z = open_zenoh("client", connect=[f"tcp/127.0.0.1:{port}"])
+    frames = sample_frames(6)
+    camera = camera_message("s", frames[0].camera, "test")
+    queryable = z.declare_queryable(key("r9", "camera"), lambda q: q.reply(key("r9", "camera"), camera))
+
+    def wait_for(what: str) -> None:
+        deadline = time.monotonic() + 10
+        while what not in "\n".join(lines) and time.monotonic() < deadline:
+            time.sleep(0.05)
+
+    try:
+        time.sleep(0.5)  # the server's subscriptions reach the client
+        z.put(key("r9", "frame"), b"not a frame")
+        payload = encode_frame(frames[0], "s", 0, time.time())
+        z.put(key("r9", "frame"), payload[: len(payload) // 2])
+        z.put("slamkit/r.9/frame", payload)
+        token = z.liveliness().declare_token(key("r9", "alive"))
+        for seq in (0, 1, 2, 2):  # 2 twice: sent again, answered as before
+            z.put(key("r9", "frame"), encode_frame(frames[seq], "s", seq, time.time()))
+        time.sleep(1.5)
+        token.undeclare()  # the robot goes away and comes back; frames 3 and 4 never arrived
+        wait_for("r9: disconnected")
+        token = z.liveliness().declare_token(key("r9", "alive"))
+        wait_for("r9: back")
+        z.put(key("r9", "frame"), encode_frame(frames[5], "s", 5, time.time()))
+        z.put(key("r9", "end"), b'{"stream": "s"}')
+        wait_for("r9: run finished")
+    finally:
+        queryable.undeclare()
+        server.close()
+        z.close()
+        z_server.close()
+    said = "\n".join(lines)
+    assert said.count("r9: frame message skipped") == 2 and "refused: robot name 'r.9'" in said, said
+    stats = json.loads((tmp_path / "srv" / "r9" / "stats.json").read_text())
+    s = stats["stream"]
+    assert stats["frames"] == 4 and s["gap_frames"] == 2 and s["duplicates"] == 1 and s["disconnects"] == 1, s
+    assert not (tmp_path / "srv" / "r.9").exists()
+
+
+@pytest.mark.skipif(shutil.which("openssl") is None, reason="needs openssl to make certificates")
+def test_tls_from_a_zenoh_config_file(tmp_path: Path) -> None:
+    def openssl(*args: str) -> None:
+        subprocess.run(["openssl", *args], cwd=tmp_path, check=True, capture_output=True)
+
+    openssl("req", "-x509", "-newkey", "rsa:2048", "-nodes", "-keyout", "ca-key.pem", "-out", "ca.pem", "-days", "1",
+            "-subj", "/CN=slamkit test CA")
+    openssl("req", "-newkey", "rsa:2048", "-nodes", "-keyout", "key.pem", "-out", "server.csr", "-subj", "/CN=localhost")
+    (tmp_path / "ext").write_text("subjectAltName=DNS:localhost\n")
+    openssl("x509", "-req", "-in", "server.csr", "-CA", "ca.pem", "-CAkey", "ca-key.pem", "-CAcreateserial",
+            "-out", "server.pem", "-days", "1", "-extfile", "ext")
+    port = free_port()
+    (tmp_path / "server.json5").write_text(
+        f'{{listen: {{endpoints: ["tls/127.0.0.1:{port}"]}}, transport: {{link: {{tls: {{'
+        f'listen_certificate: "{tmp_path}/server.pem", listen_private_key: "{tmp_path}/key.pem"}}}}}}}}')
+    (tmp_path / "robot.json5").write_text(f'{{transport: {{link: {{tls: {{root_ca_certificate: "{tmp_path}/ca.pem"}}}}}}}}')
+    server = subprocess.Popen([*SLAMKIT, "serve", "--zenoh-config", str(tmp_path / "server.json5"), "-o",
+                               str(tmp_path / "srv")], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    assert server.stdout is not None and "server.json5" in server.stdout.readline()
+    try:
+        plain = subprocess.run([*SLAMKIT, "stream", "--to", f"tcp/127.0.0.1:{port}", "--robot", "r1", "--timeout", "2"],
+                               capture_output=True, text=True, timeout=60)
+        assert plain.returncode == 2  # the port speaks TLS only
+        tls = subprocess.run([*SLAMKIT, "stream", "--to", f"tls/localhost:{port}", "--zenoh-config",
+                              str(tmp_path / "robot.json5"), "--robot", "r1", "--reliable", "--rate", "0", "-q",
+                              "--set", "pipeline.max_frames=3"], capture_output=True, text=True, timeout=60)
+        assert tls.returncode == 0, tls.stdout + tls.stderr
+    finally:
+        _stop(server)
+    assert json.loads((tmp_path / "srv" / "r1" / "stats.json").read_text())["frames"] == 3
