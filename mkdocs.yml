@@ -15,6 +15,7 @@ nav:
       - Your own data: guide/own-data.md
       - Configuration: guide/configuration.md
       - Comparing variants: guide/comparing.md
+      - Watching a run: guide/viewing.md
       - Streaming to a server: guide/streaming.md
       - From Python: guide/python.md
       - Commands: guide/commands.md
@@ -36,6 +37,7 @@ nav:
       - The thesis's ICP study: benchmarks/thesis_study.md
       - Comparisons on Ray: benchmarks/ray.md
       - Streaming to a server: benchmarks/network.md
+      - What a live view costs: benchmarks/view.md
   - Research notes: research.md
   - API reference:
       - slamkit: reference/slamkit.md

@@ -22,3 +22,5 @@ python benchmarks/recording.py --write docs/benchmarks/recording.md
 python benchmarks/thesis_study.py --write docs/benchmarks/thesis_study.md --screenshot docs/assets/compare_report.png
 python benchmarks/ray_workers.py --write docs/benchmarks/ray.md
 python benchmarks/network.py --write docs/benchmarks/network.md
+python benchmarks/view.py --write docs/benchmarks/view.md
+python docs/assets/make_view_assets.py

@@ -3,6 +3,7 @@ and robots in subprocesses (issue 22)."""
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
 import shutil
@@ -161,7 +162,8 @@ def _stream(port: int, robot: str, *extra: str, timeout: float = 120) -> subproc
 
 def test_two_reliable_robots_get_the_offline_run(tmp_path: Path) -> None:
     port = free_port()
-    server = _serve(port, tmp_path / "srv")
+    views = ["--view", "rerun", "--save", str(tmp_path / "views")] if importlib.util.find_spec("rerun") else []
+    server = _serve(port, tmp_path / "srv", *views)
     try:
         robots = [subprocess.Popen([*SLAMKIT, "stream", "--to", f"tcp/127.0.0.1:{port}", "--robot", name, "--reliable",
                                     "--rate", "0", "-q"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
@@ -178,6 +180,8 @@ def test_two_reliable_robots_get_the_offline_run(tmp_path: Path) -> None:
         assert stats["stream"]["robot"] == name and stats["frames"] == offline.frames
         assert stats["stream"]["gap_frames"] == 0 and "sent by robot" in stats["camera"]["origin"]
     assert "20 poses back (20 tracked" in outputs[0]
+    if views:  # each robot's run watched: a recording per robot
+        assert (tmp_path / "views" / "r1.rrd").stat().st_size > 0 and (tmp_path / "views" / "r2.rrd").stat().st_size > 0
 
 
 def test_a_server_killed_and_restarted_mid_stream(tmp_path: Path) -> None:

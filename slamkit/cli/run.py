@@ -9,6 +9,7 @@ from typing import Any
 from .._version import __version__
 from ..session.session import default_output_dir
 from ._common import EXIT_FAILED, EXIT_INTERRUPT, EXIT_OK, add_config_options, open_session, say
+from ._view import add_view_options, close_view, open_view
 
 
 def register(sub: Any) -> None:
@@ -18,6 +19,7 @@ def register(sub: Any) -> None:
     r.add_argument("--output", "-o", help="output folder (default: runs/<timestamp>)")
     r.add_argument("--overwrite", action="store_true", help="replace a run already in the output folder (its files first)")
     r.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
+    add_view_options(r)
     r.set_defaults(func=main)
 
 
@@ -26,7 +28,13 @@ def main(args: argparse.Namespace) -> int:
     session = open_session(args.recording, args, default_sample=args.config is None)
     out = Path(args.output) if args.output else default_output_dir()
     print(f"slamkit {__version__}: {session.source_name} source -> {out}")
-    result = session.run(out, progress=False if args.quiet else None, overwrite=args.overwrite, log=say)
+    view = open_view(args)
+    try:
+        result = session.run(out, progress=False if args.quiet else None, overwrite=args.overwrite, log=say,
+                             observers=[view] if view is not None else [])
+    finally:
+        if view is not None:
+            close_view(view, args.linger, out)
     for line in result.lines():
         print(line)
     if result.interrupted:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -11,6 +12,7 @@ from ..core.errors import ConfigError
 from ..network.server import Server
 from ..network.transport import DEFAULT_ENDPOINT, Credentials, open_zenoh
 from ..session.session import Session, finishing
+from ..view import LiveView, open_backend
 from ._common import EXIT_OK, add_config_options, say
 
 
@@ -26,18 +28,45 @@ def register(sub: Any) -> None:
     s.add_argument("--idle-timeout", type=float, default=300.0, metavar="SECONDS",
                    help="finish a robot's run when it has been away this long (default 300)")
     s.add_argument("--duration", type=float, default=None, metavar="SECONDS", help="stop after this long (default: Ctrl-C)")
+    s.add_argument("--view", choices=["foxglove", "rerun"], help="watch each robot's run: Foxglove on --view-port + "
+                   "k for the k-th robot, or Rerun (--save DIR: a NAME.rrd per robot)")
+    s.add_argument("--view-host", default="127.0.0.1", help="address the views serve on (default 127.0.0.1)")
+    s.add_argument("--view-port", type=int, default=8765, help="the first robot's Foxglove port (default 8765)")
+    s.add_argument("--save", metavar="DIR", help="rerun: write each robot's recording to DIR/NAME.rrd")
     s.set_defaults(func=main)
+
+
+def _views(args: argparse.Namespace) -> Callable[[str], LiveView] | None:
+    """A live view per robot, as robots arrive."""
+    if args.view is None:
+        return None
+    if args.view == "rerun" and not args.save:
+        raise ConfigError("slamkit serve --view rerun needs --save DIR (a recording per robot)")
+    robots: list[str] = []
+
+    def make(name: str) -> LiveView:
+        if name not in robots:
+            robots.append(name)
+        if args.view == "foxglove":
+            backend = open_backend("foxglove", args.view_host, args.view_port + robots.index(name))
+        else:
+            Path(args.save).mkdir(parents=True, exist_ok=True)
+            backend = open_backend("rerun", save=str(Path(args.save) / f"{name}.rrd"))
+        say(f"{name}: view: {backend.where()}")
+        return LiveView(backend, queue=8 if args.view == "foxglove" else 64)
+    return make
 
 
 def main(args: argparse.Namespace) -> int:
     if args.idle_timeout <= 0 or (args.duration is not None and args.duration <= 0):
         raise ConfigError("--idle-timeout and --duration must be positive")
     config = Session.open(None, config=args.config, overrides=args.set).config  # errors now, not per robot
+    views = _views(args)
     # a Zenoh file that says where to listen (TLS) is kept as it is unless --listen is given
     listen = [args.listen or DEFAULT_ENDPOINT] if args.listen or not args.zenoh_config else None
     z = open_zenoh("peer", listen=listen,
                    credentials=Credentials.for_server(args.users), config_file=args.zenoh_config)
-    server = Server(z, config, Path(args.output), log=say, idle_timeout_s=args.idle_timeout)
+    server = Server(z, config, Path(args.output), log=say, idle_timeout_s=args.idle_timeout, make_view=views)
     where = listen[0] if listen else f"the endpoints of {args.zenoh_config}"
     say(f"slamkit serve: listening on {where}, runs into {args.output}/ROBOT "
         f"(Ctrl-C to stop){'; robots need a user and password' if args.users else ''}")

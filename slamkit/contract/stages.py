@@ -256,5 +256,10 @@ class Sink(Plugin[C]):
     def write(self, frame: RGBDFrame, T_world_cam: F64 | None, record: dict[str, Any]) -> None:
         """``T_world_cam`` is None for a frame that could not be tracked."""
 
+    def finish(self, trajectory: list[StampedPose], keyframe_poses: dict[int, F64], T_world_map: F64 | None) -> None:
+        """Called once after the pose graph is optimized, before ``close``: every tracked frame's optimized pose,
+        each keyframe's, and where slamkit's map frame lies in the ground truth's frame (None: no ground truth).
+        Not called when the run stops on an error or its mapping fails."""
+
     def close(self) -> None:
         """Flush and release; called also when the run stops on an error."""

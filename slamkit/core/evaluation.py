@@ -18,8 +18,9 @@ from numpy.typing import NDArray
 
 from .errors import DataError
 from .geometry import interpolate_poses, quat_xyzw_from_rotation
+from .types import StampedPose
 
-__all__ = ["AteResult", "absolute_trajectory_error", "associate", "evaluate", "scan_time_offset"]
+__all__ = ["AteResult", "absolute_trajectory_error", "associate", "evaluate", "map_in_ground_truth", "scan_time_offset"]
 
 F64 = NDArray[np.float64]
 #: the widest stamp-offset scan (s)
@@ -209,3 +210,14 @@ def evaluate(
             s = rpe.get_all_statistics()
             out.setdefault("rpe", {})[f"{label}_{part}"] = {k: float(s[k]) for k in ("rmse", "mean", "median", "max")}
     return out
+
+
+def map_in_ground_truth(ground_truth: list[StampedPose], stamp: float, max_dt: float = 0.05) -> F64 | None:
+    """``T_world_map``: slamkit's map frame (the camera at its first frame, stamped ``stamp``) in the ground truth's
+    frame, from the ground-truth pose nearest that stamp (None: none within ``max_dt`` s). This places a run beside
+    its recording in a viewer; the ATE's alignment (over the whole trajectory) is the one to score it with."""
+    if not ground_truth:
+        return None
+    stamps = np.array([p.timestamp for p in ground_truth])
+    i = int(np.argmin(np.abs(stamps - stamp)))
+    return ground_truth[i].T_world_cam if abs(stamps[i] - stamp) < max_dt else None

@@ -31,6 +31,7 @@ from .timing import StageTimer
 __all__ = ["FrameResult", "Tracker"]
 
 F64 = NDArray[np.float64]
+F32 = NDArray[np.float32]
 
 
 @dataclass
@@ -52,6 +53,9 @@ class FrameResult:
     new_keyframe: Keyframe | None = None
     #: tracking moved on to an earlier keyframe it came back to: the edge from the one it left
     revisit: Edge | None = None
+    #: the frame's keypoints (pixels) where it has its own, and the feature inliers its pose rests on
+    keypoints: F32 | None = None
+    inliers: F32 | None = None
 
     @property
     def tracked(self) -> bool:
@@ -135,7 +139,7 @@ class Tracker:
             return self._fail(obs.frame, rec, timings, "no valid depth in the first frame")
         new = self._make_keyframe(obs, np.eye(4))
         self._t_last = obs.frame.timestamp
-        rec.update(status="ok", method="first_frame", keyframe=new.kf_id, new_keyframe=True)
+        rec.update(status="ok", method="first_frame", keyframe=new.kf_id, new_keyframe=True, new_keyframe_id=new.kf_id)
         rec["timings_ms"] = timings
         return FrameResult(obs.frame, np.eye(4), rec, kf_id=new.kf_id, T_kf_cur=np.eye(4), new_keyframe=new)
 
@@ -183,7 +187,9 @@ class Tracker:
         self._T_kf_last = T_kf_cur
         rec.update(status="ok", keyframe=kf.kf_id, segment=kf.segment)
         T_world_cam = self._T_odom_map @ T_map_cam
-        result = FrameResult(obs.frame, T_world_cam, rec, kf_id=kf.kf_id, T_kf_cur=T_kf_cur)
+        result = FrameResult(obs.frame, T_world_cam, rec, kf_id=kf.kf_id, T_kf_cur=T_kf_cur,
+                             keypoints=obs.features.keypoints_px if obs.features is not None else None,
+                             inliers=outcome.inliers[0] if outcome.inliers is not None else None)
         if not self.policy.is_keyframe(T_kf_cur, stamp - self._kf_since, outcome.overlap):
             return result
         if self.registrar.registration is None:  # without ICP a return is verified by features
@@ -206,7 +212,7 @@ class Tracker:
             obs = self._with_features(obs, rec, timed)  # a new keyframe needs its own
             new = self._make_keyframe(obs, T_map_cam)
             new.T_prev_kf, new.information, new.ref_id = T_kf_cur, outcome.information, kf.kf_id
-            rec["new_keyframe"] = True
+            rec["new_keyframe"], rec["new_keyframe_id"] = True, new.kf_id
             result.new_keyframe = new
             result.kf_id, result.T_kf_cur = new.kf_id, np.eye(4)
         return result
@@ -223,6 +229,7 @@ class Tracker:
         self._t_last = obs.frame.timestamp
         self._lost_in_row = 0
         rec.update(status="ok", method="new_segment", keyframe=new.kf_id, segment=new.segment, new_keyframe=True,
+                   new_keyframe_id=new.kf_id,
                    lost_reason=failure_reason(rec), note=f"tracking restarted after {lost} lost frames: segment "
                    f"{new.segment} starts here, placed where tracking was lost until an edge joins it to the map")
         rec["timings_ms"] = timings

@@ -9,6 +9,7 @@ frame's pose follows its keyframe: T_world_frame = T_world_kf (optimized) @ T_kf
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
@@ -62,6 +63,8 @@ class Mapper:
         self.anchors: list[tuple[float, int, F64]] = []  # (stamp, keyframe, T_kf_frame) per tracked frame
         self.loops: list[dict[str, Any]] = []
         self.keyframe_ms: list[float] = []
+        #: called in the mapper's thread after each graph update with the keyframe poses and the edges (a live view)
+        self.listener: Callable[[dict[int, F64], list[tuple[int, int, str]]], None] | None = None
         self._worker: ThreadPoolExecutor | None = None
         self._pending: list[Future[None]] = []
 
@@ -71,7 +74,7 @@ class Mapper:
         if result.new_keyframe is not None:
             self._submit(self._add_keyframe, result.new_keyframe, timings)
         if result.revisit is not None:
-            self._submit(self.graph.add_revisit, result.revisit, timings)  # the graph is the worker's alone
+            self._submit(self._add_revisit, result.revisit, timings)  # the graph is the worker's alone
         assert result.kf_id is not None and result.T_kf_cur is not None
         self.anchors.append((result.frame.timestamp, result.kf_id, result.T_kf_cur))
         self.store.touch(result.kf_id)
@@ -110,6 +113,15 @@ class Mapper:
             self.graph.update()
             self.store.insert(kf)
         self.keyframe_ms.append((time.perf_counter() - t0) * 1e3)
+        self._updated()
+
+    def _add_revisit(self, edge: Edge) -> None:
+        self.graph.add_revisit(edge)
+        self._updated()
+
+    def _updated(self) -> None:
+        if self.listener is not None:
+            self.listener(self.graph.poses(), list(self.graph.edges))
 
     def _local_edges(self, kf: Keyframe, estimate: dict[int, F64]) -> None:
         """Edges to a few earlier keyframes (RGBDSLAMv2-style), seeded with the current estimate."""

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from ..core.types import RGBDFrame, UnreadableFrame
-from .transport import SERVER_KEY, key
+from .transport import SERVER_KEY, key, zenoh_module
 from .wire import ColorFormat, DepthFormat, WireError, camera_id, camera_message, encode_frame, read_json
 
 __all__ = ["Sender", "StreamOptions", "StreamReport", "Streamer"]
@@ -206,7 +206,7 @@ class Streamer:
         self._last_reply: dict[str, Any] = {}
         self._servers: set[str] = set()
         robot = options.robot
-        zenoh = __import__("zenoh")
+        zenoh = zenoh_module()
         self._pub = session.declare_publisher(key(robot, "frame"), reliability=zenoh.Reliability.RELIABLE,
                                               congestion_control=zenoh.CongestionControl.BLOCK)
         self.sender = Sender(self._pub.put, options.reliable, options.window, options.buffer_s, self.report)

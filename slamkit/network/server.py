@@ -75,6 +75,7 @@ class _Robot:
         self.streams = 0
         self.alive = False
         self.idle_since = time.monotonic()
+        self.view: Any = None
         self._pub = server.z.declare_publisher(key(name, "pose"))
         self.thread = threading.Thread(target=self._loop, name=f"slamkit-robot-{name}", daemon=True)
         self.thread.start()
@@ -162,6 +163,9 @@ class _Robot:
         self.streams += 1
         folder = self.server.folder_for(self.name)
         run = Run(self.server.config, folder, log=lambda line: self.server.log(f"{self.name}: {line}"))
+        if self.server.make_view is not None:
+            self.view = self.server.make_view(self.name)
+            run.observers.append(self.view)
         run.start()
         self.current = RobotRun(self.name, stream, run, folder, self.source)
         self.server.log(f"{self.name}: stream {stream} -> {folder}")
@@ -181,6 +185,9 @@ class _Robot:
         run.result.stream = {"robot": self.name, "stream": current.stream, "source": current.source,
                              "ended": why, **current.counts.as_dict()}
         result = run.finish()
+        if self.view is not None:
+            self.view.close()
+            self.view = None
         summary = {"final": True, "stream": current.stream, "run": str(current.folder), "frames": result.frames,
                    "tracked": result.tracked, "lost": result.lost, "mapping_error": result.mapping_failed,
                    **current.counts.as_dict()}
@@ -211,8 +218,10 @@ class Server:
     server operator reads (a robot's stream starts or ends, a message skipped)."""
 
     def __init__(self, session: Any, config: ResolvedConfig, output: Path, log: Callable[[str], None] = print,
-                 idle_timeout_s: float = 300.0) -> None:
+                 idle_timeout_s: float = 300.0, make_view: Callable[[str], Any] | None = None) -> None:
         self.z, self.config, self.output = session, config, Path(output)
+        #: a live view for a robot's run (its name given): a RunObserver with a close()
+        self.make_view = make_view
         self._log_lock = threading.Lock()
         self._say = log
         self.idle_timeout_s = idle_timeout_s

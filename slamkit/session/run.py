@@ -12,7 +12,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -22,15 +22,15 @@ from ..contract.config import ResolvedConfig
 from ..contract.stages import Backend, PlaceRecognizer, Sink
 from ..core.camera import CameraChoice
 from ..core.errors import SlamkitError
-from ..core.evaluation import absolute_trajectory_error, evaluate
+from ..core.evaluation import absolute_trajectory_error, evaluate, map_in_ground_truth
 from ..core.types import RGBDFrame, StampedPose, UnreadableFrame
 from ..frontend.registrar import Registrar
 from ..frontend.tracker import FrameResult, Tracker
 from ..io.outputs import RunOutputs
-from ..mapping.mapper import Mapper
+from ..mapping.mapper import Mapper, MapResult
 from .result import RunResult, stage_stats
 
-__all__ = ["Prefetcher", "Run", "timed_frames"]
+__all__ = ["Prefetcher", "Run", "RunObserver", "timed_frames"]
 
 F64 = NDArray[np.float64]
 
@@ -95,6 +95,19 @@ def timed_frames(frames: Iterator[RGBDFrame | UnreadableFrame]) -> Iterator[RGBD
         yield frame
 
 
+class RunObserver(Protocol):
+    """Something that watches a run (a live view): told of the start, each frame, each graph update (in the
+    mapper's thread) and the end. It must not hold the run up: copy what it needs and return."""
+
+    def on_start(self, run: Run, ground_truth: list[StampedPose] | None) -> None: ...
+
+    def on_frame(self, run: Run, result: FrameResult) -> None: ...
+
+    def on_graph(self, poses: dict[int, F64], edges: list[tuple[int, int, str]]) -> None: ...
+
+    def on_finish(self, run: Run, mapped: MapResult | None) -> None: ...
+
+
 class Run:
     """One run of a configured pipeline into ``output``: ``process`` each frame in time order, then ``finish``. The
     resolved config is written first; a folder that holds a run already is refused unless ``overwrite``. ``log``
@@ -114,6 +127,7 @@ class Run:
         self._tracked: list[tuple[float, F64]] = []
         self.mapper: Mapper | None = None
         self.tracker: Tracker | None = None
+        self.observers: list[RunObserver] = []
 
     def start(self) -> None:
         """Open the trajectories, build the tracker and the mapper (each with its own stages), open the sinks."""
@@ -123,8 +137,19 @@ class Run:
         assert backend is not None  # a required kind
         self.mapper = Mapper(Registrar.from_config(c), backend, c.build("loop_closure", PlaceRecognizer), c.mapping)
         self.tracker = Tracker.from_config(c, index=self.mapper.store)
+        if self.observers:
+            self.mapper.listener = self._graph_updated
         for sink in self.sinks:
             sink.open(self.outputs.folder)
+
+    def _graph_updated(self, poses: dict[int, F64], edges: list[tuple[int, int, str]]) -> None:
+        for o in self.observers:
+            o.on_graph(poses, edges)
+
+    @property
+    def odometry(self) -> list[tuple[float, F64]]:
+        """(stamp, T_world_cam) of every tracked frame so far, as the tracker chained them."""
+        return list(self._tracked)
 
     def note_camera(self, choice: CameraChoice | None) -> None:
         """The source's camera, once it is known: said to the user (a guess as a warning), recorded in stats.json,
@@ -173,6 +198,8 @@ class Run:
             sink.write(frame, result.T_world_cam, rec)
         self.records.append(rec)
         summary.frames += 1
+        for o in self.observers:
+            o.on_frame(self, result)
         return result
 
     def finish(self, ground_truth: list[StampedPose] | None = None) -> RunResult:
@@ -181,6 +208,7 @@ class Run:
         self.outputs.close_trajectories()
         summary = self.result
         optimized: list[tuple[float, F64]] | None = None
+        mapped: MapResult | None = None
         if self.mapper is not None and self.mapper.anchors:
             try:
                 mapped = self.mapper.finalize()
@@ -188,16 +216,24 @@ class Run:
                 summary.mapping, optimized = mapped.summary, mapped.frames
             except Exception as exc:  # the odometry trajectory is on disk already; say what failed
                 summary.mapping = {"error": f"{type(exc).__name__}: {exc}"}
-        for sink in self.sinks:
-            sink.close()
-        summary.wall_s = time.perf_counter() - self._t_start
-        summary.stage_ms = stage_stats(self.records)
         final = optimized if optimized is not None else self._tracked
         summary.poses = [StampedPose(t, T) for t, T in final]
+        try:
+            if mapped is not None:
+                T_world_map = map_in_ground_truth(ground_truth or [], self._tracked[0][0]) if self._tracked else None
+                for sink in self.sinks:
+                    sink.finish(summary.poses, mapped.keyframe_poses, T_world_map)
+        finally:
+            for sink in self.sinks:
+                sink.close()
+        summary.wall_s = time.perf_counter() - self._t_start
+        summary.stage_ms = stage_stats(self.records)
         if ground_truth and len(self._tracked) >= 3:
             summary.evaluation = self._evaluate(ground_truth, np.array([T for _, T in final]))
         summary.stats = self._stats()
         self.outputs.write_stats(summary.stats)
+        for o in self.observers:
+            o.on_finish(self, mapped)
         return summary
 
     def _evaluate(self, gt: list[StampedPose], final: F64) -> dict[str, Any]:

@@ -29,7 +29,7 @@ from ..core.types import RGBDFrame, StampedPose, UnreadableFrame, readable
 from ..frontend.registrar import Registrar
 from .recording import Recording, open_recording
 from .result import RunResult
-from .run import Prefetcher, Run, timed_frames
+from .run import Prefetcher, Run, RunObserver, timed_frames
 
 __all__ = ["Session", "default_output_dir", "finishing", "run"]
 
@@ -123,16 +123,20 @@ class Session:
         return run
 
     def run(self, output: str | Path | None = None, progress: bool | None = None, overwrite: bool = False,
-            log: Callable[[str], None] | None = None) -> RunResult:
+            log: Callable[[str], None] | None = None, observers: Sequence[RunObserver] = ()) -> RunResult:
         """Run the pipeline over the recording into ``output`` (default ``runs/<time>``); the outputs are on disk
         however the run ends (an error is raised after they are written). ``overwrite`` replaces a run already in
-        ``output``; ``log`` receives the lines a user should read at once (the camera, warnings)."""
+        ``output``; ``log`` receives the lines a user should read at once (the camera, warnings); ``observers``
+        watch the run (a live view)."""
         out = Path(output) if output is not None else default_output_dir()
         run = Run(self.config, out, overwrite, log)
+        run.observers.extend(observers)
         source = self.source()
         try:
             run.start()
             run.note_camera(source.camera_choice)
+            if observers:
+                self._observe_start(run, source)
             self._feed(run, source, self.config.pipeline.progress if progress is None else progress)
         except KeyboardInterrupt:
             run.result.interrupted = True
@@ -146,6 +150,15 @@ class Session:
             raise SourceError(f"{self._name}: no frame to process (an empty recording, or its images were not found; "
                               "for an MCAP file, name its topics with source.color_topic and source.depth_topic)")
         return run.result
+
+    @staticmethod
+    def _observe_start(run: Run, source: Source[Any]) -> None:
+        try:
+            gt = source.ground_truth()
+        except SlamkitError:  # said at the end of the run
+            gt = None
+        for o in run.observers:
+            o.on_start(run, gt)
 
     def _feed(self, run: Run, source: Source[Any], show: bool) -> None:
         """Every frame of the source into the run, read ahead in a thread (a live sensor: on demand; with
