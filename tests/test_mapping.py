@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 import pytest
+import yaml
 from scipy.spatial.transform import Rotation
 
 from slamkit.core.geometry import se3, se3_inverse
@@ -174,9 +175,40 @@ def test_floorplan_measures_the_room(loop_run):
     extent = sorted(np.percentile(walls[:, a], 99.8) - np.percentile(walls[:, a], 0.2) for a in (0, 1))
     assert extent[0] == pytest.approx(5.0, abs=0.1) and extent[1] == pytest.approx(6.0, abs=0.1), extent
     img = cv2.imread(str(out / "floorplan.png"))
-    assert img.shape[0] == meta["height_px"] and img.shape[1] == meta["width_px"]
-    colours = {tuple(c) for c in img.reshape(-1, 3)[:: max(1, img.size // 30000)]}
+    # the plan at the top, where floorplan.json's pixel mapping says; the legend below it
+    assert img.shape[0] > meta["height_px"] and img.shape[1] >= meta["width_px"]
+    plan = img[: meta["height_px"], : meta["width_px"]]
+    colours = {tuple(c) for c in plan.reshape(-1, 3)[:: max(1, plan.size // 30000)]}
     assert {(255, 255, 255), (0, 0, 0), (205, 205, 205)} <= colours  # free, occupied, unknown
+    # the same grid as a ROS map_server map: trinary values, the plan's cell size and origin
+    grid = cv2.imread(str(out / "floorplan.pgm"), cv2.IMREAD_UNCHANGED)
+    assert grid.shape == (meta["height_px"], meta["width_px"]) and set(np.unique(grid)) == {0, 205, 254}
+    white, black = (plan == 255).all(axis=2), (plan == 0).all(axis=2)
+    assert white[grid == 254].mean() > 0.9 and black[grid == 0].mean() > 0.9  # the path and scale bar drawn over
+    ros = yaml.safe_load((out / "floorplan.yaml").read_text())
+    assert ros["image"] == "floorplan.pgm" and ros["resolution"] == pytest.approx(meta["cell_m"])
+    assert ros["origin"][:2] == pytest.approx(meta["origin_xy_m"], abs=1e-6) and ros["mode"] == "trinary"
+
+
+def test_a_plan_without_a_floor_stands_on_the_largest_level_surface() -> None:
+    """A desk seen from close by: its top and the things on it, no floor. The plan says what it stands on."""
+    from slamkit.mapping.floorplan import find_floor, render_floorplan
+
+    rng = np.random.default_rng(3)
+    top = np.column_stack([rng.uniform(-0.6, 0.6, 4000), rng.uniform(0.3, 0.5, 4000) * 0 + 0.45,
+                           rng.uniform(0.4, 1.4, 4000)])  # camera frame: y down, the desk 45 cm below the camera
+    box = np.column_stack([rng.uniform(-0.1, 0.1, 800), rng.uniform(0.15, 0.4, 800), rng.uniform(0.8, 1.0, 800)])
+    wall = np.column_stack([rng.uniform(-1, 1, 1500), rng.uniform(-0.5, 0.44, 1500), np.full(1500, 1.6)])
+    cams = np.repeat(np.eye(4)[None], 5, axis=0)
+    cams[:, 0, 3] = np.linspace(-0.2, 0.2, 5)
+    floor = find_floor(np.concatenate([top, box, wall]), cams)
+    assert not floor.floor_seen and floor.reference == "surface"
+    assert np.dot(floor.up, [0, -1, 0]) > 0.999  # the desk's normal
+    img, meta, grid = render_floorplan(np.concatenate([top, box, wall]), cams[:, :3, 3], floor, 0.02)
+    assert meta["stands_on"].startswith("no floor seen") and (grid == 0).any() and (grid == 254).any()
+    assert img.shape[0] > grid.shape[0] + 40  # the legend, and the line that says what the plan stands on
+    walls_only = find_floor(wall, cams)
+    assert walls_only.reference == "cameras" and not walls_only.floor_seen
 
 
 def test_measure_command_prints_lengths_and_areas(loop_run, capsys):
@@ -201,7 +233,6 @@ def test_accuracy_study_against_exact_synthetic_lengths(tmp_path, capsys):
     depth and estimated poses."""
     from pathlib import Path
 
-    import yaml
     from slamkit_plugins.sources.synthetic import Renderer
 
     from slamkit.cli import main

@@ -4,8 +4,8 @@
   source says which it is);
 - ``trajectory.txt``, ``trajectory_odometry.txt``: line by line as frames are tracked (``trajectory.txt`` is
   rewritten optimized at the end);
-- ``keyframes.g2o``, ``map.ply``, ``map_segmentN.ply``, ``floorplan.png`` and ``.json``: at the end, from the
-  mapper's result;
+- ``keyframes.g2o``, ``map.ply``, ``map_segmentN.ply``, ``floorplan.png`` and ``.json``, ``floorplan.pgm`` and
+  ``.yaml`` (a ROS map_server map): at the end, from the mapper's result;
 - ``stats.json``: at the end, however the run ends.
 
 Every file written whole goes to a temporary name first and is renamed into place, so an interrupted write (a
@@ -28,6 +28,7 @@ from numpy.typing import NDArray
 
 from ..contract.config import ResolvedConfig
 from ..core.errors import OutputError
+from ..mapping.floorplan import map_server_yaml
 from ..mapping.graph import PoseGraph
 from ..mapping.mapper import MapResult
 from ..mapping.voxel_map import VoxelMap
@@ -38,7 +39,7 @@ __all__ = ["RUN_FILES", "RunOutputs", "replacing", "write_ply"]
 #: what a run writes (a folder holding any of them holds a run); ``map_segment*.ply`` too, and run.mcap is the
 #: mcap_output sink's default
 RUN_FILES = ("config.yaml", "stats.json", "trajectory.txt", "trajectory_odometry.txt", "keyframes.g2o", "map.ply",
-             "floorplan.png", "floorplan.json", "run.mcap")
+             "floorplan.png", "floorplan.json", "floorplan.pgm", "floorplan.yaml", "run.mcap")
 
 
 @contextmanager
@@ -150,11 +151,13 @@ class RunOutputs:
         if len(result.map):
             _write_map(self.folder / "map.ply", result.map)
         if result.floorplan is not None:
-            img, meta = result.floorplan
-            with replacing(self.folder / "floorplan.png") as tmp:
-                if not cv2.imwrite(str(tmp), img):
-                    raise OSError("OpenCV could not write the PNG")
+            img, meta, grid = result.floorplan
+            for name, picture in (("floorplan.png", img), ("floorplan.pgm", grid)):
+                with replacing(self.folder / name) as tmp:
+                    if not cv2.imwrite(str(tmp), picture):
+                        raise OSError(f"OpenCV could not write {name}")
             _write_text(self.folder / "floorplan.json", json.dumps(meta, indent=1))
+            _write_text(self.folder / "floorplan.yaml", map_server_yaml(meta, "floorplan.pgm"))
 
     def write_stats(self, doc: dict[str, Any]) -> None:
         """``stats.json``, whole or the previous one."""

@@ -44,7 +44,7 @@ class MapResult:
     frames: list[tuple[float, F64]]
     map: VoxelMap
     apart: dict[int, VoxelMap]
-    floorplan: tuple[NDArray[np.uint8], dict[str, Any]] | None
+    floorplan: tuple[NDArray[np.uint8], dict[str, Any], NDArray[np.uint8]] | None  # image, metadata, grid
     floor: FloorFrame | None
     summary: dict[str, Any] = field(default_factory=dict)
 
@@ -221,7 +221,8 @@ class Mapper:
             "graph_file": None,  # the run's outputs fill it in when they write the graph
             "map_points": len(vmap),
             "map_bytes": vmap.nbytes,
-            "floor": None if floor is None else {"seen": floor.floor_seen, "support": round(floor.support, 3)},
+            "floor": None if floor is None else {"seen": floor.floor_seen, "support": round(floor.support, 3),
+                                                 "reference": floor.reference},
             "edges": self.graph.edge_residuals(),
             "keyframe_ms": {"median": float(np.median(self.keyframe_ms)), "max": float(np.max(self.keyframe_ms)),
                             "background": self.background} if self.keyframe_ms else None,

@@ -214,6 +214,8 @@ class Run:
                 mapped = self.mapper.finalize()
                 self.outputs.write_map(mapped, self.mapper.graph)
                 summary.mapping, optimized = mapped.summary, mapped.frames
+                if mapped.floor is not None and not mapped.floor.floor_seen:
+                    self.warn(f"floorplan.png: {mapped.floor.description()}")
             except Exception as exc:  # the odometry trajectory is on disk already; say what failed
                 summary.mapping = {"error": f"{type(exc).__name__}: {exc}"}
         final = optimized if optimized is not None else self._tracked
