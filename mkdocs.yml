@@ -38,6 +38,7 @@ nav:
       - Comparisons on Ray: benchmarks/ray.md
       - Streaming to a server: benchmarks/network.md
       - What a live view costs: benchmarks/view.md
+      - Place recognition: benchmarks/place_recognition.md
   - Research notes: research.md
   - API reference:
       - slamkit: reference/slamkit.md

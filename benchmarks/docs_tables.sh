@@ -24,3 +24,4 @@ python benchmarks/ray_workers.py --write docs/benchmarks/ray.md
 python benchmarks/network.py --write docs/benchmarks/network.md
 python benchmarks/view.py --write docs/benchmarks/view.md
 python docs/assets/make_view_assets.py
+python benchmarks/place_recognition.py --write docs/benchmarks/place_recognition.md

@@ -74,6 +74,7 @@ from .core.types import (
     StampedPose,
     UnreadableFrame,
 )
+from .core.vocabulary import Vocabulary, bow_vector
 from .io.camera_files import CameraSpec, choose_camera, resolve_camera, resolve_depth_latency, resolve_depth_registration
 from .io.images import ImageSizeError, decode_image, image_size
 from .io.mcap_format import CALIBRATION_TOPIC, COLOR_TOPIC, DEPTH_TOPIC, GT_TOPIC, camera_from_calibration
@@ -122,9 +123,11 @@ __all__ = [
     "SourceSettings",
     "StampedPose",
     "UnreadableFrame",
+    "Vocabulary",
     "apply_depth_model",
     "associate",
     "backproject_depth",
+    "bow_vector",
     "camera_from_calibration",
     "camera_from_dict",
     "check_camera",

@@ -449,3 +449,31 @@ def test_released_keyframes_are_rebuilt_when_the_camera_returns(tmp_path):
     np.testing.assert_allclose(read_tum(tmp_path / "two" / "trajectory.txt")[1],
                                read_tum(tmp_path / "all" / "trajectory.txt")[1], rtol=0, atol=1e-6)
     assert json.loads((tmp_path / "all" / "stats.json").read_text())["mapping"]["released"] == 0
+
+
+def test_the_thumbnail_baseline_still_closes_the_loop(tmp_path):
+    run_synthetic(tmp_path, [*LOOP, "mapping.revisit=false", "loop_closure.type=thumbnail"])
+    stats = json.loads((tmp_path / "stats.json").read_text())
+    loops = [lp for lp in stats["mapping"]["loop_candidates"] if lp["accepted"]]
+    assert loops and all(lp["candidate"] <= 8 for lp in loops), loops
+
+
+def test_a_vocabulary_built_from_a_recording_serves_the_bag_of_words(tmp_path, capsys):
+    from slamkit.cli import main
+    from slamkit.core.vocabulary import Vocabulary
+
+    voc = tmp_path / "words.npz"
+    assert main(["vocabulary", "build", "--words", "64", "--every", "2", "-o", str(voc)]) == 0
+    assert "64 words over" in capsys.readouterr().out
+    vocab = Vocabulary.load(voc)
+    assert vocab.size == 64 and not vocab.binary and vocab.descriptor_size == 128 and vocab.meta["images"] == 10
+    assert (vocab.idf >= 0).all() and vocab.idf.max() > 0  # a word in every image weighs nothing, a rare one more
+    run = ["run", "-q", "--set", "loop_closure.type=bow", "--set", f"loop_closure.vocabulary={voc}"]
+    assert main([*run, "-o", str(tmp_path / "a")]) == 0
+    # a SIFT vocabulary with ORB features: found at the first keyframe, in the mapper; the odometry is kept and the
+    # run says what to do
+    assert main([*run, "--set", "features.type=orb", "-o", str(tmp_path / "b")]) == 1
+    said = capsys.readouterr()
+    assert "it is for float descriptors of 128, the features give binary ones of 32" in said.out
+    assert "Traceback" not in said.out + said.err and (tmp_path / "b" / "trajectory_odometry.txt").stat().st_size
+    assert main(["run", "-q", "--set", "features.type=orb", "-o", str(tmp_path / "c")]) == 0  # the packaged ORB words

@@ -12,12 +12,12 @@ from collections.abc import Sequence
 
 from .._version import __version__
 from ..core.errors import SlamkitError
-from . import bench, calibrate, compare, evaluate, measure, plugins, record, relpose, run, serve, stream, view
+from . import bench, calibrate, compare, evaluate, measure, plugins, record, relpose, run, serve, stream, view, vocabulary
 from ._common import EXIT_INTERRUPT, EXIT_USER
 
 __all__ = ["build_parser", "main"]
 
-COMMANDS = (run, record, evaluate, compare, bench, calibrate, relpose, measure, stream, serve, view, plugins)
+COMMANDS = (run, record, evaluate, compare, bench, calibrate, relpose, measure, stream, serve, view, vocabulary, plugins)
 
 
 def _version_text() -> str:

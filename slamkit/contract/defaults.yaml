@@ -11,6 +11,9 @@
 # - 3 cm voxels of every fourth pixel at 640x480: at indoor range the pixels are then not sparser than the
 #   voxels; denser sampling costs more without a gain over several start frames.
 # - converged at 0.1 mm / 1e-4 rad: far below the sensor's noise.
+# - loop candidates from a bag of visual words (the packaged vocabulary, built from synthetic scenes the tests do
+#   not use): on a synthetic loop it finds the return to the start that a thumbnail descriptor misses
+#   (benchmarks/place_recognition.py); loop_closure.type=thumbnail is the baseline.
 source:
   type: tum
 preprocess:
@@ -43,4 +46,4 @@ keyframes:
 backend:
   type: gtsam
 loop_closure:
-  type: thumbnail
+  type: bow
