@@ -1,6 +1,6 @@
 """Place recognition against the ground truth's revisits: the bag of words (loop_closure.type=bow, the packaged
-vocabulary) beside the thumbnail baseline, on synthetic loops (the camera comes back to where it started) and on the
-real excerpts.
+vocabulary) beside the thumbnail baseline, on synthetic loops (the camera comes back to where it started), the
+synthetic desk (hand-held speed around a cluttered desk and back: source.path=desk) and the real excerpts.
 
 A pair of keyframes is a true revisit when the ground truth puts the two cameras within 0.5 m and their viewing
 directions within 30 degrees, at least mapping.loop_min_separation keyframes apart. Per recognizer: the candidates
@@ -31,6 +31,8 @@ SEQUENCES: list[tuple[str, Any, list[str]]] = [
     ("synthetic loop, 1.15 turns", None, [*SYNTH, "source.n_frames=150", "source.turns=1.15", "source.translation_m=0.5"]),
     ("synthetic loop, 2 turns", None, [*SYNTH, "source.n_frames=240", "source.turns=2.0", "source.translation_m=0.6",
                                        "source.seed=5"]),
+    ("synthetic desk, around and back", None, ["source.type=synthetic", "source.path=desk", "source.n_frames=424",
+                                               "source.width=320", "source.height=240"]),
 ]
 
 

@@ -58,3 +58,26 @@ def test_renders_texture_rich_enough_for_sift():
 
     f = _source("source.width=640", "source.height=480").render(0)
     assert len(cv2.SIFT_create().detect(f.gray)) > 300
+
+
+def test_the_desk_path_moves_like_a_hand_held_camera_around_a_desk() -> None:
+    """As fast as TUM's fr1/desk (about 0.4 m/s and 23 deg/s on average, peaks a few times that), close to a
+    cluttered desk, and back where it started."""
+    from scipy.spatial.transform import Rotation
+
+    import slamkit
+
+    rec = slamkit.open_recording(overrides=["source.type=synthetic", "source.path=desk", "source.n_frames=424",
+                                            "source.width=160", "source.height=120"])
+    source = slamkit.Session.open(rec).source()
+    P = source.poses
+    v = np.linalg.norm(np.diff(P[:, :3, 3], axis=0), axis=1) * 30
+    w = np.degrees(Rotation.from_matrix(np.einsum("nji,njk->nik", P[:-1, :3, :3], P[1:, :3, :3])).magnitude()) * 30
+    assert 0.3 < v.mean() < 0.6 and v.max() > 1.8 * v.mean()
+    assert 18 < w.mean() < 40 and w.max() > 2 * w.mean()
+    assert np.linalg.norm(P[0, :3, 3] - P[-1, :3, 3]) < 0.01
+    centre = np.array(source.scene.size[:2]) / 2
+    assert np.linalg.norm(P[:, :2, 3] - centre, axis=1).max() < 1.2
+    assert len(source.scene.boxes) >= len(type(source.scene).room(0).boxes) + 10  # the desk and its clutter
+    frame = source.render(100)
+    assert np.median(frame.depth_m[frame.depth_m > 0]) < 1.3

@@ -78,6 +78,46 @@ class Scene:
                 boxes.append(Box(c, (w / 2, d / 2, h / 2), float(yaw)))
         return Scene(size, tuple(boxes), seed)
 
+    @staticmethod
+    def desk(seed: int = 0, clutter: int = 16) -> Scene:
+        """The room, with a desk in its middle cluttered with small objects (a few centimetres to 25 cm): close-range
+        views with much occlusion, as a hand-held camera sees an office desk."""
+        room = Scene.room(seed)
+        rng = np.random.default_rng(seed + 7)
+        cx, cy = room.size[0] / 2, room.size[1] / 2
+        top = 0.74
+        boxes = [Box((cx, cy, top / 2), (0.6, 0.4, top / 2))]
+        for _ in range(clutter):
+            w, d, h = rng.uniform(0.03, 0.15), rng.uniform(0.03, 0.15), rng.uniform(0.03, 0.25)
+            x, y = cx + rng.uniform(-0.5, 0.5), cy + rng.uniform(-0.3, 0.3)
+            boxes.append(Box((float(x), float(y), top + h / 2), (w / 2, d / 2, h / 2), float(rng.uniform(0, np.pi))))
+        return Scene(room.size, (*room.boxes, *boxes), seed)
+
+
+def _desk_path(frame: NDArray[np.float64], n: int, fps: float, scene: Scene, radius: float, rotation_deg: float,
+               turns: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Around the desk and back to the start, looking at it from about 0.7-1.1 m, at a speed that varies (from
+    0.15 to 1.85 times its mean) with a hand's shake on top: (positions, camera-to-world rotations)."""
+    u = frame / max(n - 1, 1)
+    # progress along the circle: uneven (0 and 1 at the ends), so the camera dwells and rushes
+    progress = u + 0.85 * np.sin(6 * np.pi * u) / (6 * np.pi)  # speed 0.15 to 1.85 times its mean
+    phase = 2 * np.pi * turns * progress
+    cx, cy = scene.size[0] / 2, scene.size[1] / 2
+    r = radius * (1 + 0.2 * np.sin(2 * np.pi * 2 * u))
+    pos = np.stack([cx + r * np.cos(phase), cy + r * np.sin(phase), 1.25 + 0.1 * np.sin(2 * np.pi * 4 * u)], 1)
+    t = frame / fps
+    shake = np.radians(rotation_deg) * 0.06 * np.stack(
+        [np.sin(2 * np.pi * 1.7 * t), np.sin(2 * np.pi * 2.3 * t + 1.0), np.sin(2 * np.pi * 1.1 * t + 2.0)], 1)
+    target = np.array([cx, cy, 0.8]) + 0.15 * np.stack([np.sin(2 * np.pi * 1.3 * u), np.cos(2 * np.pi * 0.9 * u),
+                                                          np.zeros_like(u)], 1)
+    fwd = target - pos
+    fwd /= np.linalg.norm(fwd, axis=1, keepdims=True)
+    right = np.cross(fwd, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right, axis=1, keepdims=True)
+    down = np.cross(fwd, right)
+    R0 = np.stack([right, down, fwd], axis=2)
+    return pos, R0 @ Rotation.from_rotvec(shake).as_matrix()
+
 
 @lru_cache(maxsize=4)
 def texture_atlas(seed: int) -> NDArray[np.uint8]:
@@ -253,6 +293,10 @@ def camera_path(
     frame = np.arange(n, dtype=np.float64) if at is None else np.asarray(at, np.float64)
     t = frame / fps * speed
     center = np.array([sx / 2, sy / 2, 1.3])
+    if kind == "desk":
+        out = np.tile(np.eye(4), (len(frame), 1, 1))
+        out[:, :3, 3], out[:, :3, :3] = _desk_path(frame, n, fps, scene, 0.5 + translation_m, rotation_deg, turns)
+        return out
     if kind == "loop":
         # a closed circle, looking outwards, one full turn: the start view returns at the end
         phase = 2 * np.pi * turns * frame / max(n - 1, 1)
@@ -289,7 +333,9 @@ class SyntheticConfig(PluginConfig):
     height: int = Field(480, ge=24)
     fx: float = Field(525.0, gt=0)
     fy: float = Field(525.0, gt=0)
-    path: Literal["sweep", "loop"] = Field("sweep", description="camera path: hand-held sweep or closed loop")
+    path: Literal["sweep", "loop", "desk"] = Field("sweep", description="camera path: hand-held sweep, closed loop, "
+                                                   "or around a cluttered desk and back to the start (the scene "
+                                                   "gets the desk)")
     translation_m: float = Field(0.4, ge=0, description="translation amplitude (sweep) or loop radius")
     rotation_deg: float = Field(15.0, ge=0, description="rotation amplitude")
     turns: float = Field(1.0, gt=0, description="loop path: number of turns (above 1 revisits the start)")
@@ -319,7 +365,7 @@ class SyntheticSource(Source[SyntheticConfig]):
         c = self.config
         self.camera = CameraModel(c.width, c.height, c.fx * c.width / 640, c.fy * c.height / 480,
                                   (c.width - 1) / 2, (c.height - 1) / 2, (), 5000.0, c.depth_readout_s)
-        self.scene = Scene.room(c.seed)
+        self.scene = Scene.desk(c.seed) if c.path == "desk" else Scene.room(c.seed)
         self.poses = self._path()
         self.stamps = c.start_time + np.arange(c.n_frames) / c.fps
         self._renderer: Renderer | None = None
