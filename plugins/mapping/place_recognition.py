@@ -124,14 +124,17 @@ class BagOfWords(PlaceRecognizer[BowConfig]):
         if features is None:
             return
         v = self._vector(features)
-        self._vectors = np.vstack([self._vectors, v[None]])
+        n = len(self._ids)
+        if n == len(self._vectors):  # grown by doubling: adding a keyframe does not copy all the others
+            self._vectors = np.concatenate([self._vectors, np.zeros((max(n, 16), len(v)), np.float32)])
+        self._vectors[n] = v
         self._ids.append(kf_id)
 
     def query(self, frame: RGBDFrame, features: Features | None, exclude_after: int, k: int) -> list[tuple[int, float]]:
         if features is None or not self._ids:
             return []
         q = self._vector(features)
-        scores = np.minimum(self._vectors, q[None]).sum(axis=1)
+        scores = np.minimum(self._vectors[:len(self._ids)], q[None]).sum(axis=1)
         if self.config.normalize:  # the newest keyframe: the best score a revisit can expect
             scores = np.minimum(scores / max(float(scores[-1]), 1e-6), 1.0)
         ids = np.asarray(self._ids)

@@ -8,6 +8,7 @@ import time
 from pathlib import Path
 
 from ..core.errors import ConfigError
+from ..io.outputs import replacing
 from ..view import LiveView, ViewBackend, open_backend
 from ._common import say
 
@@ -71,6 +72,5 @@ def close_view(view: LiveView, seconds: float | None, run_dir: Path | None) -> N
     if stats_file is not None and stats_file.is_file():
         stats = json.loads(stats_file.read_text(encoding="utf-8"))
         stats["view"] = view.counts()
-        tmp = stats_file.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(stats, indent=1), encoding="utf-8")
-        tmp.replace(stats_file)
+        with replacing(stats_file) as tmp:  # as the run writes it: whole, or the previous one
+            tmp.write_text(json.dumps(stats, indent=1), encoding="utf-8")

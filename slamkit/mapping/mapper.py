@@ -62,6 +62,7 @@ class Mapper:
         self.background = settings.background
         self.anchors: list[tuple[float, int, F64]] = []  # (stamp, keyframe, T_kf_frame) per tracked frame
         self.loops: list[dict[str, Any]] = []
+        self.loops_accepted = 0
         self.keyframe_ms: list[float] = []
         #: called in the mapper's thread after each graph update with the keyframe poses and the edges (a live view)
         self.listener: Callable[[dict[int, F64], list[tuple[int, int, str]]], None] | None = None
@@ -154,6 +155,7 @@ class Mapper:
                 edge = self._verify(kf, self.store[cand], guess, s.loop_min_inliers, info)
                 entry.update(info)
                 entry["accepted"] = edge is not None
+                self.loops_accepted += edge is not None
                 if edge is not None:
                     self.graph.add_verified(cand, kf.kf_id, edge[0], edge[1], "loop")
             self.loops.append(entry)
@@ -213,7 +215,7 @@ class Mapper:
         return {
             "keyframes": len(self.store),
             "loop_candidates": self.loops,
-            "loops_accepted": sum(1 for lp in self.loops if lp.get("accepted")),
+            "loops_accepted": self.loops_accepted,
             "revisits": self.graph.revisits,
             "released": self.store.released,
             "segments": self.graph.segments_summary(main),

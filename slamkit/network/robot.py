@@ -280,7 +280,7 @@ class Streamer:
                     assert t0_stamp is not None
                     time.sleep(max(0.0, t0_wall + (frame.timestamp - t0_stamp) / o.rate - time.monotonic()))
                 captured = time.time()
-                if camera_id(frame.camera) != cam_id:
+                if camera_id(frame.camera) != cam_id:  # a source may change its camera (a new calibration)
                     self._send_camera(frame)
                     cam_id = camera_id(frame.camera)
                 payload = encode_frame(frame, self.stream, seq, captured, o.color, o.depth, o.jpeg_quality)

@@ -15,6 +15,7 @@ import json
 import re
 import struct
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Any, Literal
 
 import cv2
@@ -51,8 +52,9 @@ def check_robot_name(name: str) -> str:
     return name
 
 
+@lru_cache(maxsize=16)
 def camera_id(cam: CameraModel) -> str:
-    """A short id of a camera's values: a frame names its camera by it."""
+    """A short id of a camera's values: a frame names its camera by it (cached: every frame asks)."""
     text = json.dumps(camera_to_dict(cam), sort_keys=True)
     return hashlib.sha1(text.encode()).hexdigest()[:12]
 

@@ -146,11 +146,6 @@ class Run:
         for o in self.observers:
             o.on_graph(poses, edges)
 
-    @property
-    def odometry(self) -> list[tuple[float, F64]]:
-        """(stamp, T_world_cam) of every tracked frame so far, as the tracker chained them."""
-        return list(self._tracked)
-
     def note_camera(self, choice: CameraChoice | None) -> None:
         """The source's camera, once it is known: said to the user (a guess as a warning), recorded in stats.json,
         and written into config.yaml, so that the config reproduces the run."""

@@ -87,13 +87,16 @@ def browse(run: Path, backend: ViewBackend, say: Callable[[str], None] = print) 
     backend.start(StartUpdate(camera, _ground_truth(run, say)))
     odometry = _poses(run / "trajectory_odometry.txt")
     by_stamp = {round(t, 6): T for t, T in odometry}
-    counts = {"tracked": 0, "lost": 0}
+    counts = {"tracked": 0, "lost": 0, "keyframes": 0, "loop_closures": 0}
+    closed = [lp["keyframe"] for lp in (stats.get("mapping") or {}).get("loop_candidates", []) if lp.get("accepted")]
     for i, rec in enumerate(stats.get("per_frame", [])):
         ok = rec.get("status") == "ok"
         counts["tracked" if ok else "lost"] += 1
+        counts["keyframes"] += bool(rec.get("new_keyframe"))
+        counts["loop_closures"] += closed.count(rec["new_keyframe_id"]) if "new_keyframe_id" in rec else 0
         status = {"index": rec.get("index"), "stamp": rec.get("timestamp"), "status": rec.get("status"),
                   "reason": rec.get("reason"), "method": rec.get("method"), "frames": i + 1, **counts,
-                  "keyframes": 0, "loop_closures": 0, "fps": stats.get("fps", 0.0), "view_dropped": 0,
+                  "fps": stats.get("fps", 0.0), "view_dropped": 0,
                   "ms": {k: float(v) for k, v in rec.get("timings_ms", {}).items()}}
         T = by_stamp.get(round(float(rec.get("timestamp", 0.0)), 6)) if ok else None
         if camera is not None:
@@ -105,6 +108,6 @@ def browse(run: Path, backend: ViewBackend, say: Callable[[str], None] = print) 
     pts, cols = _map(run / "map.ply")
     plan = np.asarray(cv2.imread(str(run / "floorplan.png")), np.uint8) if (run / "floorplan.png").is_file() else None
     ate = ((stats.get("evaluation") or {}).get("ate") or {})
-    backend.final(FinalUpdate(_poses(run / "trajectory.txt"), odometry, pts, cols,
+    backend.final(FinalUpdate(_poses(run / "trajectory.txt"), pts, cols,
                               {"frames": stats.get("frames"), "tracked": stats.get("tracked"), "lost": stats.get("lost"),
                                "evaluation": ate, "finished": True}, plan))

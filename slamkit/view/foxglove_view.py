@@ -19,7 +19,6 @@ import numpy as np
 from ..core.errors import ConfigError
 from ..core.evaluation import map_in_ground_truth
 from ..core.geometry import quat_xyzw_from_rotation
-from ..mapping.voxel_map import VoxelMap
 from .scene import (
     CAMERA_FRAME,
     EDGE_COLORS,
@@ -30,6 +29,7 @@ from .scene import (
     GraphUpdate,
     KeyframeUpdate,
     StartUpdate,
+    fused_map,
 )
 
 __all__ = ["FoxgloveBackend"]
@@ -215,11 +215,7 @@ class FoxgloveBackend:
         if points is None:
             if not force and now - self._map_at < MAP_EVERY_S:
                 return
-            vmap = VoxelMap(MAP_VOXEL_M)
-            for k, (pts, rgb) in self._clouds.items():
-                T = self._kf_poses[k]
-                vmap.add(pts.astype(np.float64) @ T[:3, :3].T + T[:3, 3], rgb[:, ::-1])
-            points, colors = vmap.points.astype(np.float32), vmap.colors_bgr[:, ::-1]
+            points, colors = fused_map(self._clouds, self._kf_poses, MAP_VOXEL_M)
         self._map_at = now
         packed = np.zeros(len(points), dtype=[("xyz", np.float32, 3), ("rgba", np.uint8, 4)])
         packed["xyz"] = points

@@ -77,7 +77,7 @@ class LiveView:
             self._keyframes += 1
             kf = result.new_keyframe
             self._put("keyframe", (kf.kf_id, kf.frame, kf.T_world_kf.copy()))
-        loops = sum(1 for lp in (run.mapper.loops if run.mapper else []) if lp.get("accepted"))
+        loops = run.mapper.loops_accepted if run.mapper else 0
         status = {"index": f.index, "stamp": f.timestamp, "status": rec.get("status"), "reason": rec.get("reason"),
                   "method": rec.get("method"), "frames": s.frames, "tracked": s.tracked, "lost": s.lost,
                   "keyframes": self._keyframes, "loop_closures": loops,
@@ -107,8 +107,7 @@ class LiveView:
         ate = ((s.evaluation or {}).get("ate") or {}).get("rmse_m")
         self._put("log", ("info", f"run finished: {s.frames} frames, {s.tracked} tracked, {s.lost} lost"
                           + (f", ATE {ate * 100:.2f} cm" if ate is not None else ""), s.poses[-1].timestamp if s.poses else 0.0))
-        self._put("final", FinalUpdate([(p.timestamp, p.T_world_cam) for p in s.poses], run.odometry, pts, cols,
-                                       status, plan))
+        self._put("final", FinalUpdate([(p.timestamp, p.T_world_cam) for p in s.poses], pts, cols, status, plan))
 
     def _events(self, status: dict[str, Any], loops: int, rec: dict[str, Any]) -> None:
         lost = status["status"] != "ok"

@@ -23,8 +23,7 @@ import numpy as np
 from ..core.errors import ConfigError
 from ..core.evaluation import map_in_ground_truth
 from ..core.geometry import se3_inverse
-from ..mapping.voxel_map import VoxelMap
-from .scene import EDGE_COLORS, FinalUpdate, FrameUpdate, GraphUpdate, KeyframeUpdate, StartUpdate
+from .scene import EDGE_COLORS, FinalUpdate, FrameUpdate, GraphUpdate, KeyframeUpdate, StartUpdate, fused_map
 
 __all__ = ["RerunBackend", "blueprint"]
 
@@ -70,7 +69,6 @@ class RerunBackend:
         self._poses: dict[int, Any] = {}
         self._odometry: list[Any] = []
         self._gt: list[Any] = []
-        self._frame = 0
         self._camera_logged = False
         self._lines_at = 0.0
         self.rec.send_blueprint(blueprint())
@@ -121,7 +119,6 @@ class RerunBackend:
 
     def frame(self, u: FrameUpdate) -> None:
         rr, rec = self.rr, self.rec
-        self._frame = u.index
         self._time(u.index, u.stamp)
         cam = u.camera
         if not self._camera_logged:
@@ -172,11 +169,7 @@ class RerunBackend:
 
     def _map(self, points: Any = None, colors: Any = None) -> None:
         if points is None:
-            vmap = VoxelMap(MAP_VOXEL_M)
-            for k, (pts, rgb) in self._clouds.items():
-                T = self._poses[k]
-                vmap.add(pts.astype(np.float64) @ T[:3, :3].T + T[:3, 3], rgb[:, ::-1])
-            points, colors = vmap.points, vmap.colors_bgr[:, ::-1]
+            points, colors = fused_map(self._clouds, self._poses, MAP_VOXEL_M)
         self.rec.log("world/map", self.rr.Points3D(points, colors=colors, radii=0.005))
 
     def _ground_truth(self, stamp: float) -> None:

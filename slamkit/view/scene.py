@@ -13,8 +13,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from ..core.geometry import transform_points
 from ..core.projection import pixel_rays
 from ..core.types import CameraModel, RGBDFrame, StampedPose
+from ..mapping.voxel_map import VoxelMap
 
 __all__ = [
     "EDGE_COLORS",
@@ -25,6 +27,7 @@ __all__ = [
     "GraphUpdate",
     "KeyframeUpdate",
     "StartUpdate",
+    "fused_map",
     "keyframe_cloud",
 ]
 
@@ -77,12 +80,10 @@ class GraphUpdate:
 @dataclass(frozen=True)
 class FinalUpdate:
     trajectory: list[tuple[float, F64]]  # optimized, one per tracked frame
-    odometry: list[tuple[float, F64]]
     map_points: F32
     map_colors: NDArray[np.uint8]  # RGB
     status: dict[str, Any] = field(default_factory=dict)
     floorplan: NDArray[np.uint8] | None = None
-    per_frame: list[dict[str, Any]] = field(default_factory=list)
 
 
 def keyframe_cloud(frame: RGBDFrame, step: int = 4) -> tuple[F32, NDArray[np.uint8]]:
@@ -95,3 +96,13 @@ def keyframe_cloud(frame: RGBDFrame, step: int = 4) -> tuple[F32, NDArray[np.uin
     pts = np.column_stack([rays[ok][:, 0] * zs, rays[ok][:, 1] * zs, zs]).astype(np.float32)
     rgb = frame.color[::step, ::step][ok][:, ::-1].copy()
     return pts, rgb
+
+
+def fused_map(clouds: dict[int, tuple[F32, NDArray[np.uint8]]], poses: dict[int, F64],
+              voxel_m: float) -> tuple[F32, NDArray[np.uint8]]:
+    """The keyframes' clouds (points in each keyframe's frame, RGB) placed at ``poses`` and fused in ``voxel_m``
+    voxels: (points, RGB colours)."""
+    vmap = VoxelMap(voxel_m)
+    for k, (pts, rgb) in clouds.items():
+        vmap.add(transform_points(poses[k], pts), rgb[:, ::-1])
+    return vmap.points.astype(np.float32), vmap.colors_bgr[:, ::-1]
