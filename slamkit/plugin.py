@@ -21,6 +21,7 @@ from .contract.registry import PluginRegistry, hookimpl
 from .contract.settings import REFERENCE_WIDTH, FeatureSettings, IcpSettings, SourceSettings
 from .contract.stages import (
     Backend,
+    BundleAdjuster,
     FeatureExtractor,
     KeyframePolicy,
     Matcher,
@@ -64,6 +65,8 @@ from .core.projection import (
 from .core.sensor import apply_depth_model, correct_disparity, kinect_sigma_z
 from .core.text import read_text, read_yaml
 from .core.types import (
+    BundleProblem,
+    BundleSolution,
     CameraModel,
     Features,
     Matches,
@@ -89,6 +92,9 @@ __all__ = [
     "KNOWN_CAMERAS",
     "REFERENCE_WIDTH",
     "Backend",
+    "BundleAdjuster",
+    "BundleProblem",
+    "BundleSolution",
     "CameraChoice",
     "CameraModel",
     "CameraSpec",

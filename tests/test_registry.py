@@ -22,7 +22,8 @@ BUILTIN = {
     "preprocess": {"depth_range", "bilateral"},
     "keyframes": {"motion", "every_frame"},
     "backend": {"gtsam", "none"},
-    "loop_closure": {"thumbnail"},
+    "loop_closure": {"thumbnail", "bow"},
+    "bundle_adjustment": {"gtsam"},
     "sinks": {"mcap_output"},
 }
 

@@ -81,3 +81,18 @@ def test_the_desk_path_moves_like_a_hand_held_camera_around_a_desk() -> None:
     assert len(source.scene.boxes) >= len(type(source.scene).room(0).boxes) + 10  # the desk and its clutter
     frame = source.render(100)
     assert np.median(frame.depth_m[frame.depth_m > 0]) < 1.3
+
+
+def test_an_exposure_blurs_a_moving_camera_along_its_motion_and_not_a_still_one() -> None:
+    import cv2
+
+    def sharpness(image: np.ndarray) -> float:
+        return float(cv2.Laplacian(cv2.cvtColor(image, cv2.COLOR_BGR2GRAY), cv2.CV_64F).var())
+
+    desk = ("source.path=desk", "source.n_frames=424", "source.noise=false")
+    sharp, blurred = _source(*desk).render(120), _source(*desk, "source.exposure_s=0.03").render(120)
+    assert sharpness(blurred.color) < 0.6 * sharpness(sharp.color)
+    assert np.array_equal(blurred.depth_m, sharp.depth_m)  # the exposure is the colour camera's
+    still = ("source.translation_m=0", "source.rotation_deg=0", "source.noise=false")
+    a, b = _source(*still).render(4), _source(*still, "source.exposure_s=0.03").render(4)
+    assert np.abs(a.color.astype(int) - b.color.astype(int)).max() <= 1

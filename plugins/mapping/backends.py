@@ -38,12 +38,37 @@ SEGMENT_SIGMA_RAD = 1.0
 SEGMENT_SIGMA_M = 1.0
 
 
-class GtsamConfig(PluginConfig):
+class EdgeNoiseConfig(PluginConfig):
+    """How a relative-pose edge is weighed in a GTSAM graph (the pose graph's and the bundle adjustment's)."""
+
     robust: Literal["huber", "cauchy", "none"] = Field("huber", description="kernel on odometry and local edges")
     loop_robust: Literal["huber", "cauchy", "none"] = Field("cauchy", description="kernel on loop-closure edges")
     robust_k: float = Field(1.345, gt=0, description="kernel width in whitened units (sigmas)")
     min_sigma_rot_rad: float = Field(0.002, gt=0, description="floor on edge rotation sigma")
     min_sigma_trans_m: float = Field(0.003, gt=0, description="floor on edge translation sigma")
+
+
+def edge_gaussian(gtsam: Any, information: F64, config: EdgeNoiseConfig) -> Any:
+    """Edge covariance: the registration's, symmetrized, plus a floor (registration is overconfident)."""
+    cov = np.linalg.pinv(information) if np.all(np.isfinite(information)) and np.any(information) else np.eye(6)
+    floor = np.array([config.min_sigma_rot_rad] * 3 + [config.min_sigma_trans_m] * 3) ** 2
+    return gtsam.noiseModel.Gaussian.Covariance(0.5 * (cov + cov.T) + np.diag(floor))
+
+
+def edge_noise(gtsam: Any, information: F64, kind: str, config: EdgeNoiseConfig) -> Any:
+    """The noise model of an edge of ``kind`` (Backend.add_edge's kinds)."""
+    if kind == "segment":  # no measurement: a weak prior on the placement, outweighed by any join
+        return gtsam.noiseModel.Diagonal.Sigmas(np.array([SEGMENT_SIGMA_RAD] * 3 + [SEGMENT_SIGMA_M] * 3))
+    base = edge_gaussian(gtsam, information, config)
+    robust = config.loop_robust if kind == "loop" else config.robust
+    if robust == "none" or kind == "join":
+        return base
+    k = config.robust_k
+    m = gtsam.noiseModel.mEstimator.Huber.Create(k) if robust == "huber" else gtsam.noiseModel.mEstimator.Cauchy.Create(k)
+    return gtsam.noiseModel.Robust.Create(m, base)
+
+
+class GtsamConfig(EdgeNoiseConfig):
     incremental: bool = Field(True, description="iSAM2 update after every keyframe")
     final_batch: bool = Field(True, description="batch Levenberg-Marquardt over the whole graph at the end")
     max_iterations: int = Field(100, ge=1)
@@ -67,24 +92,6 @@ class GtsamGraph(Backend[GtsamConfig]):
         self._estimate: dict[int, F64] = {}
         self._edges: list[tuple[int, int, F64, F64, str]] = []
 
-    def _gaussian(self, information: F64) -> Any:
-        """Edge covariance: the registration's, symmetrized, plus a floor (registration is overconfident)."""
-        cov = np.linalg.pinv(information) if np.all(np.isfinite(information)) and np.any(information) else np.eye(6)
-        floor = np.array([self.config.min_sigma_rot_rad] * 3 + [self.config.min_sigma_trans_m] * 3) ** 2
-        return self.gtsam.noiseModel.Gaussian.Covariance(0.5 * (cov + cov.T) + np.diag(floor))
-
-    def _noise(self, information: F64, kind: str) -> Any:
-        gtsam = self.gtsam
-        if kind == "segment":  # no measurement: a weak prior on the placement, outweighed by any join
-            return gtsam.noiseModel.Diagonal.Sigmas(np.array([SEGMENT_SIGMA_RAD] * 3 + [SEGMENT_SIGMA_M] * 3))
-        base = self._gaussian(information)
-        robust = self.config.loop_robust if kind == "loop" else self.config.robust
-        if robust == "none" or kind == "join":
-            return base
-        k = self.config.robust_k
-        m = gtsam.noiseModel.mEstimator.Huber.Create(k) if robust == "huber" else gtsam.noiseModel.mEstimator.Cauchy.Create(k)
-        return gtsam.noiseModel.Robust.Create(m, base)
-
     def add_keyframe(self, kf_id: int, T_world_kf: F64) -> None:
         gtsam = self.gtsam
         pose = gtsam.Pose3(np.asarray(T_world_kf, dtype=float))
@@ -97,7 +104,8 @@ class GtsamGraph(Backend[GtsamConfig]):
             self._pending_graph.add(prior)
 
     def add_edge(self, a: int, b: int, T_a_b: F64, information: F64, kind: str) -> None:
-        factor = self.gtsam.BetweenFactorPose3(a, b, self.gtsam.Pose3(np.asarray(T_a_b, dtype=float)), self._noise(information, kind))
+        noise = edge_noise(self.gtsam, information, kind, self.config)
+        factor = self.gtsam.BetweenFactorPose3(a, b, self.gtsam.Pose3(np.asarray(T_a_b, dtype=float)), noise)
         self.graph.add(factor)
         self._pending_graph.add(factor)
         self._edges.append((a, b, np.array(T_a_b), np.array(information), kind))
@@ -143,7 +151,7 @@ class GtsamGraph(Backend[GtsamConfig]):
         gtsam = self.gtsam
         graph = gtsam.NonlinearFactorGraph()
         for a, b, T_a_b, info, _kind in self._edges:
-            graph.add(gtsam.BetweenFactorPose3(a, b, gtsam.Pose3(T_a_b), self._gaussian(info)))
+            graph.add(gtsam.BetweenFactorPose3(a, b, gtsam.Pose3(T_a_b), edge_gaussian(gtsam, info, self.config)))
         values = gtsam.Values()
         for k, T in self._estimate.items():
             values.insert(k, gtsam.Pose3(T))

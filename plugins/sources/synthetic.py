@@ -326,6 +326,10 @@ def camera_path(
     return out
 
 
+#: images averaged over a colour exposure (SyntheticConfig.exposure_s)
+EXPOSURE_SAMPLES = 5
+
+
 class SyntheticConfig(PluginConfig):
     n_frames: int = Field(60, ge=1, description="number of frames")
     fps: float = Field(30.0, gt=0, description="frame rate of the recording (s between stamps)")
@@ -352,6 +356,10 @@ class SyntheticConfig(PluginConfig):
     depth_readout_s: float = Field(
         0.0, ge=0, le=0.1, description="render depth with a rolling shutter read top to bottom over this time, "
         "centred on the frame's time (a Kinect's: about 1/30 s); the camera reports it, for the pipeline to undo"
+    )
+    exposure_s: float = Field(
+        0.0, ge=0, le=0.1, description="colour exposure centred on the frame's time: a moving camera's image blurs "
+        "along the motion as a real one's does (0: sharp)"
     )
 
 
@@ -392,6 +400,8 @@ class SyntheticSource(Source[SyntheticConfig]):
         if self._renderer is None:
             self._renderer = Renderer(self.scene, self.camera)
         color, depth, cos = self._renderer.render(self.poses[index])
+        if c.exposure_s:
+            color = self._exposed(index, color, depth)
         if c.depth_readout_s or c.depth_latency_s:
             _, depth, cos = self._renderer.render(self.depth_pose(index))
         rng = np.random.default_rng([c.seed, index])
@@ -400,6 +410,26 @@ class SyntheticSource(Source[SyntheticConfig]):
             color = np.clip(color + rng.normal(0, 2.0, color.shape), 0, 255).astype(np.uint8)
         stamp = float(self.stamps[index])
         return RGBDFrame(index, stamp, color, depth, self.camera, {"synthetic": True}, stamp, stamp)
+
+    def _exposed(self, index: int, color: NDArray[np.uint8], depth: NDArray[np.float32]) -> NDArray[np.uint8]:
+        """The colour image over the exposure: the mean of the image moved, pixel by pixel, to where the camera's
+        motion carries each surface point at evenly spread times within it (the flow the clean depth gives)."""
+        c, cam = self.config, self.camera
+        rays = pixel_rays(cam).astype(np.float64)
+        z = np.where(depth > 0, depth, np.median(depth[depth > 0]) if (depth > 0).any() else 1.0).astype(np.float64)
+        points = np.dstack([rays * z[..., None], z])
+        u0, v0 = np.meshgrid(np.arange(cam.width, dtype=np.float64), np.arange(cam.height, dtype=np.float64))
+        tau = ((np.arange(EXPOSURE_SAMPLES) + 0.5) / EXPOSURE_SAMPLES - 0.5) * c.exposure_s
+        T0 = self.poses[index]
+        acc = np.zeros(color.shape)
+        for T in self._path(at=index + tau * c.fps):
+            D = np.linalg.inv(T) @ T0
+            q = points @ D[:3, :3].T + D[:3, 3]
+            u = cam.fx * q[..., 0] / q[..., 2] + cam.cx
+            v = cam.fy * q[..., 1] / q[..., 2] + cam.cy
+            mx, my = (2 * u0 - u).astype(np.float32), (2 * v0 - v).astype(np.float32)  # where the flow comes from
+            acc += cv2.remap(color, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        return np.round(acc / EXPOSURE_SAMPLES).astype(np.uint8)
 
     def frames(self) -> Iterator[RGBDFrame]:
         for i in range(len(self.poses)):

@@ -47,3 +47,4 @@ backend:
   type: gtsam
 loop_closure:
   type: bow
+bundle_adjustment: null

@@ -10,6 +10,7 @@ from typing import Any
 from ..core.errors import PluginError, unknown_message
 from .stages import (
     Backend,
+    BundleAdjuster,
     FeatureExtractor,
     KeyframePolicy,
     Matcher,
@@ -48,6 +49,7 @@ STAGE_KINDS: tuple[StageKind, ...] = (
     StageKind("keyframes", KeyframePolicy, False, False, "when a frame becomes the keyframe"),
     StageKind("backend", Backend, False, False, "pose-graph optimization"),
     StageKind("loop_closure", PlaceRecognizer, False, True, "loop-closure candidates by appearance"),
+    StageKind("bundle_adjustment", BundleAdjuster, False, True, "landmarks refining the keyframe poses (local and global)"),
     StageKind("sinks", Sink, True, True, "receivers of every tracked frame (exporters, viewers)"),
 )
 

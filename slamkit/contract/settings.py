@@ -83,6 +83,21 @@ class MappingSettings(BaseModel):
         10, ge=1, description="keyframes whose registration structures stay in memory: one unused for this many "
         "new keyframes gives them back (the registration rebuilds them if it is used again); null keeps all"
     )
+    landmark_search_keyframes: int = Field(
+        5, ge=1, description="a new keyframe's features are matched to the landmarks seen by this many recent "
+        "keyframes (and by those it has an edge to)"
+    )
+    landmark_radius_px: float = Field(
+        20.0, gt=0, description="search radius around a landmark's projection, at 640 pixels of width (scaled)"
+    )
+    landmark_ratio: float = Field(0.9, gt=0, le=1, description="best to second-best descriptor distance in the radius")
+    landmark_min_found: float = Field(
+        0.25, ge=0, le=1, description="a new landmark found in fewer of the keyframes it was in view of is culled"
+    )
+    local_ba_keyframes: int = Field(
+        6, ge=0, description="keyframes adjusted together after each new one: it and those sharing the most "
+        "landmarks with it (bundle_adjustment; 0: only the global adjustment at the end)"
+    )
 
 
 #: the core's own settings sections

@@ -30,10 +30,21 @@ from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict
 
 from ..core.camera import CameraChoice
-from ..core.types import Features, Matches, MotionEstimate, RegistrationResult, RGBDFrame, StampedPose, UnreadableFrame
+from ..core.types import (
+    BundleProblem,
+    BundleSolution,
+    Features,
+    Matches,
+    MotionEstimate,
+    RegistrationResult,
+    RGBDFrame,
+    StampedPose,
+    UnreadableFrame,
+)
 
 __all__ = [
     "Backend",
+    "BundleAdjuster",
     "FeatureExtractor",
     "KeyframePolicy",
     "Matcher",
@@ -233,6 +244,17 @@ class Backend(Plugin[C]):
     def edge_residuals(self) -> list[dict[str, Any]]:
         """Per edge after optimization: endpoints, kind, and its whitened error (for reports)."""
         return []
+
+
+class BundleAdjuster(Plugin[C]):
+    """Refines keyframe poses and landmark positions together from the landmarks' observations (pixels with their
+    measured depth) and the keyframes' relative-pose edges: the mapper asks for a local adjustment after each new
+    keyframe and a global one at the end of a run."""
+
+    @abstractmethod
+    def adjust(self, problem: BundleProblem, *, final: bool) -> BundleSolution:
+        """Solve ``problem``; ``final``: the end-of-run adjustment over every keyframe (a solver may then spend
+        more iterations). Raise ``RegistrationError`` where it cannot be solved (the mapper then keeps the start)."""
 
 
 class PlaceRecognizer(Plugin[C]):

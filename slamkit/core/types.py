@@ -17,6 +17,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 __all__ = [
+    "BundleProblem",
+    "BundleSolution",
     "CameraModel",
     "Features",
     "Matches",
@@ -221,6 +223,46 @@ class RegistrationResult:
     def failed(reason: str, T_init: F64 | None = None) -> RegistrationResult:
         T = np.eye(4) if T_init is None else T_init
         return RegistrationResult(T, 0.0, float("nan"), 0, False, np.zeros((6, 6)), reason)
+
+
+@dataclass(frozen=True, eq=False)
+class BundleProblem:
+    """A bundle adjustment: keyframe poses and landmarks, each landmark observation a pixel with its measured depth.
+
+    ``poses``: T_world_kf per keyframe (the start); those in ``fixed`` stay where they are. ``points``: Nx3
+    landmark positions in the world (the start). Observation ``i`` is landmark ``obs_point[i]`` seen by keyframe
+    ``obs_kf[i]`` at the undistorted pixel ``obs_uv[i]`` with depth ``obs_depth[i]`` (metres) on a pinhole camera
+    ``camera`` (its distortion already taken out); ``obs_level[i]``, where given, is the keypoint's scale in half
+    octaves above the finest (its position noise is ``2 ** (level / 2)`` times the finest's). ``edges``:
+    relative-pose measurements between keyframes of the problem to hold beside the landmarks, (a, b, T_a_b,
+    information, kind) as a ``Backend`` receives them."""
+
+    camera: CameraModel
+    poses: dict[int, F64]
+    fixed: frozenset[int]
+    points: F64
+    obs_point: NDArray[np.int64]
+    obs_kf: NDArray[np.int64]
+    obs_uv: F64
+    obs_depth: F64
+    obs_level: NDArray[np.int8] | None = None
+    edges: tuple[tuple[int, int, F64, F64, str], ...] = ()
+
+    def __len__(self) -> int:
+        return int(self.obs_point.shape[0])
+
+
+@dataclass(frozen=True, eq=False)
+class BundleSolution:
+    """The adjusted poses (every keyframe of the problem) and landmark positions, which observations fit the
+    solution (``inliers``: their error within the adjuster's outlier gate), and the cost before and after."""
+
+    poses: dict[int, F64]
+    points: F64
+    inliers: NDArray[np.bool_]
+    initial_error: float
+    final_error: float
+    iterations: int
 
 
 @dataclass(frozen=True)

@@ -270,16 +270,20 @@ class Registrar:
     # -- registering it ----------------------------------------------------------------------------------
     def register(
         self, obs: Observation, ref: Reference, guess: F64, timed: StageTimer | None = None,
-        matches: Matches | None = None,
+        matches: Matches | None = None, min_inliers: int = 0,
     ) -> RegistrationOutcome:
         """``obs`` registered to ``ref``; ``guess`` (T_ref_frame) seeds ICP where the features give no estimate.
-        ``matches`` between the observation's features and the reference's skip the matcher (flow tracks)."""
+        ``matches`` between the observation's features and the reference's skip the matcher (flow tracks).
+        ``min_inliers``: fewer feature inliers fail the registration before ICP (a loop closure's evidence)."""
         timed = timed or StageTimer()
         fe = self._feature_estimate(obs, ref, timed, matches)
         T_init, initial = self._initial_guess(obs, fe, guess)
         fallback = initial if initial not in ("features", "pose") and self.stages.features is not None else None
         common: dict[str, Any] = {"initial_guess": initial, "fallback": fallback, "n_matches": fe.n_matches,
                                   "n_inliers": fe.n_inliers, "feature_failure": fe.failure, "inliers": fe.inliers}
+        if min_inliers and (fe.n_inliers or 0) < min_inliers:
+            common["feature_failure"] = f"{fe.n_inliers or 0} inliers < {min_inliers} needed"
+            return RegistrationOutcome(None, None, 0.0, None, **common)
         icp = None
         registration = self.stages.registration
         if registration is not None and obs.prepared is not None and ref.prepared is not None:

@@ -29,8 +29,13 @@ class PoseGraph:
         self.joins: list[dict[str, Any]] = []
         self._revisit_pairs: set[tuple[int, int]] = set()
         self.revisits = 0
-        #: (a, b, kind) of every edge, in the order added (a live view draws them)
-        self.edges: list[tuple[int, int, str]] = []
+        #: every edge as the backend received it, (a, b, T_a_b, information, kind), in the order added
+        self.measurements: list[tuple[int, int, F64, F64, str]] = []
+
+    @property
+    def edges(self) -> list[tuple[int, int, str]]:
+        """(a, b, kind) of every edge, in the order added (a live view draws them)."""
+        return [(a, b, kind) for a, b, _, _, kind in self.measurements]
 
     def add_keyframe(self, kf: Keyframe) -> None:
         """The keyframe and its edge to the keyframe it was tracked from (a "segment" edge, without measurement,
@@ -41,18 +46,18 @@ class PoseGraph:
             return
         assert kf.T_prev_kf is not None and kf.ref_id is not None
         if kf.information is None:  # a new segment: placed where tracking was lost, no measurement
-            self.backend.add_edge(kf.ref_id, kf.kf_id, kf.T_prev_kf, np.zeros((6, 6)), "segment")
-            self.edges.append((kf.ref_id, kf.kf_id, "segment"))
+            self._add(kf.ref_id, kf.kf_id, kf.T_prev_kf, np.zeros((6, 6)), "segment")
         else:
-            self.backend.add_edge(kf.ref_id, kf.kf_id, kf.T_prev_kf, kf.information, "odometry")
-            self.edges.append((kf.ref_id, kf.kf_id, "odometry"))
+            self._add(kf.ref_id, kf.kf_id, kf.T_prev_kf, kf.information, "odometry")
 
     def add_verified(self, a: int, b: int, T_a_b: F64, information: F64, kind: str) -> None:
         """A verified edge of ``kind`` ("local", "loop", "revisit"), or "join" if it is the first between the two
         keyframes' segments."""
-        kind = self._kind(a, b, kind)
+        self._add(a, b, T_a_b, information, self._kind(a, b, kind))
+
+    def _add(self, a: int, b: int, T_a_b: F64, information: F64, kind: str) -> None:
         self.backend.add_edge(a, b, T_a_b, information, kind)
-        self.edges.append((a, b, kind))
+        self.measurements.append((a, b, T_a_b, information, kind))
 
     def add_revisit(self, edge: Edge) -> None:
         """One edge per pair of keyframes: a camera going back and forth returns between the same two again and

@@ -18,12 +18,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..contract.settings import MappingSettings
-from ..contract.stages import Backend, PlaceRecognizer
+from ..contract.stages import Backend, BundleAdjuster, PlaceRecognizer
 from ..core.geometry import se3_inverse, transform_points
 from ..frontend.keyframe import Edge, Keyframe
 from ..frontend.registrar import Observation, Registrar
 from ..frontend.timing import StageTimer
 from ..frontend.tracker import FrameResult
+from .adjustment import Adjustment
 from .floorplan import FloorFrame, find_floor, render_floorplan
 from .graph import PoseGraph
 from .keyframe_store import KeyframeStore
@@ -55,8 +56,9 @@ class Mapper:
     tracker goes on. ``store`` is the ``KeyframeIndex`` the tracker searches."""
 
     def __init__(self, registrar: Registrar, backend: Backend[Any], place: PlaceRecognizer[Any] | None,
-                 settings: MappingSettings) -> None:
+                 settings: MappingSettings, adjuster: BundleAdjuster[Any] | None = None) -> None:
         self.registrar, self.settings = registrar, settings
+        self.adjustment = None if adjuster is None else Adjustment(adjuster, settings)
         self.graph = PoseGraph(backend)
         self.store = KeyframeStore(registrar.registration, place, settings)
         self.background = settings.background
@@ -113,6 +115,8 @@ class Mapper:
                 self._loop_closures(kf, estimate)
             self.graph.update()
             self.store.insert(kf)
+        if self.adjustment is not None:
+            self.adjustment.add_keyframe(kf, self.graph.poses(), self.graph.measurements)
         self.keyframe_ms.append((time.perf_counter() - t0) * 1e3)
         self._updated()
 
@@ -165,7 +169,8 @@ class Mapper:
     ) -> tuple[F64, F64] | None:
         """Register keyframe ``kf`` to ``other``: (T_other_kf, information) or None; what was tried goes into
         ``info``."""
-        out = self.registrar.register(Observation(kf.frame, kf.features, kf.prepared, 1.0), other, guess)
+        out = self.registrar.register(Observation(kf.frame, kf.features, kf.prepared, 1.0), other, guess,
+                                      min_inliers=min_inliers)
         n_inliers = out.n_inliers or 0
         if info is not None:
             info.update({k: v for k, v in (("n_matches", out.n_matches), ("n_inliers", out.n_inliers),
@@ -173,10 +178,10 @@ class Mapper:
             if out.icp is not None:
                 info["icp_fitness"] = out.icp.fitness
         why = None
-        if not out.success:
-            why = out.reason
-        elif min_inliers and n_inliers < min_inliers:
+        if min_inliers and n_inliers < min_inliers:  # (the registrar stopped before ICP)
             why = f"{n_inliers} inliers < mapping.loop_min_inliers={min_inliers}"
+        elif not out.success:
+            why = out.reason
         elif min_inliers and self.registrar.registration is not None and out.method != "icp":
             why = "ICP did not confirm the feature estimate"
         if why is not None:
@@ -191,6 +196,8 @@ class Mapper:
         """Finish the queued work, optimize the graph, fuse the map and draw the floor plan."""
         self.wait()
         poses = self.graph.finalize()
+        if self.adjustment is not None:
+            poses = self.adjustment.finish(poses, self.graph.measurements)
         frames = [(stamp, poses[k] @ T) for stamp, k, T in self.anchors]
         # the map: the joined segments with the most keyframes; any other is placed only by a guess, so it is a
         # map of its own
@@ -220,6 +227,7 @@ class Mapper:
             "released": self.store.released,
             "segments": self.graph.segments_summary(main),
             "joins": self.graph.joins,
+            "bundle_adjustment": None if self.adjustment is None else self.adjustment.summary(),
             "graph_file": None,  # the run's outputs fill it in when they write the graph
             "map_points": len(vmap),
             "map_bytes": vmap.nbytes,

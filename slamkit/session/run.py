@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 
 from .._version import __version__
 from ..contract.config import ResolvedConfig
-from ..contract.stages import Backend, PlaceRecognizer, Sink
+from ..contract.stages import Backend, BundleAdjuster, PlaceRecognizer, Sink
 from ..core.camera import CameraChoice
 from ..core.errors import SlamkitError
 from ..core.evaluation import absolute_trajectory_error, evaluate, map_in_ground_truth
@@ -135,7 +135,8 @@ class Run:
         c = self.config
         backend = c.build("backend", Backend)
         assert backend is not None  # a required kind
-        self.mapper = Mapper(Registrar.from_config(c), backend, c.build("loop_closure", PlaceRecognizer), c.mapping)
+        self.mapper = Mapper(Registrar.from_config(c), backend, c.build("loop_closure", PlaceRecognizer), c.mapping,
+                             c.build("bundle_adjustment", BundleAdjuster))
         self.tracker = Tracker.from_config(c, index=self.mapper.store)
         if self.observers:
             self.mapper.listener = self._graph_updated
