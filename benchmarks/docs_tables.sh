@@ -25,3 +25,11 @@ python benchmarks/network.py --write docs/benchmarks/network.md
 python benchmarks/view.py --write docs/benchmarks/view.md
 python docs/assets/make_view_assets.py
 python benchmarks/place_recognition.py --write docs/benchmarks/place_recognition.md
+DESK=${TMPDIR:-/tmp}/slamkit_bench
+python benchmarks/synthetic_desk.py "$DESK/synthetic_desk"
+python benchmarks/synthetic_desk.py --sharp "$DESK/synthetic_desk_sharp"
+python benchmarks/pipeline.py --config default "${REAL[@]}" --recording "$DESK/synthetic_desk" \
+    --recording "$DESK/synthetic_desk_sharp" --set "" --set bundle_adjustment.type=gtsam \
+    --set loop_closure.type=thumbnail --set loop_closure.type=thumbnail,bundle_adjustment.type=gtsam \
+    --starts 0 20 40 60 --title "Landmarks, bundle adjustment and place recognition: four start frames" \
+    --write docs/benchmarks/accuracy.md

@@ -59,8 +59,8 @@ def _features(points_cam: np.ndarray, camera: CameraModel, descriptors: np.ndarr
 
 
 def _frame(camera: CameraModel, index: int) -> RGBDFrame:
-    return RGBDFrame(index, float(index), np.zeros((camera.height, camera.width, 3), np.uint8),
-                     np.zeros((camera.height, camera.width), np.float32), camera)
+    """A keyframe whose images were let go (1x1): its features' own points are its keypoints' points."""
+    return RGBDFrame(index, float(index), np.zeros((1, 1, 3), np.uint8), np.zeros((1, 1), np.float32), camera)
 
 
 def test_landmarks_are_found_again_culled_when_not_and_follow_their_anchor() -> None:

@@ -12,7 +12,7 @@ from scipy.spatial.transform import Rotation
 from slamkit.cli import main
 from slamkit.core.errors import ConfigError
 from slamkit.core.geometry import se3_inverse
-from slamkit.core.projection import backproject_depth, deskew_points
+from slamkit.core.projection import backproject_depth, deskew_points, lift_color_pixels, lift_frame_pixels
 from slamkit.session.session import Session
 from slamkit.testing import SMALL_SYNTHETIC, make_tum_folder, resolve, run_synthetic
 
@@ -29,10 +29,7 @@ def test_deskew_moves_each_row_to_the_frame_time():
     # where each point was in the camera at the frame's time: through the pose its row was read at
     T = se3_inverse(src.poses[i])[None] @ src.depth_pose(i)[rows]
     truth = np.einsum("nij,nj->ni", T[:, :3, :3], pts) + T[:, :3, 3]
-    h = 1e-3  # the body velocity at the frame's time, by central difference of the path
-    Ta, Tb = src._path(at=np.array([i - h * 30, i + h * 30]))
-    D = se3_inverse(Ta) @ Tb
-    velocity = np.concatenate([Rotation.from_matrix(D[:3, :3]).as_rotvec(), D[:3, 3]]) / (2 * h)
+    velocity = _velocity(src, i)
     raw = np.abs(pts - truth).max()
     assert raw > 0.01  # the shutter bends this frame by centimetres
     assert np.abs(deskew_points(pts, rows, frame.camera, velocity) - truth).max() < 0.05 * raw
@@ -40,6 +37,39 @@ def test_deskew_moves_each_row_to_the_frame_time():
     np.testing.assert_array_equal(deskew_points(pts, rows, frame.camera, None), pts)
     still = replace(frame.camera, depth_readout_s=0.0)
     np.testing.assert_array_equal(deskew_points(pts, rows, still, velocity), pts)
+
+
+def _velocity(src, i: int) -> np.ndarray:
+    """The body velocity at frame ``i``'s time, by central difference of the path."""
+    h = 1e-3
+    Ta, Tb = src._path(at=np.array([i - h * 30, i + h * 30]))
+    D = se3_inverse(Ta) @ Tb
+    return np.concatenate([Rotation.from_matrix(D[:3, :3]).as_rotvec(), D[:3, 3]]) / (2 * h)
+
+
+def test_a_colour_keypoint_is_lifted_with_the_depth_of_its_own_ray_at_the_frame_time():
+    """The colour image sees a point at the frame's time; the rolling-shutter depth image sees it elsewhere."""
+    over = [*SMALL_SYNTHETIC, *FAST_ROLLING, "source.n_frames=60", "source.noise=false"]
+    src, sharp = resolve(over).build_source(), resolve([*over, "source.depth_readout_s=0"]).build_source()
+    i = 30
+    frame = replace(src.render(i), velocity=_velocity(src, i))
+    truth = sharp.render(i).depth_m  # the depth a global shutter reads at the frame's time
+    rng = np.random.default_rng(0)
+    uv = rng.uniform([20, 20], [frame.camera.width - 20, frame.camera.height - 20], (400, 2))
+    rows, cols = np.rint(uv[:, 1]).astype(int), np.rint(uv[:, 0]).astype(int)
+    lifted, as_depth_pixels = lift_color_pixels(frame, uv), lift_frame_pixels(frame, uv)
+    ok = np.isfinite(lifted[:, 2]) & np.isfinite(as_depth_pixels[:, 2]) & (truth[rows, cols] > 0)
+    err = np.abs(lifted[ok, 2] - truth[rows, cols][ok])
+    err_depth_pixels = np.abs(as_depth_pixels[ok, 2] - truth[rows, cols][ok])
+    assert ok.sum() > 250
+    assert np.median(err) < 0.005 and np.median(err) < 0.5 * np.median(err_depth_pixels)
+    # each point lies on its own pixel's ray (a depth pixel's, deskewed, does not)
+    cam = frame.camera
+    px = np.column_stack([cam.fx * lifted[ok, 0] / lifted[ok, 2] + cam.cx, cam.fy * lifted[ok, 1] / lifted[ok, 2] + cam.cy])
+    assert np.abs(px - uv[ok]).max() < 1e-3
+    # without a rolling shutter it is the plain lift
+    still = replace(frame, velocity=None)
+    np.testing.assert_array_equal(lift_color_pixels(still, uv), lift_frame_pixels(still, uv))
 
 
 def test_pipeline_undoes_the_rolling_shutter(tmp_path):

@@ -11,7 +11,7 @@ from typing import Any
 from ..core.errors import ConfigError
 from ..network.server import Server
 from ..network.transport import DEFAULT_ENDPOINT, Credentials, open_zenoh
-from ..session.session import Session, finishing
+from ..session.session import Session, finishing, single_threaded_blas
 from ..view import LiveView, open_backend
 from ._common import EXIT_OK, add_config_options, say
 
@@ -71,6 +71,7 @@ def main(args: argparse.Namespace) -> int:
     say(f"slamkit serve: listening on {where}, runs into {args.output}/ROBOT "
         f"(Ctrl-C to stop){'; robots need a user and password' if args.users else ''}")
     deadline = None if args.duration is None else time.monotonic() + args.duration
+    blas = single_threaded_blas()  # as a batch run has it, for the whole server (its runs share the process)
     try:
         while deadline is None or time.monotonic() < deadline:
             time.sleep(0.2)
@@ -80,4 +81,5 @@ def main(args: argparse.Namespace) -> int:
         with finishing():  # a second Ctrl-C waits for the runs' outputs
             server.close()
             z.close()
+            blas.restore_original_limits()
     return EXIT_OK

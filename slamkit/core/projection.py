@@ -20,6 +20,7 @@ __all__ = [
     "backproject_depth",
     "deskew_points",
     "frame_points",
+    "lift_color_pixels",
     "lift_frame_pixels",
     "lift_pixels",
     "normalized_pixels",
@@ -239,3 +240,16 @@ def organized_normals(points_img: F32, max_jump: float = 0.05, window: int = 5) 
     n[flip] *= -1
     out: F32 = n.astype(np.float32)
     return out
+
+
+def lift_color_pixels(frame: RGBDFrame, uv: NDArray[np.floating[Any]]) -> F32:
+    """Nx2 pixels of the colour image (distorted) lifted with the depth where the camera was at the frame's time.
+
+    ``lift_frame_pixels`` takes a pixel for one of the depth image's, read in its row's time; a colour image's
+    keypoint is where the colour camera saw a point at the frame's time, so under a rolling shutter the depth image
+    is first moved to that time (``frame_points``) and drawn again from the frame's camera (``render_depth``), and
+    the pixel's point lies on its own ray. Without a rolling shutter to undo it is ``lift_pixels``."""
+    if not _skewed(frame):
+        return lift_pixels(uv, frame.depth_m, frame.camera)
+    pts, _ = frame_points(frame)
+    return lift_pixels(uv, render_depth(pts, frame.camera), frame.camera)

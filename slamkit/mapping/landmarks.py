@@ -24,6 +24,7 @@ from scipy.spatial import cKDTree
 
 from ..contract.settings import MappingSettings
 from ..core.geometry import se3_from_vector, transform_points
+from ..core.projection import lift_color_pixels
 from ..core.types import BundleProblem, BundleSolution, CameraModel, Features, RGBDFrame
 
 __all__ = ["Association", "LandmarkMap", "LandmarkProblem"]
@@ -143,8 +144,10 @@ class LandmarkMap:
         """Match the keyframe's features to the landmarks that the keyframes in ``search`` see, projected with
         ``poses[kf_id]``; record the matches, make landmarks of the rest, cull the young ones found too seldom."""
         camera = self.camera = frame.camera
-        valid = np.flatnonzero(features.has_depth)
-        pts = _at_frame_time(features.points_cam[valid].astype(np.float64), frame)
+        # (a keyframe whose images were let go keeps its features' own points)
+        lifted = lift_color_pixels(frame, features.keypoints_px) if frame.depth_m.size > 1 else features.points_cam
+        valid = np.flatnonzero(np.isfinite(lifted[:, 2]))
+        pts = _at_frame_time(lifted[valid].astype(np.float64), frame)
         valid, pts = valid[pts[:, 2] > 0], pts[pts[:, 2] > 0]
         uv = _pinhole(pts, camera) if len(pts) else np.zeros((0, 2))
         desc = features.descriptors[valid]

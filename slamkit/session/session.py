@@ -20,6 +20,8 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any
 
+from threadpoolctl import threadpool_limits
+
 from ..contract.config import ResolvedConfig, load_config
 from ..contract.registry import PluginCatalog
 from ..contract.stages import Source
@@ -31,7 +33,7 @@ from .recording import Recording, open_recording
 from .result import RunResult
 from .run import Prefetcher, Run, RunObserver, timed_frames
 
-__all__ = ["Session", "default_output_dir", "finishing", "run"]
+__all__ = ["Session", "default_output_dir", "finishing", "run", "single_threaded_blas"]
 
 
 def default_output_dir(root: Path = Path("runs")) -> Path:
@@ -128,7 +130,12 @@ class Session:
         however the run ends (an error is raised after they are written). ``overwrite`` replaces a run already in
         ``output``; ``log`` receives the lines a user should read at once (the camera, warnings); ``observers``
         watch the run (a live view)."""
-        out = Path(output) if output is not None else default_output_dir()
+        with single_threaded_blas():
+            return self._run(Path(output) if output is not None else default_output_dir(), progress, overwrite, log,
+                             observers)
+
+    def _run(self, out: Path, progress: bool | None, overwrite: bool, log: Callable[[str], None] | None,
+             observers: Sequence[RunObserver]) -> RunResult:
         run = Run(self.config, out, overwrite, log)
         run.observers.extend(observers)
         source = self.source()
@@ -234,6 +241,13 @@ def _progress(source: Source[Any], limit: int | None) -> Any:
     n = len(source)
     total = min(n, limit) if limit and n else (limit or n or None)
     return tqdm(total=total, unit="frame", file=sys.stderr, dynamic_ncols=True, leave=False)
+
+
+def single_threaded_blas() -> Any:
+    """A context in which numpy's (and OpenCV's) BLAS use one thread: the pipeline's matrices are small and its own
+    threads (reader, tracker, mapper) already keep the cores busy, and BLAS threads that spin between calls take
+    the tracker's core (benchmarks/pipeline.py on two cores: several milliseconds per frame)."""
+    return threadpool_limits(limits=1, user_api="blas")
 
 
 def run(
