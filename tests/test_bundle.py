@@ -11,7 +11,7 @@ from slamkit_plugins.mapping.bundle import GtsamBundle, GtsamBundleConfig
 
 from slamkit.contract.settings import MappingSettings
 from slamkit.core.geometry import se3_from_vector
-from slamkit.core.types import CameraModel, Features, RGBDFrame
+from slamkit.core.types import BundleProblem, BundleSolution, CameraModel, Features, RGBDFrame
 from slamkit.mapping.landmarks import LandmarkMap
 from slamkit.testing import bundle_problem, run_synthetic
 
@@ -118,3 +118,27 @@ def test_a_single_held_keyframe_stays_where_it_is() -> None:
     problem, _, _ = bundle_problem(n_keyframes=1, n_points=50, perturb=0.0)
     solution = GtsamBundle().adjust(problem, final=False)
     assert np.allclose(solution.poses[0], problem.poses[0])
+
+
+def test_a_failed_adjustment_is_said_and_the_mapper_keeps_the_graphs_poses() -> None:
+    from slamkit.core.errors import RegistrationError
+    from slamkit.frontend.keyframe import Keyframe
+    from slamkit.mapping.adjustment import Adjustment
+
+    problem, _, _ = bundle_problem(n_keyframes=3, n_points=100)
+
+    class Failing(GtsamBundle):
+        def adjust(self, problem: BundleProblem, *, final: bool) -> BundleSolution:
+            raise RegistrationError("bundle adjustment failed: planted")
+
+    adjustment = Adjustment(Failing(), MappingSettings())
+    cam = problem.camera
+    for k in range(2):
+        world = np.column_stack([np.linspace(-0.5, 0.5, 60), np.linspace(-0.3, 0.3, 60), np.full(60, 2.0)])
+        desc = np.random.default_rng(k).integers(0, 255, (60, 128)).astype(np.float32)
+        kf = Keyframe(k, _frame(cam, k), _features(world, cam, desc), None, np.eye(4))
+        adjustment.add_keyframe(kf, {0: np.eye(4), 1: np.eye(4)}, [])
+    poses = {0: np.eye(4), 1: np.eye(4)}
+    assert adjustment.finish(poses, []) == poses
+    assert adjustment.failed and all(f.endswith("planted") for f in adjustment.failed)
+    assert adjustment.summary()["global"] is None

@@ -46,8 +46,9 @@ class GtsamBundleConfig(EdgeNoiseConfig):
 
 
 class GtsamBundle(BundleAdjuster[GtsamBundleConfig]):
-    """GTSAM bundle adjustment: projection factors with the measured depth (virtual stereo), Huber kernels,
-    the pose graph's edges beside them, Levenberg-Marquardt."""
+    """GTSAM bundle adjustment: projection factors with the measured depth, Huber kernels, the graph's edges.
+
+    Each observation is a virtual stereo pair (ORB-SLAM2's RGB-D form), solved by Levenberg-Marquardt."""
 
     name = "gtsam"
 
@@ -80,7 +81,8 @@ class GtsamBundle(BundleAdjuster[GtsamBundleConfig]):
             optimizer = gtsam.LevenbergMarquardtOptimizer(graph, values, params)
             result = optimizer.optimize()
         except RuntimeError as exc:  # an indeterminate system: a keyframe without enough observations
-            raise RegistrationError(f"bundle adjustment failed: {exc}") from None
+            first = next((line for line in str(exc).splitlines() if line.strip()), "")
+            raise RegistrationError(f"bundle adjustment failed: {first.strip()}") from None
         points = np.array(problem.points, dtype=float, copy=True)
         points[used] = gtsam.utilities.extractPoint3(result)
         errors = gtsam.utilities.reprojectionErrors(graph, result)  # 2 x (left, right) of every keyframe, in order
