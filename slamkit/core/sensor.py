@@ -29,10 +29,13 @@ def correct_disparity(depth_m: F32, camera: CameraModel, gradient: tuple[float, 
     if not any(gradient):
         return depth_m
     z = np.asarray(depth_m, np.float32)
-    valid = z > 0
-    inv = np.divide(np.float32(1.0), z, out=np.zeros_like(z), where=valid)
-    inv -= _disparity_plane(camera, *gradient)
-    out: F32 = np.divide(np.float32(1.0), inv, out=np.zeros_like(z), where=valid & (inv > 0))
+    # no reading (0) is an infinite inverse depth, which stays one and comes back as 0; four whole-image passes
+    # (a masked divide is ten times slower)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = np.float32(1.0) / z
+        inv -= _disparity_plane(camera, *gradient)
+        out: F32 = np.float32(1.0) / inv
+    out[~(inv > 0)] = 0.0
     return out
 
 
