@@ -9,7 +9,6 @@ the view, the view thread's publishing time, and frames the view dropped.
 from __future__ import annotations
 
 import argparse
-import json
 import multiprocessing
 import sys
 import tempfile
@@ -20,6 +19,7 @@ from typing import Any
 from _tables import Tables
 
 import slamkit
+from slamkit.testing import foxglove_subscribe
 from slamkit.view import LiveView, open_backend
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -27,24 +27,12 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def _client(port: int, stop: Any, counts: Any) -> None:
     """A Foxglove client in a process of its own, as Foxglove is: subscribes to every channel and counts bytes."""
-    from websockets.sync.client import connect
 
-    with connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"], max_size=None) as ws:
-        while not stop.is_set():
-            try:
-                m = ws.recv(timeout=0.2)
-            except TimeoutError:
-                continue
-            except Exception:  # the server stopped
-                return
-            if isinstance(m, str):
-                d = json.loads(m)
-                if d["op"] == "advertise":
-                    ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": c["id"], "channelId": c["id"]}
-                                                                               for c in d["channels"]]}))
-            else:
-                counts["messages"] += 1
-                counts["bytes"] += len(m) - 13
+    def count(_channel: dict[str, Any], payload: bytes) -> None:
+        counts["messages"] += 1
+        counts["bytes"] += len(payload)
+
+    foxglove_subscribe(port, stop, count)
 
 
 def run_case(session: slamkit.Session, case: str, tmp: Path) -> dict[str, Any]:

@@ -16,7 +16,9 @@ def test_my_icp_tracks(tmp_path):
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+import json
+import struct
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -31,7 +33,8 @@ from .io.tum_folder import write_tum_folder
 from .session.result import RunResult
 from .session.session import Session
 
-__all__ = ["SMALL_SYNTHETIC", "bundle_problem", "make_catalog", "make_tum_folder", "resolve", "run_synthetic", "session"]
+__all__ = ["SMALL_SYNTHETIC", "bundle_problem", "foxglove_subscribe", "make_catalog", "make_tum_folder", "resolve",
+           "run_synthetic", "session"]
 
 #: a short, small synthetic recording that registers in well under a second per frame
 SMALL_SYNTHETIC = (
@@ -108,3 +111,35 @@ def bundle_problem(
         obs_uv=uv_all, obs_depth=np.concatenate(obs_z),
     )
     return problem, truth, points
+
+
+def foxglove_subscribe(
+    port: int, stop: Any, on_message: Callable[[dict[str, Any], bytes], None],
+    on_subscribed: Callable[[dict[int, dict[str, Any]]], None] | None = None,
+) -> None:
+    """A Foxglove WebSocket client on the loopback ``port``, as Foxglove connects: subscribes to every channel the
+    server advertises (``on_subscribed`` with all channels so far) and passes each message's channel and payload to
+    ``on_message``, until ``stop`` (an Event) is set or the server closes. Needs ``websockets`` (slamkit[test])."""
+    from websockets.sync.client import connect
+    from websockets.typing import Subprotocol
+
+    channels: dict[int, dict[str, Any]] = {}
+    with connect(f"ws://127.0.0.1:{port}", subprotocols=[Subprotocol("foxglove.sdk.v1")], max_size=None) as ws:
+        while not stop.is_set():
+            try:
+                m = ws.recv(timeout=0.2)
+            except TimeoutError:
+                continue
+            except Exception:  # the server closed
+                return
+            if isinstance(m, str):
+                d = json.loads(m)
+                if d["op"] == "advertise":
+                    channels.update({c["id"]: c for c in d["channels"]})
+                    subs = [{"id": c["id"], "channelId": c["id"]} for c in d["channels"]]
+                    ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+                    if on_subscribed is not None:
+                        on_subscribed(channels)
+            elif m[0] == 1:  # message data: opcode, subscription id (= channel id here), log time, payload
+                (sid,) = struct.unpack("<I", m[1:5])
+                on_message(channels[sid], bytes(m[13:]))

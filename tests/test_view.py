@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import struct
 import subprocess
 import sys
 import threading
@@ -15,6 +14,7 @@ import numpy as np
 import pytest
 
 import slamkit
+from slamkit.testing import foxglove_subscribe
 
 pytest.importorskip("foxglove")
 pytest.importorskip("websockets")
@@ -33,26 +33,12 @@ class FoxgloveClient:
         self._thread.start()
 
     def _read(self) -> None:
-        from websockets.sync.client import connect
+        def subscribed(channels: dict[int, dict[str, Any]]) -> None:
+            self.channels = dict(channels)
+            self.subscribed.set()
 
-        with connect(f"ws://127.0.0.1:{self.port}", subprotocols=["foxglove.sdk.v1"], max_size=None) as ws:
-            while not self._stop.is_set():
-                try:
-                    m = ws.recv(timeout=0.2)
-                except TimeoutError:
-                    continue
-                except Exception:  # the server closed
-                    return
-                if isinstance(m, str):
-                    d = json.loads(m)
-                    if d["op"] == "advertise":
-                        self.channels.update({c["id"]: c for c in d["channels"]})
-                        subs = [{"id": c["id"], "channelId": c["id"]} for c in d["channels"]]
-                        ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
-                        self.subscribed.set()
-                elif m[0] == 1:  # message data: opcode, subscription id, log time, payload
-                    (sid,) = struct.unpack("<I", m[1:5])
-                    self.messages.append((self.channels[sid]["topic"], bytes(m[13:])))
+        foxglove_subscribe(self.port, self._stop, lambda c, payload: self.messages.append((c["topic"], payload)),
+                           subscribed)
 
     def of(self, topic: str) -> list[bytes]:
         return [p for t, p in self.messages if t == topic]

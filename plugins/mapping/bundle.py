@@ -106,32 +106,38 @@ class GtsamBundle(BundleAdjuster[GtsamBundleConfig]):
         keys = (LANDMARK_KEY + problem.obs_point).astype(np.float64)
         uv, z = problem.obs_uv, problem.obs_depth
         uv_right = np.column_stack([uv[:, 0] - cam.fx * b / z, uv[:, 1]])
-        level = np.zeros(len(problem), np.int8) if problem.obs_level is None else problem.obs_level
-        batches = []
-        for k in np.unique(problem.obs_kf):
-            for lv in np.unique(level[problem.obs_kf == k]):
-                idx = np.flatnonzero((problem.obs_kf == k) & (level == lv))
-                sigma = self._sigma(int(lv))
-                model = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(c.pixel_robust_k),
-                                                       gtsam.noiseModel.Isotropic.Sigma(2, sigma))
-                for Z, body in ((uv, gtsam.Pose3()), (uv_right, right)):
-                    gtsam.utilities.insertProjectionFactors(graph, int(k), keys[idx], np.ascontiguousarray(Z[idx].T),
-                                                            model, K, body)
-                batches.append(idx)
+        sigma = self._sigmas(problem)
+        huber = gtsam.noiseModel.mEstimator.Huber.Create(c.pixel_robust_k)
+        batches = self._batches(problem)
+        for idx in batches:
+            model = gtsam.noiseModel.Robust.Create(huber, gtsam.noiseModel.Isotropic.Sigma(2, float(sigma[idx[0]])))
+            for Z, body in ((uv, gtsam.Pose3()), (uv_right, right)):
+                gtsam.utilities.insertProjectionFactors(graph, int(problem.obs_kf[idx[0]]), keys[idx],
+                                                        np.ascontiguousarray(Z[idx].T), model, K, body)
         return batches
 
-    def _sigma(self, level: int) -> float:
-        return float(self.config.pixel_sigma_px * 2.0 ** (level / 2))
+    @staticmethod
+    def _batches(problem: BundleProblem) -> list[NDArray[np.int64]]:
+        """The observations grouped by keyframe, then by scale level (each group in the problem's order)."""
+        level = np.zeros(len(problem), np.int8) if problem.obs_level is None else problem.obs_level
+        order = np.lexsort((level, problem.obs_kf))
+        cuts = np.flatnonzero((np.diff(problem.obs_kf[order]) != 0) | (np.diff(level[order]) != 0)) + 1
+        return [b for b in np.split(order, cuts) if len(b)]
+
+    def _sigmas(self, problem: BundleProblem) -> F64:
+        """Each observation's pixel noise: the finest keypoints' times 2 ** (level / 2)."""
+        level = np.zeros(len(problem)) if problem.obs_level is None else problem.obs_level.astype(np.float64)
+        return np.asarray(self.config.pixel_sigma_px * 2.0 ** (level / 2))
 
     def _inliers(self, problem: BundleProblem, errors: F64, batches: list[NDArray[np.int64]]) -> NDArray[np.bool_]:
         """Per observation (in the problem's order): both its errors within the chi-square gate."""
         chi2 = (errors ** 2).sum(axis=0)
+        gate = CHI2_2DOF * self._sigmas(problem) ** 2
         ok = np.zeros(len(problem), bool)
-        level = np.zeros(len(problem), np.int8) if problem.obs_level is None else problem.obs_level
         at = 0
-        for idx in batches:
-            n, var = len(idx), self._sigma(int(level[idx[0]])) ** 2
-            ok[idx] = (chi2[at:at + n] < CHI2_2DOF * var) & (chi2[at + n:at + 2 * n] < CHI2_2DOF * var)
+        for idx in batches:  # the graph holds each batch's left factors, then its right ones
+            n = len(idx)
+            ok[idx] = (chi2[at:at + n] < gate[idx]) & (chi2[at + n:at + 2 * n] < gate[idx])
             at += 2 * n
         return ok
 

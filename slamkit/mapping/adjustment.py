@@ -21,6 +21,7 @@ from numpy.typing import NDArray
 from ..contract.settings import MappingSettings
 from ..contract.stages import BundleAdjuster
 from ..core.errors import RegistrationError
+from ..core.types import BundleSolution
 from ..frontend.keyframe import Keyframe
 from .landmarks import LandmarkMap
 
@@ -68,7 +69,8 @@ class Adjustment:
                       "inlier_fraction": round(float(solution.inliers.mean()), 4) if len(solution.inliers) else None}
         return {**poses, **solution.poses}
 
-    def _adjust(self, poses: dict[int, F64], adjust: set[int], edges: list[Measurement], *, final: bool) -> Any:
+    def _adjust(self, poses: dict[int, F64], adjust: set[int], edges: list[Measurement], *,
+                final: bool) -> BundleSolution | None:
         lp = self.landmarks.problem(poses, adjust, {0}, edges)
         if lp is None:
             return None
