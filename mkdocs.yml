@@ -17,16 +17,19 @@ nav:
       - Comparing variants: guide/comparing.md
       - Watching a run: guide/viewing.md
       - Streaming to a server: guide/streaming.md
+      - Maps that last: guide/maps.md
       - From Python: guide/python.md
       - Commands: guide/commands.md
   - Writing a plugin: plugins.md
   - Architecture: architecture.md
   - Calibration: calibration.md
   - Recording format: recording_format.md
+  - Map file format: map_format.md
   - Reliability: reliability.md
   - Benchmarks:
       - Overview: benchmarks/index.md
       - Pipeline: benchmarks/pipeline.md
+      - Accuracy (bundle adjustment): benchmarks/accuracy.md
       - Four start frames: benchmarks/starts.md
       - Sensor models: benchmarks/sensor_models.md
       - Faster motion: benchmarks/stride.md
@@ -39,6 +42,7 @@ nav:
       - Streaming to a server: benchmarks/network.md
       - What a live view costs: benchmarks/view.md
       - Place recognition: benchmarks/place_recognition.md
+      - Maps across sessions: benchmarks/maps.md
   - Research notes: research.md
   - API reference:
       - slamkit: reference/slamkit.md

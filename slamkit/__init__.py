@@ -29,7 +29,16 @@ from .contract.stages import (
     Sink,
     Source,
 )
-from .core.errors import ConfigError, DataError, PluginError, RegistrationError, SlamkitError, SourceError
+from .core.errors import (
+    ConfigError,
+    DataError,
+    MapError,
+    MappingError,
+    PluginError,
+    RegistrationError,
+    SlamkitError,
+    SourceError,
+)
 from .core.types import (
     CameraModel,
     Features,
@@ -43,6 +52,7 @@ from .core.types import (
 from .session.recording import Recording, open_recording
 from .session.result import RunResult
 from .session.session import Session, run
+from .tools.maps import Map
 
 __all__ = [
     "Backend",
@@ -52,6 +62,9 @@ __all__ = [
     "FeatureExtractor",
     "Features",
     "KeyframePolicy",
+    "Map",
+    "MapError",
+    "MappingError",
     "Matcher",
     "Matches",
     "MotionEstimate",

@@ -157,20 +157,28 @@ def test_plugin_that_raises_is_named(tmp_path, capsys, monkeypatch):
 
 
 def test_mapping_failure_is_said_and_the_odometry_kept(tmp_path, capsys, monkeypatch):
-    """A bug in the mapper (worker thread) does not pass silently: the run says so and exits 1, and
-    trajectory.txt still holds every tracked frame's odometry pose."""
+    """A bug in the mapper (worker thread) does not pass silently nor late: it surfaces on the frames after it, as
+    one line naming the keyframe and its frame; the run exits 1, the traceback is in run.log, and trajectory.txt
+    holds every tracked frame's odometry pose."""
     from slamkit.mapping.mapper import Mapper
 
     def boom(self, kf):
         raise RuntimeError("kaboom")
 
     monkeypatch.setattr(Mapper, "_add_keyframe", boom)
-    code = main(["run", "--set", "source.type=synthetic", "--set", "source.n_frames=4", "--set", "source.width=160",
-                 "--set", "source.height=120", "-o", str(tmp_path / "r"), "-q"])
+    out = tmp_path / "r"
+    code = main(["run", "--set", "source.type=synthetic", "--set", "source.n_frames=30", "--set", "source.width=160",
+                 "--set", "source.height=120", "-o", str(out), "-q"])
     assert code == 1
-    assert "mapping failed (RuntimeError: kaboom): trajectory.txt holds the odometry chain" in capsys.readouterr().out
-    assert len(read_tum(tmp_path / "r" / "trajectory.txt")[0]) == 4
-    assert json.loads((tmp_path / "r" / "stats.json").read_text())["mapping"] == {"error": "RuntimeError: kaboom"}
+    err = capsys.readouterr().err
+    assert "slamkit: error: mapping keyframe 0 (frame 0): RuntimeError: kaboom (traceback in run.log)" in err
+    assert "Traceback" not in err
+    stats = json.loads((out / "stats.json").read_text())
+    assert stats["frames"] < 30  # stopped at the error, not at the end
+    assert stats["mapping"] == {"error": "mapping keyframe 0 (frame 0): RuntimeError: kaboom (traceback in run.log)"}
+    assert len(read_tum(out / "trajectory.txt")[0]) == stats["tracked"] >= 1
+    log = (out / "run.log").read_text()
+    assert "Traceback" in log and 'raise RuntimeError("kaboom")' in log and "slamkit-mapper" in log
 
 
 def test_console_script_entry_point_runs():

@@ -470,10 +470,11 @@ def test_a_vocabulary_built_from_a_recording_serves_the_bag_of_words(tmp_path, c
     assert (vocab.idf >= 0).all() and vocab.idf.max() > 0  # a word in every image weighs nothing, a rare one more
     run = ["run", "-q", "--set", "loop_closure.type=bow", "--set", f"loop_closure.vocabulary={voc}"]
     assert main([*run, "-o", str(tmp_path / "a")]) == 0
-    # a SIFT vocabulary with ORB features: found at the first keyframe, in the mapper; the odometry is kept and the
-    # run says what to do
+    # a SIFT vocabulary with ORB features: found at the first keyframe, in the mapper, and said at once; the odometry
+    # is kept and the run says what to do
     assert main([*run, "--set", "features.type=orb", "-o", str(tmp_path / "b")]) == 1
     said = capsys.readouterr()
-    assert "it is for float descriptors of 128, the features give binary ones of 32" in said.out
+    assert "slamkit: error: mapping keyframe 0 (frame 0): loop_closure.vocabulary" in said.err
+    assert "it is for float descriptors of 128, the features give binary ones of 32" in said.err
     assert "Traceback" not in said.out + said.err and (tmp_path / "b" / "trajectory_odometry.txt").stat().st_size
     assert main(["run", "-q", "--set", "features.type=orb", "-o", str(tmp_path / "c")]) == 0  # the packaged ORB words

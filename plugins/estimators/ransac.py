@@ -190,7 +190,7 @@ class PnpRansac(MotionEstimator[PnpConfig]):
         )
         if not found or inl is None or len(inl) < c.min_inliers:
             return MotionEstimate.failed(f"PnP RANSAC found {0 if inl is None else len(inl)} inliers", n)
-        sel = idx[inl.ravel()]
+        sel = idx[np.asarray(inl, np.intp).ravel()]
         if c.refine:
             rvec, tvec = cv2.solvePnPRefineLM(obj[sel], img[sel], cam.K, dist, rvec, tvec)
         T_query_train = se3(np.asarray(cv2.Rodrigues(rvec)[0], np.float64), np.asarray(tvec, np.float64).ravel())

@@ -48,7 +48,7 @@ class OpenCVFeatures(FeatureExtractor[FC]):
             desc = desc[order]
         uv = np.asarray(cv2.KeyPoint.convert(kps), np.float32)
         if c.image_scale < 1.0:
-            uv = (uv + 0.5) / c.image_scale - 0.5
+            uv = ((uv + 0.5) / c.image_scale - 0.5).astype(np.float32, copy=False)
         pts = lift_frame_pixels(frame, uv)
         return Features(
             keypoints_px=uv,

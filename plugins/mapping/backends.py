@@ -27,12 +27,15 @@ class RawChain(Backend[PluginConfig]):
         self._poses[kf_id] = np.array(T_world_kf)
 
     def add_edge(self, a: int, b: int, T_a_b: F64, information: F64, kind: str) -> None:
-        pass
+        pass  # the chain's poses are the odometry's: nothing moves a keyframe, held or not
 
     def poses(self) -> dict[int, F64]:
         return dict(self._poses)
 
 
+#: a held keyframe's prior (a saved map's keyframe while a session localizes in it)
+HOLD_SIGMA_RAD = 1e-4
+HOLD_SIGMA_M = 1e-4
 #: a "segment" edge's sigmas: a join edge (centimetres, milliradians) outweighs it ten thousand times and more
 SEGMENT_SIGMA_RAD = 1.0
 SEGMENT_SIGMA_M = 1.0
@@ -102,6 +105,15 @@ class GtsamGraph(Backend[GtsamConfig]):
             prior = gtsam.PriorFactorPose3(0, pose, gtsam.noiseModel.Constrained.All(6))
             self.graph.add(prior)
             self._pending_graph.add(prior)
+
+    def hold(self, kf_id: int) -> None:
+        """A prior at the keyframe's pose, a tenth of a millimetre and of a milliradian: it stays where the saved map
+        has it (a hard constraint on many keyframes tied by edges would leave the optimizer no freedom to start)."""
+        gtsam = self.gtsam
+        sigmas = np.array([HOLD_SIGMA_RAD] * 3 + [HOLD_SIGMA_M] * 3)
+        prior = gtsam.PriorFactorPose3(kf_id, gtsam.Pose3(self._estimate[kf_id]), gtsam.noiseModel.Diagonal.Sigmas(sigmas))
+        self.graph.add(prior)
+        self._pending_graph.add(prior)
 
     def add_edge(self, a: int, b: int, T_a_b: F64, information: F64, kind: str) -> None:
         noise = edge_noise(self.gtsam, information, kind, self.config)

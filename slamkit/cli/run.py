@@ -8,7 +8,7 @@ from typing import Any
 
 from .._version import __version__
 from ..session.session import default_output_dir
-from ._common import EXIT_FAILED, EXIT_INTERRUPT, EXIT_OK, add_config_options, open_session, say
+from ._common import EXIT_FAILED, EXIT_INTERRUPT, EXIT_OK, add_config_options, open_session
 from ._view import add_view_options, close_view, open_view
 
 
@@ -18,6 +18,9 @@ def register(sub: Any) -> None:
     add_config_options(r)
     r.add_argument("--output", "-o", help="output folder (default: runs/<timestamp>)")
     r.add_argument("--overwrite", action="store_true", help="replace a run already in the output folder (its files first)")
+    r.add_argument("--map", metavar="FILE", help="a map file: a new map where FILE does not exist, else a new session "
+                   "relocalized in the saved map and saved into it")
+    r.add_argument("--localize", action="store_true", help="with --map: localize in the saved map only (FILE unchanged)")
     r.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
     add_view_options(r)
     r.set_defaults(func=main)
@@ -30,8 +33,8 @@ def main(args: argparse.Namespace) -> int:
     print(f"slamkit {__version__}: {session.source_name} source -> {out}")
     view = open_view(args)
     try:
-        result = session.run(out, progress=False if args.quiet else None, overwrite=args.overwrite, log=say,
-                             observers=[view] if view is not None else [])
+        result = session.run(out, progress=False if args.quiet else None, overwrite=args.overwrite,
+                             observers=[view] if view is not None else [], map=args.map, localize=args.localize)
     finally:
         if view is not None:
             close_view(view, args.linger, out)

@@ -7,7 +7,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from ..core.errors import PluginError, unknown_message
+from ..core.errors import PluginError, SlamkitError, unknown_message
 from .stages import (
     Backend,
     BundleAdjuster,
@@ -23,7 +23,7 @@ from .stages import (
     Source,
 )
 
-__all__ = ["KINDS", "STAGE_KINDS", "StageKind", "kind_named", "kind_of"]
+__all__ = ["KINDS", "STAGE_KINDS", "StageKind", "call_plugin", "kind_named", "kind_of"]
 
 
 @dataclass(frozen=True)
@@ -66,3 +66,17 @@ def kind_named(name: str) -> StageKind:
 def kind_of(cls: type) -> StageKind | None:
     """The kind of a plugin class: the stage base it derives from (None when it derives from none)."""
     return next((k for k in STAGE_KINDS if issubclass(cls, k.base)), None)
+
+
+def call_plugin(plugin: Plugin[Any], method: str, *args: Any, **kwargs: Any) -> Any:
+    """``plugin.method(*args, **kwargs)``; an unexpected exception becomes a PluginError that names the plugin's
+    kind, its name and the method (the original, with its traceback, is the error's cause)."""
+    try:
+        return getattr(plugin, method)(*args, **kwargs)
+    except SlamkitError:
+        raise
+    except Exception as exc:
+        kind = kind_of(type(plugin))
+        first_line = (str(exc).strip().splitlines() or [""])[0]
+        raise PluginError(f"{kind.name if kind else 'plugin'} plugin {type(plugin).name!r} raised in {method}(): "
+                          f"{type(exc).__name__}: {first_line}") from exc

@@ -226,6 +226,10 @@ class Backend(Plugin[C]):
         ``information`` all zeros: a new segment's first keyframe placed where tracking was lost, to be kept only
         as a weak prior until a "join" edge places it)."""
 
+    def hold(self, kf_id: int) -> None:
+        """Keep keyframe ``kf_id`` where it is now: a saved map's keyframe while a session localizes in it. A
+        backend that cannot hold keyframes leaves this as it is (they then move with the new edges)."""
+
     def update(self) -> None:
         """Called after each new keyframe and its edges (incremental optimization, if any)."""
 

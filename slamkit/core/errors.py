@@ -11,6 +11,8 @@ from collections.abc import Iterable
 __all__ = [
     "ConfigError",
     "DataError",
+    "MapError",
+    "MappingError",
     "OutputError",
     "PluginError",
     "RegistrationError",
@@ -38,6 +40,15 @@ class SourceError(SlamkitError):
 
 class DataError(SlamkitError):
     """Input data is present but unusable: a malformed trajectory, inconsistent sizes, too few samples."""
+
+
+class MapError(SlamkitError):
+    """A map file cannot be used: not a map, damaged, of a newer schema, or not writable."""
+
+
+class MappingError(SlamkitError):
+    """The mapper failed on a keyframe or an edge (a plugin's error, or the mapper's own); the run keeps its
+    odometry."""
 
 
 class OutputError(SlamkitError):

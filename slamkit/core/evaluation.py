@@ -20,7 +20,8 @@ from .errors import DataError
 from .geometry import interpolate_poses, quat_xyzw_from_rotation
 from .types import StampedPose
 
-__all__ = ["AteResult", "absolute_trajectory_error", "associate", "evaluate", "map_in_ground_truth", "scan_time_offset"]
+__all__ = ["AteResult", "absolute_trajectory_error", "associate", "ate_in_frame", "evaluate", "map_in_ground_truth",
+           "scan_time_offset"]
 
 F64 = NDArray[np.float64]
 #: the widest stamp-offset scan (s)
@@ -115,7 +116,7 @@ def absolute_trajectory_error(
 ) -> AteResult:
     """ATE of estimated camera-to-world poses (Nx4x4) against ground truth (Mx4x4), via evo."""
     ref, est = _synced(t_est, T_est, t_gt, T_gt, max_dt, min_pairs)
-    return _ate(ref, est, with_scale, len(t_est))
+    return _ate(ref, est, with_scale, len(t_est))[0]
 
 
 def scan_time_offset(
@@ -152,27 +153,45 @@ def scan_time_offset(
             continue
         ref = _evo_trajectory(t[ok], interpolate_poses(tg, Tg, t[ok]))
         est = _evo_trajectory(t[ok], np.asarray(T_est)[ok])
-        out.append((shift, _ate(ref, est, False, len(t)).rmse_m))
+        out.append((shift, _ate(ref, est, False, len(t))[0].rmse_m))
     return out
 
 
-def _ate(ref: Any, est: Any, with_scale: bool, n_estimated: int) -> AteResult:
-    """ATE of associated evo trajectories; aligns a copy, so ``est`` stays as estimated."""
+def _ate(ref: Any, est: Any, with_scale: bool, n_estimated: int) -> tuple[AteResult, F64]:
+    """ATE of associated evo trajectories and the alignment ``T_ref_est`` (scale folded into its rotation where
+    ``with_scale``); aligns a copy, so ``est`` stays as estimated."""
     import copy
 
-    from evo.core import metrics
     from evo.core.geometry import GeometryException
 
     aligned = copy.deepcopy(est)
     try:
-        aligned.align(ref, correct_scale=with_scale)
+        r, t, scale = aligned.align(ref, correct_scale=with_scale)
     except GeometryException as exc:
         raise DataError(f"the trajectories cannot be aligned ({exc}): the poses must span more than a line (a "
                         "trajectory that stands still has no ATE)") from None
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = np.asarray(r) * scale, np.asarray(t)
+    return _ape(ref, aligned, n_estimated), T
+
+
+def _ape(ref: Any, est: Any, n_estimated: int) -> AteResult:
+    from evo.core import metrics
+
     ape = metrics.APE(metrics.PoseRelation.translation_part)
-    ape.process_data((ref, aligned))
+    ape.process_data((ref, est))
     s = ape.get_all_statistics()
-    return AteResult(float(s["rmse"]), float(s["mean"]), float(s["median"]), float(s["max"]), aligned.num_poses, n_estimated)
+    return AteResult(float(s["rmse"]), float(s["mean"]), float(s["median"]), float(s["max"]), est.num_poses, n_estimated)
+
+
+def ate_in_frame(
+    t_est: F64, T_est: F64, t_gt: F64, T_gt: F64, T_gt_est: F64, max_dt: float = 0.02, min_pairs: int = 3,
+) -> AteResult:
+    """ATE of estimated poses placed in the ground truth's frame by a given ``T_gt_est``, not aligned again: a
+    second session in a saved map, scored with the alignment of the session that made the map."""
+    T = np.einsum("ij,njk->nik", np.asarray(T_gt_est, np.float64), np.asarray(T_est, np.float64))
+    ref, est = _synced(t_est, T, t_gt, T_gt, max_dt, min_pairs)
+    return _ape(ref, est, len(t_est))
 
 
 def evaluate(
@@ -188,8 +207,9 @@ def evaluate(
     from evo.core.units import Unit
 
     ref, est = _synced(t_est, T_est, t_gt, T_gt, max_dt, 3)  # associated once, for ATE and RPE
-    ate = _ate(ref, est, with_scale, len(t_est))
-    out: dict[str, Any] = {"ate": ate.as_dict(), "alignment": "sim3" if with_scale else "se3", "max_dt_s": max_dt}
+    ate, T_gt_est = _ate(ref, est, with_scale, len(t_est))
+    out: dict[str, Any] = {"ate": ate.as_dict(), "alignment": "sim3" if with_scale else "se3", "max_dt_s": max_dt,
+                           "T_gt_est": T_gt_est.tolist()}
     # evo's RPE counts its delta in frames, metres or degrees: one second is the number of frames that span
     # it at the median frame interval of the associated poses
     per_second = max(1, round(1.0 / float(np.median(np.diff(est.timestamps))))) if est.num_poses > 1 else 1

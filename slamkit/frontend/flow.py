@@ -68,6 +68,19 @@ class FlowTracker:
         seen = _inside(uv, frame) & (np.abs(z - p[:, 2]) < 3 * kinect_sigma_z(p[:, 2]) + 0.01)  # NaN: no depth there
         self.seed(kf_id, frame, uv[seen].astype(np.float32), ok[seen])
 
+    def restart(self, kf_id: int, frame: RGBDFrame, keyframe: Features | None,
+                inliers: tuple[F32, NDArray[np.int64]] | None, T_kf_cur: NDArray[np.float64] | None) -> None:
+        """Follow keyframe ``kf_id`` from ``frame`` as registered to it (``T_kf_cur`` None: not registered, the
+        tracks end): from the feature ``inliers`` of that registration (pixels, keyframe keypoint indices), or (too
+        few of them, or a registration by ICP alone) where the ``keyframe``'s keypoints project at the registered
+        pose: blur or little texture can leave few matches while most keypoints are still in view."""
+        if T_kf_cur is not None and inliers is not None and len(inliers[1]) >= self.min_tracks:
+            self.seed(kf_id, frame, *inliers)
+        elif T_kf_cur is not None and keyframe is not None:
+            self.seed_projected(kf_id, frame, keyframe, T_kf_cur)
+        else:
+            self.stop()
+
     def stop(self) -> None:
         self._tracks = None
 

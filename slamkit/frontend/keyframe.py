@@ -53,6 +53,10 @@ class KeyframeIndex(Protocol):
         """The ``n`` keyframes of ``segment`` whose tracked poses are nearest to ``T_world_cam``, nearest first."""
         ...
 
+    def pose(self, kf_id: int) -> F64:
+        """Keyframe ``kf_id``'s pose as tracked (or as a saved map has it)."""
+        ...
+
     def look_alike(self, frame: RGBDFrame, features: Features | None, k: int) -> list[tuple[Keyframe, float]] | None:
         """Up to ``k`` keyframes that look most like ``frame``, with their similarity in [0, 1], best first; None
         where the index has no place recognizer (nothing to relocalize by)."""

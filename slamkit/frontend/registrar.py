@@ -9,7 +9,6 @@ two, if any, stands. The answer is a frozen ``RegistrationOutcome``.
 
 from __future__ import annotations
 
-import functools
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
 from typing import Any, Protocol
@@ -18,10 +17,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..contract.config import ResolvedConfig
+from ..contract.kinds import call_plugin
 from ..contract.settings import PipelineSettings
-from ..contract.stages import FeatureExtractor, Matcher, MotionEstimator, Plugin, Preprocessor, Registration
-from ..core.errors import PluginError, SlamkitError
+from ..contract.stages import FeatureExtractor, Matcher, MotionEstimator, Preprocessor, Registration
 from ..core.information import feature_information
+from ..core.logs import in_run_context
 from ..core.sensor import apply_depth_model
 from ..core.types import Features, Matches, MotionEstimate, RegistrationResult, RGBDFrame
 from .timing import StageTimer
@@ -179,25 +179,6 @@ class _FeatureEstimate:
         return None if self.estimate is None or self.estimate.success else self.estimate.reason
 
 
-def _call(plugin: Plugin[Any], kind: str, method: str, *args: Any) -> Any:
-    """Run a plugin method; an unexpected exception becomes a PluginError that names the plugin."""
-    try:
-        return getattr(plugin, method)(*args)
-    except SlamkitError:
-        raise
-    except Exception as exc:
-        first_line = (str(exc).strip().splitlines() or [""])[0]
-        raise PluginError(
-            f"{kind} plugin {type(plugin).name!r} raised in {method}(): {type(exc).__name__}: {first_line}"
-        ) from exc
-
-
-@functools.cache
-def _feature_worker() -> ThreadPoolExecutor:
-    """The one thread that extracts features while the caller prepares the frame for ICP."""
-    return ThreadPoolExecutor(max_workers=1, thread_name_prefix="slamkit-features")
-
-
 class Registrar:
     """Observes frames and registers them to references with a pipeline's stages and acceptance gates. It keeps
     no state between calls: the tracker, the mapper and the tools each hold one."""
@@ -205,6 +186,26 @@ class Registrar:
     def __init__(self, stages: FrontendStages, settings: PipelineSettings) -> None:
         self.stages = stages
         self.settings = settings
+        self._worker: ThreadPoolExecutor | None = None
+
+    def _feature_worker(self) -> ThreadPoolExecutor:
+        """The one thread that extracts features while the caller prepares the frame for ICP (started on first use,
+        ended by ``close``)."""
+        if self._worker is None:
+            self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="slamkit-features")
+        return self._worker
+
+    def close(self) -> None:
+        """End the feature thread, if one was started (the registrar can be used again: it starts a new one)."""
+        if self._worker is not None:
+            self._worker.shutdown(wait=True)
+            self._worker = None
+
+    def __enter__(self) -> Registrar:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
     @classmethod
     def from_config(cls, config: ResolvedConfig) -> Registrar:
@@ -223,7 +224,7 @@ class Registrar:
         """The sensor's own depth calibration (the camera's), then the configured preprocessors."""
         frame = apply_depth_model(frame)
         for p in self.stages.preprocessors:
-            frame = _call(p, "preprocess", "apply", frame)
+            frame = call_plugin(p, "apply", frame)
         return frame
 
     def observe(
@@ -245,12 +246,12 @@ class Registrar:
             if registration is not None and n_valid:
                 # OpenCV's feature extraction releases the GIL, so it runs beside ICP preparation (small-gicp
                 # holds the GIL: two small-gicp calls in two threads would take turns)
-                pending = _feature_worker().submit(self.extract, frame, timed)
+                pending = self._feature_worker().submit(in_run_context(self.extract), frame, timed)
             else:
                 feats = self.extract(frame, timed)
         if registration is not None and n_valid:
             with timed("icp_prepare"):
-                prepared = _call(registration, "registration", "prepare", frame)
+                prepared = call_plugin(registration, "prepare", frame)
         if pending is not None:
             feats = pending.result()
         return Observation(frame, feats, prepared, round(n_valid / frame.depth_m.size, 4))
@@ -258,7 +259,7 @@ class Registrar:
     def extract(self, frame: RGBDFrame, timed: StageTimer | None = None) -> Features:
         assert self.stages.features is not None
         with (timed or StageTimer())("features"):
-            feats: Features = _call(self.stages.features, "features", "extract", frame)
+            feats: Features = call_plugin(self.stages.features, "extract", frame)
         return feats
 
     def with_features(self, obs: Observation, timed: StageTimer | None = None) -> Observation:
@@ -288,8 +289,8 @@ class Registrar:
         registration = self.stages.registration
         if registration is not None and obs.prepared is not None and ref.prepared is not None:
             with timed("icp"):
-                result: RegistrationResult = _call(registration, "registration", "register", obs.prepared,
-                                                   ref.prepared, T_init, fe.correspondences)
+                result: RegistrationResult = call_plugin(registration, "register", obs.prepared, ref.prepared,
+                                                         T_init, fe.correspondences)
             why = self._reject_icp(result, fe.estimate, obs.prepared, ref.prepared, fallback)
             icp = IcpReport(result.iterations, round(float(result.fitness), 4),
                             None if not np.isfinite(result.rmse) else round(float(result.rmse), 5),
@@ -313,9 +314,9 @@ class Registrar:
         assert matcher is not None and estimator is not None
         if matches is None:
             with timed("matching"):
-                matches = _call(matcher, "matcher", "match", feats, ref_feats)
+                matches = call_plugin(matcher, "match", feats, ref_feats)
         with timed("estimation"):
-            estimate: MotionEstimate = _call(estimator, "estimator", "estimate", feats, ref_feats, matches, obs.frame)
+            estimate: MotionEstimate = call_plugin(estimator, "estimate", feats, ref_feats, matches, obs.frame)
         weak, n_inliers, minimum = None, estimate.n_inliers, self.settings.min_inliers
         if estimate.success and n_inliers < minimum:
             weak, estimate = estimate, MotionEstimate.failed(f"{n_inliers} inliers < pipeline.min_inliers={minimum}")

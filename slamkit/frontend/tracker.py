@@ -10,6 +10,7 @@ frame becomes the keyframe.
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -18,6 +19,7 @@ from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
 from ..contract.config import ResolvedConfig
+from ..contract.kinds import call_plugin
 from ..contract.settings import MappingSettings, PipelineSettings
 from ..contract.stages import KeyframePolicy
 from ..core.geometry import se3_inverse
@@ -29,6 +31,8 @@ from .registrar import Observation, Registrar, RegistrationOutcome, failure_reas
 from .timing import StageTimer
 
 __all__ = ["FrameResult", "Tracker"]
+
+logger = logging.getLogger(__name__)
 
 F64 = NDArray[np.float64]
 F32 = NDArray[np.float32]
@@ -62,6 +66,15 @@ class FrameResult:
         return self.T_world_cam is not None
 
 
+def body_velocity(motion: F64, dt: float | None) -> F64 | None:
+    """A relative motion ``motion`` (4x4) over ``dt`` seconds as a body velocity (angular rad/s, linear m/s); None
+    without a positive ``dt``."""
+    if dt is None or not dt > 0:
+        return None
+    out: F64 = np.concatenate([Rotation.from_matrix(motion[:3, :3]).as_rotvec(), motion[:3, 3]]) / dt
+    return out
+
+
 class Tracker:
     """Stateful tracker. Feed frames in time order to ``process``.
 
@@ -71,13 +84,19 @@ class Tracker:
     would keep it, tracking returns to it and no keyframe is added, so the keyframe count grows with the explored
     space, not with time. A lost frame is registered to the keyframes of ``index`` that look most alike
     (relocalization). Without an index, neither happens.
+
+    In a saved map (``first_keyframe`` > 0: the index holds its keyframes), the first frame is relocalized in it;
+    where it cannot be, the session is a segment of its own (``first_segment``) until a loop closure joins it.
     """
 
     def __init__(self, registrar: Registrar, policy: KeyframePolicy[Any], pipeline: PipelineSettings,
-                 mapping: MappingSettings, index: KeyframeIndex | None = None) -> None:
+                 mapping: MappingSettings, index: KeyframeIndex | None = None, first_keyframe: int = 0,
+                 first_segment: int = 0) -> None:
         self.registrar, self.policy, self.settings, self.mapping, self.index = registrar, policy, pipeline, mapping, index
         self.keyframe: Keyframe | None = None
-        self._n_keyframes = 0
+        self.in_map = first_keyframe > 0 and index is not None
+        self._n_keyframes = first_keyframe
+        self._first_segment = first_segment
         self._T_kf_last = np.eye(4)  # pose of the last tracked frame in the keyframe
         self._velocity = np.eye(4)  # last relative motion between consecutive tracked frames
         self._velocity_dt: float | None = None  # the seconds it took (None: no motion model)
@@ -85,17 +104,23 @@ class Tracker:
         self._kf_since = 0.0  # when tracking started on the current keyframe
         self._T_odom_map = np.eye(4)  # raw odometry chain <- keyframe world (they part when tracking returns)
         self._lost_in_row = 0
-        self._n_segments = 1
+        self._n_segments = first_segment + 1
         #: follows the keyframe's keypoints between keyframes (pipeline.flow_tracking) instead of matching
         use_flow = pipeline.flow_tracking and registrar.features is not None
         self.flow = FlowTracker(pipeline.flow_min_tracks) if use_flow else None
 
     @classmethod
-    def from_config(cls, config: ResolvedConfig, index: KeyframeIndex | None = None) -> Tracker:
+    def from_config(cls, config: ResolvedConfig, index: KeyframeIndex | None = None, first_keyframe: int = 0,
+                    first_segment: int = 0) -> Tracker:
         """A tracker with its own stages (a registrar and the keyframe policy) from a resolved config."""
         policy = config.build("keyframes", KeyframePolicy)
         assert policy is not None  # a required kind
-        return cls(Registrar.from_config(config), policy, config.pipeline, config.mapping, index)
+        return cls(Registrar.from_config(config), policy, config.pipeline, config.mapping, index, first_keyframe,
+                   first_segment)
+
+    def close(self) -> None:
+        """End the threads the tracker's registrar started."""
+        self.registrar.close()
 
     # -- one frame ---------------------------------------------------------------------------------------
     def process(self, frame: RGBDFrame) -> FrameResult:
@@ -107,7 +132,7 @@ class Tracker:
         obs = self.registrar.observe(frame, self.velocity(), timed, features=not follow)  # flow: features on demand
         rec.update(obs.to_record())
         if kf is None:
-            return self._first(obs, rec, timings)
+            return self._first(obs, rec, timings, timed)
         if not obs.valid_depth:
             self._seed_flow(kf, obs.frame, None)  # the tracks end here
             return self._fail(obs.frame, rec, timings, "no valid depth")
@@ -134,12 +159,24 @@ class Tracker:
         return {"index": frame.index, "timestamp": frame.timestamp, "status": "lost", "reason": frame.reason,
                 "unreadable": True, "timings_ms": {}}
 
-    def _first(self, obs: Observation, rec: dict[str, Any], timings: dict[str, float]) -> FrameResult:
+    def _first(self, obs: Observation, rec: dict[str, Any], timings: dict[str, float], timed: StageTimer) -> FrameResult:
         if not obs.valid_depth:
             return self._fail(obs.frame, rec, timings, "no valid depth in the first frame")
-        new = self._make_keyframe(obs, np.eye(4))
         self._t_last = obs.frame.timestamp
+        if self.in_map:
+            found = self._relocalize(obs, rec, timed)
+            if found is not None:  # in the map's frame from here on
+                result = self._tracked(obs, *found, rec, timed)
+                rec["timings_ms"] = timings
+                return result
+        new = self._make_keyframe(obs, np.eye(4), segment=self._first_segment)
         rec.update(status="ok", method="first_frame", keyframe=new.kf_id, new_keyframe=True, new_keyframe_id=new.kf_id)
+        if self.in_map:  # not found in the map: a segment of its own, placed at the map's origin until joined
+            assert self.index is not None
+            new.T_prev_kf, new.ref_id = se3_inverse(self.index.pose(0)), 0
+            rec.update(segment=new.segment, note="not relocalized in the map: this session begins a segment of its "
+                       "own, placed at the map's origin until a loop closure or a relocalization joins it")
+            logger.info("frame %d: %s", obs.frame.index, rec["note"])
         rec["timings_ms"] = timings
         return FrameResult(obs.frame, np.eye(4), rec, kf_id=new.kf_id, T_kf_cur=np.eye(4), new_keyframe=new)
 
@@ -190,7 +227,7 @@ class Tracker:
         result = FrameResult(obs.frame, T_world_cam, rec, kf_id=kf.kf_id, T_kf_cur=T_kf_cur,
                              keypoints=obs.features.keypoints_px if obs.features is not None else None,
                              inliers=outcome.inliers[0] if outcome.inliers is not None else None)
-        if not self.policy.is_keyframe(T_kf_cur, stamp - self._kf_since, outcome.overlap):
+        if not call_plugin(self.policy, "is_keyframe", T_kf_cur, stamp - self._kf_since, outcome.overlap):
             return result
         if self.registrar.registration is None:  # without ICP a return is verified by features
             obs = self._with_features(obs, rec, timed)
@@ -233,6 +270,7 @@ class Tracker:
                    lost_reason=failure_reason(rec), note=f"tracking restarted after {lost} lost frames: segment "
                    f"{new.segment} starts here, placed where tracking was lost until an edge joins it to the map")
         rec["timings_ms"] = timings
+        logger.info("frame %d: %s", obs.frame.index, rec["note"])
         return FrameResult(obs.frame, self._T_odom_map @ T_map, rec, kf_id=new.kf_id, T_kf_cur=np.eye(4), new_keyframe=new)
 
     # -- earlier keyframes -------------------------------------------------------------------------------
@@ -253,7 +291,7 @@ class Tracker:
             if not out.success or (self.registrar.registration is not None and out.method != "icp"):
                 continue  # dense confirmation is required where a registration stage exists
             assert out.T is not None
-            if not self.policy.is_keyframe(out.T, 0.0, out.overlap):
+            if not call_plugin(self.policy, "is_keyframe", out.T, 0.0, out.overlap):
                 rec["revisited"] = other.kf_id
                 return other, out
         return None
@@ -274,6 +312,7 @@ class Tracker:
         self._velocity, self._velocity_dt = np.eye(4), None
         outcome = replace(outcome, overlap=0.0)
         rec["lost_reason"] = lost_reason
+        logger.info("frame %d: relocalized to keyframe %d (lost: %s)", obs.frame.index, kf.kf_id, lost_reason)
         self._seed_flow(kf, obs.frame, outcome)
         return kf, outcome
 
@@ -298,14 +337,9 @@ class Tracker:
 
     # -- helpers -----------------------------------------------------------------------------------------
     def velocity(self) -> F64 | None:
-        """The camera's body velocity (angular rad/s, linear m/s) by the motion model: the last relative motion
-        between consecutive tracked frames over the time it took; None before there is one."""
-        dt = self._velocity_dt
-        if dt is None or not dt > 0:
-            return None
-        V = self._velocity
-        out: F64 = np.concatenate([Rotation.from_matrix(V[:3, :3]).as_rotvec(), V[:3, 3]]) / dt
-        return out
+        """The camera's body velocity by the motion model (``body_velocity`` of the last relative motion between
+        consecutive tracked frames); None before there is one."""
+        return body_velocity(self._velocity, self._velocity_dt)
 
     def _with_features(self, obs: Observation, rec: dict[str, Any], timed: StageTimer) -> Observation:
         """The observation with its own features (extracted now if it was followed by flow)."""
@@ -316,19 +350,10 @@ class Tracker:
         return obs
 
     def _seed_flow(self, kf: Keyframe, frame: RGBDFrame, registered: RegistrationOutcome | None) -> None:
-        """Follow ``kf`` from this frame, as registered to it (None: not registered, the tracks end): from the
-        feature inliers of that registration, or (too few of them, or a registration by ICP alone) where its
-        keypoints project at the registered pose: blur or little texture can leave few matches while most
-        keypoints are still in view."""
-        if self.flow is None:
-            return
-        if registered is not None and registered.inliers is not None and len(registered.inliers[1]) >= self.flow.min_tracks:
-            self.flow.seed(kf.kf_id, frame, *registered.inliers)
-        elif registered is not None and kf.features is not None:
-            assert registered.T is not None
-            self.flow.seed_projected(kf.kf_id, frame, kf.features, registered.T)
-        else:
-            self.flow.stop()
+        """Follow ``kf`` from this frame, as registered to it (None: not registered, the tracks end)."""
+        if self.flow is not None:
+            self.flow.restart(kf.kf_id, frame, kf.features, registered.inliers if registered else None,
+                              registered.T if registered else None)
 
     def _make_keyframe(self, obs: Observation, T_world: F64, segment: int | None = None) -> Keyframe:
         """A new keyframe, in the current keyframe's segment unless ``segment`` is given."""

@@ -34,12 +34,12 @@ from ..mapping.mapper import MapResult
 from ..mapping.voxel_map import VoxelMap
 from .trajectory import TrajectoryWriter
 
-__all__ = ["RUN_FILES", "RunOutputs", "replacing", "write_ply"]
+__all__ = ["RUN_FILES", "RunOutputs", "replacing", "write_floorplan", "write_ply"]
 
 #: what a run writes (a folder holding any of them holds a run); ``map_segment*.ply`` too, and run.mcap is the
 #: mcap_output sink's default
 RUN_FILES = ("config.yaml", "stats.json", "trajectory.txt", "trajectory_odometry.txt", "keyframes.g2o", "map.ply",
-             "floorplan.png", "floorplan.json", "floorplan.pgm", "floorplan.yaml", "run.mcap")
+             "floorplan.png", "floorplan.json", "floorplan.pgm", "floorplan.yaml", "run.mcap", "run.log")
 
 
 @contextmanager
@@ -66,6 +66,17 @@ def write_ply(path: Path, points: NDArray[np.float64], colors_bgr: NDArray[np.ui
     v["red"], v["green"], v["blue"] = colors_bgr[:, 2], colors_bgr[:, 1], colors_bgr[:, 0]
     with replacing(path) as tmp:
         PlyData([PlyElement.describe(v, "vertex")], byte_order="<").write(str(tmp))
+
+
+def write_floorplan(folder: Path, plan: tuple[NDArray[np.uint8], dict[str, Any], NDArray[np.uint8]]) -> None:
+    """``floorplan.png`` and ``.json``, and the ROS map_server map ``floorplan.pgm`` and ``.yaml``, in ``folder``."""
+    img, meta, grid = plan
+    for name, picture in (("floorplan.png", img), ("floorplan.pgm", grid)):
+        with replacing(folder / name) as tmp:
+            if not cv2.imwrite(str(tmp), picture):
+                raise OutputError(f"{folder / name} could not be written (OpenCV refused it)")
+    _write_text(folder / "floorplan.json", json.dumps(meta, indent=1))
+    _write_text(folder / "floorplan.yaml", map_server_yaml(meta, "floorplan.pgm"))
 
 
 def _write_map(path: Path, vmap: VoxelMap) -> None:
@@ -151,13 +162,7 @@ class RunOutputs:
         if len(result.map):
             _write_map(self.folder / "map.ply", result.map)
         if result.floorplan is not None:
-            img, meta, grid = result.floorplan
-            for name, picture in (("floorplan.png", img), ("floorplan.pgm", grid)):
-                with replacing(self.folder / name) as tmp:
-                    if not cv2.imwrite(str(tmp), picture):
-                        raise OSError(f"OpenCV could not write {name}")
-            _write_text(self.folder / "floorplan.json", json.dumps(meta, indent=1))
-            _write_text(self.folder / "floorplan.yaml", map_server_yaml(meta, "floorplan.pgm"))
+            write_floorplan(self.folder, result.floorplan)
 
     def write_stats(self, doc: dict[str, Any]) -> None:
         """``stats.json``, whole or the previous one."""

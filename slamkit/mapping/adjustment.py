@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from ..contract.kinds import call_plugin
 from ..contract.settings import MappingSettings
 from ..contract.stages import BundleAdjuster
 from ..core.errors import RegistrationError
@@ -75,7 +76,7 @@ class Adjustment:
         if lp is None:
             return None
         try:
-            solution = self.adjuster.adjust(lp.problem, final=final)
+            solution: BundleSolution = call_plugin(self.adjuster, "adjust", lp.problem, final=final)
         except RegistrationError as exc:
             self.failed.append(f"{'global' if final else 'local'}: {exc}")
             return None

@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from ..contract.kinds import call_plugin
 from ..contract.stages import Backend
 from ..frontend.keyframe import Edge, Keyframe
 
@@ -40,7 +41,7 @@ class PoseGraph:
     def add_keyframe(self, kf: Keyframe) -> None:
         """The keyframe and its edge to the keyframe it was tracked from (a "segment" edge, without measurement,
         where it begins a segment)."""
-        self.backend.add_keyframe(kf.kf_id, kf.T_world_kf)
+        call_plugin(self.backend, "add_keyframe", kf.kf_id, kf.T_world_kf)
         self._segment[kf.kf_id] = kf.segment
         if kf.kf_id == 0:
             return
@@ -50,13 +51,24 @@ class PoseGraph:
         else:
             self._add(kf.ref_id, kf.kf_id, kf.T_prev_kf, kf.information, "odometry")
 
+    def preload(self, keyframes: list[Keyframe], edges: list[tuple[int, int, F64, F64, str]]) -> None:
+        """Saved keyframes (their segments are joined groups already) and the edges between them."""
+        for kf in keyframes:
+            call_plugin(self.backend, "add_keyframe", kf.kf_id, kf.T_world_kf)
+            self._segment[kf.kf_id] = kf.segment
+        for a, b, T_a_b, information, kind in edges:
+            self._add(a, b, T_a_b, information, kind)
+
+    def hold(self, kf_id: int) -> None:
+        call_plugin(self.backend, "hold", kf_id)
+
     def add_verified(self, a: int, b: int, T_a_b: F64, information: F64, kind: str) -> None:
         """A verified edge of ``kind`` ("local", "loop", "revisit"), or "join" if it is the first between the two
         keyframes' segments."""
         self._add(a, b, T_a_b, information, self._kind(a, b, kind))
 
     def _add(self, a: int, b: int, T_a_b: F64, information: F64, kind: str) -> None:
-        self.backend.add_edge(a, b, T_a_b, information, kind)
+        call_plugin(self.backend, "add_edge", a, b, T_a_b, information, kind)
         self.measurements.append((a, b, T_a_b, information, kind))
 
     def add_revisit(self, edge: Edge) -> None:
@@ -68,7 +80,7 @@ class PoseGraph:
             return
         self._revisit_pairs.add(pair)
         self.add_verified(edge.a, edge.b, edge.T_a_b, edge.information, edge.kind)
-        self.backend.update()
+        call_plugin(self.backend, "update")
 
     def group(self, segment: int) -> int:
         """The segment a segment was joined into (itself if none)."""
@@ -98,16 +110,20 @@ class PoseGraph:
 
     # -- the backend -------------------------------------------------------------------------------------
     def update(self) -> None:
-        self.backend.update()
+        call_plugin(self.backend, "update")
 
     def poses(self) -> dict[int, F64]:
-        return self.backend.poses()
+        poses: dict[int, F64] = call_plugin(self.backend, "poses")
+        return poses
 
     def finalize(self) -> dict[int, F64]:
-        return self.backend.finalize()
+        poses: dict[int, F64] = call_plugin(self.backend, "finalize")
+        return poses
 
     def save(self, path: Path) -> Path | None:
-        return self.backend.save(path)
+        saved: Path | None = call_plugin(self.backend, "save", path)
+        return saved
 
     def edge_residuals(self) -> list[dict[str, Any]]:
-        return self.backend.edge_residuals()
+        residuals: list[dict[str, Any]] = call_plugin(self.backend, "edge_residuals")
+        return residuals

@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from ..contract.kinds import call_plugin
 from ..contract.settings import MappingSettings
 from ..contract.stages import PlaceRecognizer, Registration
 from ..core.geometry import voxel_keys
@@ -75,13 +76,16 @@ class KeyframeStore:
             self.touch(records[i].kf.kf_id)  # the tracker registers against them next
         return [records[i].kf for i in order]
 
+    def pose(self, kf_id: int) -> F64:
+        return self.records[kf_id].kf.T_world_kf
+
     def look_alike(self, frame: RGBDFrame, features: Features | None, k: int) -> list[tuple[Keyframe, float]] | None:
         """Up to ``k`` keyframes that look like ``frame``, best first; None without a place recognizer."""
         if self.place is None:
             return None
         with self.lock:
             records = list(self.records)
-            cands = self.place.query(frame, features, len(records) - 1, k) if records else []
+            cands = call_plugin(self.place, "query", frame, features, len(records) - 1, k) if records else []
         return [(records[kf_id].kf, score) for kf_id, score in cands]
 
     # -- the mapper's ------------------------------------------------------------------------------------
@@ -91,7 +95,7 @@ class KeyframeStore:
         use only its features and prepared cloud)."""
         s = self.settings
         if self.place is not None:
-            self.place.add(kf.kf_id, kf.frame, kf.features)
+            call_plugin(self.place, "add", kf.kf_id, kf.frame, kf.features)
         # every second pixel is still denser than the map voxels at indoor range; one 1-D voxel key per point
         pts, idx = frame_points(kf.frame, 2, 0.0, s.map_max_depth_m)
         keep = np.unique(voxel_keys(pts, s.map_voxel_m), return_index=True)[1]
@@ -112,5 +116,5 @@ class KeyframeStore:
         for kf_id, used in list(self._last_used.items()):
             if used <= self._newest - hot and kf_id < inserted:
                 del self._last_used[kf_id]
-                registration.release(self.records[kf_id].kf.prepared)
+                call_plugin(registration, "release", self.records[kf_id].kf.prepared)
                 self.released += 1

@@ -8,6 +8,7 @@ frame's pose follows its keyframe: T_world_frame = T_world_kf (optimized) @ T_kf
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -17,9 +18,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from ..contract.kinds import call_plugin
 from ..contract.settings import MappingSettings
 from ..contract.stages import Backend, BundleAdjuster, PlaceRecognizer
+from ..core.errors import MappingError, SlamkitError
 from ..core.geometry import se3_inverse, transform_points
+from ..core.logs import in_run_context
 from ..frontend.keyframe import Edge, Keyframe
 from ..frontend.registrar import Observation, Registrar
 from ..frontend.timing import StageTimer
@@ -33,6 +37,7 @@ from .voxel_map import VoxelMap
 __all__ = ["MapResult", "Mapper"]
 
 F64 = NDArray[np.float64]
+logger = logging.getLogger(__name__)
 
 
 @dataclass
@@ -66,12 +71,13 @@ class Mapper:
         self.loops: list[dict[str, Any]] = []
         self.loops_accepted = 0
         self.keyframe_ms: list[float] = []
-        #: called in the mapper's thread after each graph update with the keyframe poses and the edges (a live view)
-        self.listener: Callable[[dict[int, F64], list[tuple[int, int, str]]], None] | None = None
+        #: called in the mapper's thread after each graph update (a live view, the map file)
+        self.listeners: list[Callable[[Mapper], None]] = []
         self._worker: ThreadPoolExecutor | None = None
         self._pending: list[Future[None]] = []
 
     def on_frame(self, result: FrameResult, timings: dict[str, float]) -> None:
+        self._raise_failed()
         if result.T_world_cam is None:
             return
         if result.new_keyframe is not None:
@@ -82,27 +88,84 @@ class Mapper:
         self.anchors.append((result.frame.timestamp, result.kf_id, result.T_kf_cur))
         self.store.touch(result.kf_id)
 
-    def _submit(self, work: Any, item: Keyframe | Edge, timings: dict[str, float]) -> None:
-        """Run graph work in the worker thread (in order), or here when not in the background."""
+    def _submit(self, work: Callable[[Any], None], item: Keyframe | Edge, timings: dict[str, float]) -> None:
+        """Run graph work in the worker thread (in order), or here when not in the background. A worker's error
+        is raised here, at the next frame after it happened, not at the end of the run."""
         with StageTimer(timings)("backend"):
             if not self.background:
-                work(item)
+                self._guarded(work, item)
                 return
             if self._worker is None:
                 self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="slamkit-mapper")
-            self._pending = [f for f in self._pending if not f.done() or f.exception()]
-            self._pending.append(self._worker.submit(work, item))
+            self._pending = [f for f in self._pending if not f.done()]
+            self._pending.append(self._worker.submit(in_run_context(self._guarded), work, item))
+
+    def _guarded(self, work: Callable[[Any], None], item: Keyframe | Edge) -> None:
+        """``work(item)``, an error in it named by the keyframe it was for (the traceback goes to the run's log
+        from the thread it happened in)."""
+        try:
+            work(item)
+        except Exception as exc:
+            what = (f"keyframe {item.kf_id} (frame {item.frame.index})" if isinstance(item, Keyframe)
+                    else f"the {item.kind} edge {item.a}-{item.b}")
+            logger.error("mapper failed on %s", what, exc_info=True)
+            if isinstance(exc, SlamkitError):
+                raise MappingError(f"mapping {what}: {exc}") from exc
+            raise MappingError(f"mapping {what}: {type(exc).__name__}: {exc} (traceback in run.log)") from exc
+
+    def _raise_failed(self) -> None:
+        """The worker's error, if it had one (on the frame after it happened)."""
+        for fut in self._pending:
+            if fut.done() and fut.exception() is not None:
+                fut.result()
 
     def wait(self) -> None:
         """Finish the queued keyframes (re-raising a worker's error) and stop the worker."""
+        try:
+            if self._worker is not None:
+                try:
+                    for fut in self._pending:
+                        fut.result()
+                finally:
+                    self._worker.shutdown(wait=True)
+                    self._worker = None
+                    self._pending = []
+        finally:
+            self.registrar.close()
+
+    def close(self) -> None:
+        """End the worker without waiting for queued keyframes (a run that stops on an error)."""
         if self._worker is not None:
-            try:
-                for fut in self._pending:
-                    fut.result()
-            finally:
-                self._worker.shutdown(wait=True)
-                self._worker = None
-                self._pending = []
+            self._worker.shutdown(wait=True, cancel_futures=True)
+            self._worker = None
+            self._pending = []
+        self.registrar.close()
+
+    def preload(self, keyframes: list[Keyframe], edges: list[tuple[int, int, F64, F64, str]],
+                hold: bool = False) -> None:
+        """A saved map's keyframes (in id order, going on from the store's, with their poses and segments) and its
+        edges between keyframes loaded so far, before the first frame: the tracker relocalizes in them and the loop
+        closures link to them. ``hold``: the backend keeps them where they are (a localization session)."""
+        assert not self.anchors, "preload before the first frame"
+        assert all(kf.kf_id == len(self.store) + i for i, kf in enumerate(keyframes)), "ids go on from the store's"
+        with self.store.lock:
+            self.graph.preload(keyframes, edges)
+            if hold:
+                for kf in keyframes:
+                    self.graph.hold(kf.kf_id)
+            self.graph.update()
+            for kf in keyframes:
+                self.store.insert(kf)
+
+    def link(self, kf: Keyframe) -> list[dict[str, Any]]:
+        """Loop closures of ``kf``, the newest keyframe in the store (a map being merged into another): candidates
+        from the place recognizer, verified geometrically, accepted ones added to the graph. What was tried."""
+        assert self.store.place is not None and self.store.records[-1].kf is kf
+        n = len(self.loops)
+        with self.store.lock:
+            self._loop_closures(kf, self.graph.poses())
+            self.graph.update()
+        return self.loops[n:]
 
     # -- a new keyframe ----------------------------------------------------------------------------------
     def _add_keyframe(self, kf: Keyframe) -> None:
@@ -118,6 +181,7 @@ class Mapper:
         if self.adjustment is not None:
             self.adjustment.add_keyframe(kf, self.graph.poses(), self.graph.measurements)
         self.keyframe_ms.append((time.perf_counter() - t0) * 1e3)
+        logger.debug("keyframe %d (frame %d) mapped in %.0f ms", kf.kf_id, kf.frame.index, self.keyframe_ms[-1])
         self._updated()
 
     def _add_revisit(self, edge: Edge) -> None:
@@ -125,8 +189,8 @@ class Mapper:
         self._updated()
 
     def _updated(self) -> None:
-        if self.listener is not None:
-            self.listener(self.graph.poses(), list(self.graph.edges))
+        for listener in self.listeners:
+            listener(self)
 
     def _local_edges(self, kf: Keyframe, estimate: dict[int, F64]) -> None:
         """Edges to a few earlier keyframes (RGBDSLAMv2-style), seeded with the current estimate."""
@@ -145,7 +209,7 @@ class Mapper:
         s, place = self.settings, self.store.place
         assert place is not None
         # (at most loop_min_separation - 1 recent ones are dropped, so that many more are asked for)
-        near = place.query(kf.frame, kf.features, kf.kf_id - 1, s.loop_candidates + s.loop_min_separation)
+        near = call_plugin(place, "query", kf.frame, kf.features, kf.kf_id - 1, s.loop_candidates + s.loop_min_separation)
         far = [(c, score) for c, score in near if (kf.kf_id > s.loop_min_separation and c <= kf.kf_id - s.loop_min_separation)
                or self.graph.group_of(c) != self.graph.group(kf.segment)]
         for cand, score in far[:s.loop_candidates]:
@@ -162,6 +226,8 @@ class Mapper:
                 self.loops_accepted += edge is not None
                 if edge is not None:
                     self.graph.add_verified(cand, kf.kf_id, edge[0], edge[1], "loop")
+                    logger.info("loop closed: keyframe %d (frame %d) to keyframe %d, %s inliers", kf.kf_id,
+                                kf.frame.index, cand, info.get("n_inliers"))
             self.loops.append(entry)
 
     def _verify(

@@ -10,6 +10,7 @@ counted, and tracking relocalizes. A message that cannot be read is logged with 
 from __future__ import annotations
 
 import json
+import logging
 import queue
 import threading
 import time
@@ -23,12 +24,15 @@ from typing import Any
 from ..contract.config import ResolvedConfig
 from ..core.camera import CameraChoice
 from ..core.errors import SlamkitError
+from ..core.logs import SAID
 from ..core.types import CameraModel
 from ..session.run import Run
 from .transport import SERVER_KEY, key
 from .wire import WireError, check_robot_name, decode_frame, pose_reply, read_camera, read_header, read_json
 
 __all__ = ["RobotRun", "Server"]
+
+logger = logging.getLogger(__name__)
 
 #: messages waiting per robot; a robot's window is far smaller, so only a flood from one fills it
 QUEUE = 64
@@ -111,6 +115,7 @@ class _Robot:
                     self.current.counts.skipped += 1
                 self.server.log(f"{self.name}: {kind} message skipped: {exc}")
             except Exception as exc:  # never the server's end: this robot's run stops, the others go on
+                logger.error("%s: %s message failed", self.name, kind, exc_info=True, extra=SAID)  # into its run.log
                 self.server.log(f"{self.name}: error: {type(exc).__name__}: {exc}; its run is finished")
                 self._finish(f"error: {exc}")
 

@@ -38,6 +38,8 @@ class RunResult:
     warnings: list[str] = field(default_factory=list)
     #: a run fed over the network (slamkit serve): the robot, its stream and what the network cost
     stream: dict[str, Any] | None = None
+    #: a run in a map file (``--map``): the file, the saved and new keyframes, which frames were localized in it
+    map: dict[str, Any] | None = None
 
     @property
     def fps(self) -> float:
@@ -65,13 +67,29 @@ class RunResult:
             if "ate_in_map" in self.evaluation:
                 m = self.evaluation["ate_in_map"]
                 out.append(f"ATE of the frames in the map alone: {m['rmse_m'] * 100:.2f} cm over {m['n_pairs']} poses")
+            if "ate_in_saved_frame" in self.evaluation and "rmse_m" in self.evaluation["ate_in_saved_frame"]:
+                m = self.evaluation["ate_in_saved_frame"]
+                out.append(f"ATE in the saved map's frame (its first session's alignment, not aligned again): "
+                           f"{m['rmse_m'] * 100:.2f} cm over {m['n_pairs']} poses")
         elif self.evaluation and "error" in self.evaluation:
             out.append(f"no ATE: {self.evaluation['error']}")
+        out += _map_lines(self.map)
         out += [f"warning: {w}" for w in self.warnings]
         if self.error:
             out.append(f"stopped on error: {self.error}")
         out.append(f"outputs in {self.output_dir}")
         return out
+
+
+def _map_lines(m: dict[str, Any] | None) -> list[str]:
+    if not m:
+        return []
+    if not m["saved_keyframes"]:
+        return [f"map {m['file']}: a new map, {m['new_keyframes']} keyframes saved"]
+    n_out = len(m["not_localized"])
+    return [f"map {m['file']}: {m['saved_keyframes']} saved keyframes (opened in {m['open_s'] + m['load_s']:.2f} s); "
+            f"{m['localized']} frames localized in it, {n_out} not (stats.json map.not_localized)"
+            + ("" if m["localize"] else f"; {m['new_keyframes']} keyframes added")]
 
 
 def _mapping_lines(m: dict[str, Any] | None) -> list[str]:

@@ -7,6 +7,7 @@ nothing already computed is lost.
 
 from __future__ import annotations
 
+import logging
 import queue
 import threading
 import time
@@ -19,20 +20,24 @@ from numpy.typing import NDArray
 
 from .._version import __version__
 from ..contract.config import ResolvedConfig
+from ..contract.kinds import call_plugin
 from ..contract.stages import Backend, BundleAdjuster, PlaceRecognizer, Sink
 from ..core.camera import CameraChoice
-from ..core.errors import SlamkitError
-from ..core.evaluation import absolute_trajectory_error, evaluate, map_in_ground_truth
+from ..core.errors import PluginError, SlamkitError
+from ..core.evaluation import absolute_trajectory_error, ate_in_frame, evaluate, map_in_ground_truth
+from ..core.logs import SAID, RunLog, in_run_context
 from ..core.types import RGBDFrame, StampedPose, UnreadableFrame
 from ..frontend.registrar import Registrar
 from ..frontend.tracker import FrameResult, Tracker
 from ..io.outputs import RunOutputs
 from ..mapping.mapper import Mapper, MapResult
+from .maps import MapSession
 from .result import RunResult, stage_stats
 
 __all__ = ["Prefetcher", "Run", "RunObserver", "timed_frames"]
 
 F64 = NDArray[np.float64]
+logger = logging.getLogger(__name__)
 
 
 class Prefetcher:
@@ -44,7 +49,8 @@ class Prefetcher:
     def __init__(self, frames: Iterator[RGBDFrame | UnreadableFrame], depth: int = 4) -> None:
         self._q: queue.Queue[Any] = queue.Queue(maxsize=depth)
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, args=(frames,), name="slamkit-reader", daemon=True)
+        self._thread = threading.Thread(target=in_run_context(self._run), args=(frames,), name="slamkit-reader",
+                                        daemon=True)
         self._thread.start()
 
     def _run(self, frames: Iterator[RGBDFrame | UnreadableFrame]) -> None:
@@ -111,13 +117,19 @@ class RunObserver(Protocol):
 class Run:
     """One run of a configured pipeline into ``output``: ``process`` each frame in time order, then ``finish``. The
     resolved config is written first; a folder that holds a run already is refused unless ``overwrite``. ``log``
-    receives what a user should read at once (the camera, a guess about it)."""
+    receives what a user should read at once (the camera, a guess about it, warnings). Everything the run logs,
+    tracebacks included, goes to ``run.log`` in the folder: the calling thread is the run's from here until
+    ``finish``."""
 
     def __init__(self, config: ResolvedConfig, output: Path, overwrite: bool = False,
-                 log: Callable[[str], None] | None = None) -> None:
+                 log: Callable[[str], None] | None = None, map: MapSession | None = None) -> None:
         self.config = config
-        self.log: Callable[[str], None] = log or (lambda line: None)
+        #: the map file the run relocalizes in and (unless it localizes only) saves into
+        self.map = map
+        self._say = log
         self.outputs = RunOutputs(output, overwrite)
+        self.run_log = RunLog(self.outputs.folder)
+        self.run_log.open()
         self.outputs.write_config(config)
         self.result = RunResult(Path(output))
         self.camera: CameraChoice | None = None
@@ -137,15 +149,28 @@ class Run:
         assert backend is not None  # a required kind
         self.mapper = Mapper(Registrar.from_config(c), backend, c.build("loop_closure", PlaceRecognizer), c.mapping,
                              c.build("bundle_adjustment", BundleAdjuster))
-        self.tracker = Tracker.from_config(c, index=self.mapper.store)
+        first = (0, 0)
+        if self.map is not None:
+            self.map.attach(self.mapper, self.mapper.registrar, c)
+            first = (self.map.first_keyframe, self.map.first_segment)
+        self.tracker = Tracker.from_config(c, index=self.mapper.store, first_keyframe=first[0], first_segment=first[1])
         if self.observers:
-            self.mapper.listener = self._graph_updated
+            self.mapper.listeners.append(self._graph_updated)
         for sink in self.sinks:
             sink.open(self.outputs.folder)
 
-    def _graph_updated(self, poses: dict[int, F64], edges: list[tuple[int, int, str]]) -> None:
+    def _graph_updated(self, mapper: Mapper) -> None:
+        poses, edges = mapper.graph.poses(), list(mapper.graph.edges)
         for o in self.observers:
             o.on_graph(poses, edges)
+
+    def log(self, line: str) -> None:
+        """A line for the user: given to the run's ``log`` (the command's console) and kept in run.log."""
+        if self._say is not None:
+            self._say(line)
+            logger.info("%s", line, extra=SAID)
+        else:
+            logger.info("%s", line)
 
     def note_camera(self, choice: CameraChoice | None) -> None:
         """The source's camera, once it is known: said to the user (a guess as a warning), recorded in stats.json,
@@ -162,7 +187,11 @@ class Run:
     def warn(self, text: str) -> None:
         """Something the user must know: said now, and kept in stats.json."""
         self.result.warnings.append(text)
-        self.log(f"warning: {text}")
+        if self._say is not None:
+            self._say(f"warning: {text}")
+            logger.warning("%s", text, extra=SAID)
+        else:
+            logger.warning("%s", text)
 
     def skip(self, frame: UnreadableFrame) -> None:
         """A frame the source could not read: recorded lost with its reason (the sinks see only frames)."""
@@ -175,11 +204,20 @@ class Run:
         """Track one frame (``wait_ms``: how long the caller waited for it) and hand it to the mapper and sinks."""
         assert self.tracker is not None and self.mapper is not None, "start() first"
         t1 = time.perf_counter()
-        result = self.tracker.process(frame)
+        try:
+            result = self.tracker.process(frame)
+        except PluginError as exc:  # the plugin and its method are named; the frame is the run's to name
+            raise PluginError(f"frame {frame.index} (t={frame.timestamp:.6f}): {exc}") from exc
         rec = result.record
         rec["timings_ms"]["decode"] = frame.meta.get("decode_ms", wait_ms)
         rec["timings_ms"]["decode_wait"] = wait_ms
-        self.mapper.on_frame(result, rec["timings_ms"])
+        if result.new_keyframe is not None and self.map is not None:
+            self.map.note_frame(result.new_keyframe.kf_id, frame)  # before the mapper's thread can commit it
+        mapper_failed = None
+        try:
+            self.mapper.on_frame(result, rec["timings_ms"])
+        except SlamkitError as exc:  # raised once this frame is kept: its pose was computed
+            mapper_failed = exc
         rec["timings_ms"]["total"] = (time.perf_counter() - t1) * 1e3
         summary = self.result
         if result.T_world_cam is not None:
@@ -191,16 +229,31 @@ class Run:
         if "dropped_before" in frame.meta:  # a live source that skipped frames to keep up
             summary.dropped = int(frame.meta["dropped_before"])
         for sink in self.sinks:
-            sink.write(frame, result.T_world_cam, rec)
+            try:
+                call_plugin(sink, "write", frame, result.T_world_cam, rec)
+            except PluginError as exc:
+                raise PluginError(f"frame {frame.index} (t={frame.timestamp:.6f}): {exc}") from exc
         self.records.append(rec)
         summary.frames += 1
         for o in self.observers:
             o.on_frame(self, result)
+        if mapper_failed is not None:
+            raise mapper_failed
         return result
 
     def finish(self, ground_truth: list[StampedPose] | None = None) -> RunResult:
         """Close the trajectories, optimize and write the map, evaluate against ``ground_truth`` and write
-        stats.json. A mapping failure is recorded, and the odometry trajectory stays on disk."""
+        stats.json. A mapping failure is recorded, and the odometry trajectory stays on disk. The run's threads
+        end, and so does run.log."""
+        try:
+            return self._finish(ground_truth)
+        finally:
+            self._close_threads()
+            if self.map is not None:
+                self.map.close()
+            self.run_log.close()
+
+    def _finish(self, ground_truth: list[StampedPose] | None) -> RunResult:
         self.outputs.close_trajectories()
         summary = self.result
         optimized: list[tuple[float, F64]] | None = None
@@ -213,7 +266,8 @@ class Run:
                 if mapped.floor is not None and not mapped.floor.floor_seen:
                     self.warn(f"floorplan.png: {mapped.floor.description()}")
             except Exception as exc:  # the odometry trajectory is on disk already; say what failed
-                summary.mapping = {"error": f"{type(exc).__name__}: {exc}"}
+                logger.error("mapping failed; trajectory.txt is the odometry", exc_info=True)
+                summary.mapping = {"error": str(exc) if isinstance(exc, SlamkitError) else f"{type(exc).__name__}: {exc}"}
         final = optimized if optimized is not None else self._tracked
         summary.poses = [StampedPose(t, T) for t, T in final]
         try:
@@ -228,11 +282,54 @@ class Run:
         summary.stage_ms = stage_stats(self.records)
         if ground_truth and len(self._tracked) >= 3:
             summary.evaluation = self._evaluate(ground_truth, np.array([T for _, T in final]))
+        if self.map is not None:
+            self._finish_map(mapped, ground_truth, final)
         summary.stats = self._stats()
         self.outputs.write_stats(summary.stats)
+        for line in summary.lines():
+            logger.info("%s", line, extra=SAID)  # the command prints them itself
         for o in self.observers:
             o.on_finish(self, mapped)
         return summary
+
+    def _finish_map(self, mapped: MapResult | None, ground_truth: list[StampedPose] | None,
+                    final: list[tuple[float, F64]]) -> None:
+        """The map file's session: closed with the final poses; which frames are localized in the saved map, and
+        their ATE in its frame (the first session's ground-truth alignment, not aligned again)."""
+        m, mapper, s = self.map, self.mapper, self.result
+        assert m is not None and mapper is not None
+        tracked = [r for r in self.records if r.get("status") == "ok"]
+        inside = [r["index"] for r in tracked if m.saved and mapped is not None and m.in_map(mapper, r["keyframe"])]
+        s.map = {"file": str(m.path), "localize": m.localize, "saved_keyframes": m.first_keyframe,
+                 "new_keyframes": m.committed if not m.localize else len(mapper.store) - m.first_keyframe,
+                 "open_s": round(m.timings_s["open"], 3), "load_s": round(m.timings_s.get("load", 0.0), 3)}
+        if m.saved:
+            s.map.update(localized=len(inside), not_localized=sorted({r["index"] for r in self.records} - set(inside)))
+        T_gt_map = m.ground_truth_alignment()
+        ev = s.evaluation
+        if ev is not None and "ate" in ev and T_gt_map is not None and ground_truth:
+            t = np.array([stamp for stamp, _ in final])
+            try:
+                ev["ate_in_saved_frame"] = ate_in_frame(t, np.array([T for _, T in final]),
+                                                        np.array([p.timestamp for p in ground_truth]),
+                                                        np.array([p.T_world_cam for p in ground_truth]), T_gt_map).as_dict()
+            except SlamkitError as exc:
+                ev["ate_in_saved_frame"] = {"error": str(exc)}
+        record = {"frames": s.frames, "tracked": s.tracked, "evaluation": ev, "map": s.map}
+        if T_gt_map is None and ev is not None and "T_gt_est" in ev and not m.saved:
+            record["T_gt_map"] = ev["T_gt_est"]  # the map's frame in the ground truth's: later sessions are scored by it
+        m.finish(mapper, mapped, record)
+
+    def _close_threads(self) -> None:
+        """No thread of the run outlives it (``finish`` finalized the mapper where it had work)."""
+        if self.tracker is not None:
+            self.tracker.close()
+        if self.mapper is not None:
+            self.mapper.close()
+
+    def close_log(self) -> None:
+        """Stop writing run.log (``finish`` does; this is for a run that never got there)."""
+        self.run_log.close()
 
     def _evaluate(self, gt: list[StampedPose], final: F64) -> dict[str, Any]:
         t_gt = np.array([p.timestamp for p in gt])
@@ -276,6 +373,7 @@ class Run:
             "warnings": s.warnings,
             "evaluation": s.evaluation,
             "mapping": s.mapping,
+            **({"map": s.map} if s.map is not None else {}),
             **({"stream": s.stream} if s.stream is not None else {}),
             "per_frame": records,
         }

@@ -10,6 +10,7 @@ result.poses[0].T_world_cam, result.stats["evaluation"]["ate"]["rmse_m"]
 from __future__ import annotations
 
 import itertools
+import logging
 import signal
 import sys
 import threading
@@ -23,17 +24,22 @@ from typing import Any
 from threadpoolctl import threadpool_limits
 
 from ..contract.config import ResolvedConfig, load_config
+from ..contract.kinds import call_plugin
 from ..contract.registry import PluginCatalog
 from ..contract.stages import Source
-from ..core.errors import SlamkitError, SourceError
+from ..core.errors import ConfigError, PluginError, SlamkitError, SourceError
+from ..core.logs import SAID
 from ..core.sensor import apply_depth_model
 from ..core.types import RGBDFrame, StampedPose, UnreadableFrame, readable
 from ..frontend.registrar import Registrar
+from .maps import MapSession
 from .recording import Recording, open_recording
 from .result import RunResult
 from .run import Prefetcher, Run, RunObserver, timed_frames
 
 __all__ = ["Session", "default_output_dir", "finishing", "run", "single_threaded_blas"]
+
+logger = logging.getLogger(__name__)
 
 
 def default_output_dir(root: Path = Path("runs")) -> Path:
@@ -125,21 +131,29 @@ class Session:
         return run
 
     def run(self, output: str | Path | None = None, progress: bool | None = None, overwrite: bool = False,
-            log: Callable[[str], None] | None = None, observers: Sequence[RunObserver] = ()) -> RunResult:
+            log: Callable[[str], None] | None = None, observers: Sequence[RunObserver] = (),
+            map: str | Path | None = None, localize: bool = False) -> RunResult:
         """Run the pipeline over the recording into ``output`` (default ``runs/<time>``); the outputs are on disk
         however the run ends (an error is raised after they are written). ``overwrite`` replaces a run already in
         ``output``; ``log`` receives the lines a user should read at once (the camera, warnings); ``observers``
-        watch the run (a live view)."""
+        watch the run (a live view). ``map``: a map file to map into (a new one where there is none) or to add a
+        session to; with ``localize`` the run is localized in it and the file is left as it was."""
+        if localize and map is None:
+            raise ConfigError("localize needs a map file to localize in (--map FILE)")
         with single_threaded_blas():
             return self._run(Path(output) if output is not None else default_output_dir(), progress, overwrite, log,
-                             observers)
+                             observers, map, localize)
 
     def _run(self, out: Path, progress: bool | None, overwrite: bool, log: Callable[[str], None] | None,
-             observers: Sequence[RunObserver]) -> RunResult:
+             observers: Sequence[RunObserver], map_path: str | Path | None, localize: bool) -> RunResult:
         run = Run(self.config, out, overwrite, log)
         run.observers.extend(observers)
         source = self.source()
         try:
+            if map_path is not None:
+                rec = self.recording
+                label = str(rec.path.resolve()) if rec is not None and rec.path is not None else self.source_name
+                run.map = MapSession(map_path, localize, source=label)
             run.start()
             run.note_camera(source.camera_choice)
             if observers:
@@ -147,12 +161,21 @@ class Session:
             self._feed(run, source, self.config.pipeline.progress if progress is None else progress)
         except KeyboardInterrupt:
             run.result.interrupted = True
+            logger.warning("interrupted: the outputs are written with what was computed")
         except SlamkitError as exc:
             run.result.error = str(exc)
+            logger.error("%s", exc, exc_info=True, extra=SAID)  # the command says it; the traceback is for run.log
+            raise
+        except Exception as exc:
+            run.result.error = f"{type(exc).__name__}: {exc}"
+            logger.exception("the run failed (a bug in slamkit or a plugin: please report it with this log)")
             raise
         finally:
-            with finishing():
-                self._finish(run, source)
+            try:
+                with finishing():
+                    self._finish(run, source)
+            finally:
+                run.close_log()
         if run.result.frames == 0 and not run.result.interrupted:
             raise SourceError(f"{self._name}: no frame to process (an empty recording, or its images were not found; "
                               "for an MCAP file, name its topics with source.color_topic and source.depth_topic)")
@@ -173,11 +196,11 @@ class Session:
         limit = self.config.pipeline.max_frames
         prefetcher = None
         if source.live:
-            frames = iter(source.frames())
+            frames = source_frames(source)
         elif self.config.pipeline.preload:
-            frames = iter(list(itertools.islice(timed_frames(iter(source.frames())), limit)))
+            frames = iter(list(itertools.islice(timed_frames(source_frames(source)), limit)))
         else:
-            frames = prefetcher = Prefetcher(iter(source.frames()))
+            frames = prefetcher = Prefetcher(source_frames(source))
         bar = _progress(source, limit) if show else None
         try:
             while limit is None or run.result.frames < limit:
@@ -212,6 +235,22 @@ class Session:
             run.finish(gt)
         finally:
             source.close()
+
+
+def source_frames(source: Source[Any]) -> Iterator[RGBDFrame | UnreadableFrame]:
+    """The source's frames; an unexpected exception in the source is a PluginError that names it and the frame
+    it stopped after."""
+    last: int | None = None
+    try:
+        for frame in call_plugin(source, "frames"):
+            last = frame.index
+            yield frame
+    except SlamkitError:
+        raise
+    except Exception as exc:
+        where = f"after frame {last}" if last is not None else "before its first frame"
+        raise PluginError(f"source plugin {type(source).name!r} raised in frames() {where}: "
+                          f"{type(exc).__name__}: {exc}") from exc
 
 
 @contextmanager
@@ -253,10 +292,13 @@ def single_threaded_blas() -> Any:
 def run(
     recording: Recording | str | Path | None = None, *, config: str | Path | None = None, overrides: Sequence[str] = (),
     output: str | Path | None = None, progress: bool = False, plugins: Iterable[Any] = (),
+    map: str | Path | None = None, localize: bool = False,
 ) -> RunResult:
     """Run a pipeline on a recording (default: the built-in sample) and return its poses and stats.
 
     ``config``: a pipeline YAML (the packaged defaults fill what it omits); ``overrides``: ``KEY=VALUE`` settings
-    as ``--set`` takes them; ``output``: the run folder (default ``runs/<time>``)."""
+    as ``--set`` takes them; ``output``: the run folder (default ``runs/<time>``); ``map``: a map file to map into
+    or to add a session to (``localize``: only localize in it, the file unchanged)."""
     rec = recording if recording is not None or config is not None else open_recording()
-    return Session.open(rec, config=config, overrides=overrides, plugins=plugins).run(output, progress=progress)
+    session = Session.open(rec, config=config, overrides=overrides, plugins=plugins)
+    return session.run(output, progress=progress, map=map, localize=localize)

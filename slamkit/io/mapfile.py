@@ -1,0 +1,464 @@
+"""The map file: one SQLite database that keeps a map across sessions (RTAB-Map keeps its maps the same way).
+
+Per session: what was mapped, its camera and the resolved config that made it. Per keyframe: its pose in the map's
+frame, its images as the sensor gave them (depth a lossless 16-bit PNG in the camera's raw units, colour a JPEG),
+its features (keypoints, descriptors, their 3D points) and the motion its depth was deskewed by. Every pose-graph
+edge with its information matrix. The place-recognition index and the registration structures are rebuilt from
+these when the map is opened (they are functions of the features and the depth). The layout is
+``docs/map_format.md``'s.
+
+The file is written as a run goes: each keyframe the mapper adds is one transaction (its row, its edges, and every
+keyframe's current pose), so a run killed at any moment (SIGKILL included) leaves a file that opens, with every
+keyframe up to the last committed one. A file that is not a map, a damaged one, or one of a newer schema is one
+``MapError`` line.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import sqlite3
+import threading
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from .._version import __version__
+from ..core.camera import camera_from_dict, camera_to_dict
+from ..core.errors import MapError
+from ..core.types import CameraModel, Features, RGBDFrame
+
+__all__ = ["FORMAT", "SCHEMA_VERSION", "MapFile", "MapInfo", "SavedEdge", "SavedKeyframe", "SessionInfo"]
+
+F64 = NDArray[np.float64]
+
+FORMAT = "slamkit-map"
+SCHEMA_VERSION = 1
+#: a colour image's JPEG quality (the view, a thumbnail place index, re-extracting features)
+JPEG_QUALITY = 90
+
+_SCHEMA = """
+CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+CREATE TABLE sessions (
+    id INTEGER PRIMARY KEY,
+    started TEXT NOT NULL,
+    finished TEXT,
+    source TEXT NOT NULL,
+    camera TEXT NOT NULL,
+    config TEXT NOT NULL,
+    summary TEXT
+);
+CREATE TABLE keyframes (
+    id INTEGER PRIMARY KEY,
+    session INTEGER NOT NULL REFERENCES sessions(id),
+    frame_index INTEGER NOT NULL,
+    stamp REAL NOT NULL,
+    segment INTEGER NOT NULL,
+    pose BLOB NOT NULL,
+    velocity BLOB,
+    depth_png BLOB NOT NULL,
+    color_jpeg BLOB NOT NULL,
+    features BLOB
+);
+CREATE TABLE edges (
+    id INTEGER PRIMARY KEY,
+    session INTEGER NOT NULL REFERENCES sessions(id),
+    a INTEGER NOT NULL REFERENCES keyframes(id),
+    b INTEGER NOT NULL REFERENCES keyframes(id),
+    kind TEXT NOT NULL,
+    transform BLOB NOT NULL,
+    information BLOB NOT NULL
+);
+CREATE TABLE frames (
+    session INTEGER NOT NULL REFERENCES sessions(id),
+    stamp REAL NOT NULL,
+    keyframe INTEGER NOT NULL REFERENCES keyframes(id),
+    pose_in_keyframe BLOB NOT NULL
+);
+CREATE INDEX keyframes_session ON keyframes(session);
+CREATE INDEX frames_session ON frames(session);
+CREATE INDEX edges_session ON edges(session);
+"""
+
+#: schema version -> the function that brings a file of that version to the next (none yet: version 1 is the first)
+_MIGRATIONS: dict[int, Any] = {}
+
+
+@dataclass(frozen=True)
+class SessionInfo:
+    id: int
+    started: str
+    finished: str | None
+    source: str
+    camera: CameraModel
+    config: str
+    keyframes: int
+    summary: dict[str, Any] | None
+
+
+@dataclass(frozen=True)
+class SavedKeyframe:
+    """A keyframe as the file holds it: ``depth_raw`` in the camera's raw units (``camera.depth_scale`` per metre),
+    ``color`` BGR, the pose ``T_map_kf`` in the map's frame."""
+
+    kf_id: int
+    session: int
+    frame_index: int
+    stamp: float
+    segment: int
+    T_map_kf: F64
+    velocity: F64 | None
+    depth_raw: NDArray[np.uint16]
+    color: NDArray[np.uint8]
+    features: Features | None
+
+    def frame(self, camera: CameraModel) -> RGBDFrame:
+        """The keyframe's frame as the source gave it (before the depth model and the preprocessors)."""
+        depth = self.depth_raw.astype(np.float32) / np.float32(camera.depth_scale)
+        return RGBDFrame(self.frame_index, self.stamp, self.color, depth, camera)
+
+
+@dataclass(frozen=True)
+class SavedEdge:
+    a: int
+    b: int
+    kind: str
+    T_a_b: F64
+    information: F64
+
+
+@dataclass(frozen=True)
+class MapInfo:
+    """What ``slamkit map info`` prints."""
+
+    path: Path
+    schema: int
+    created_by: str
+    sessions: list[SessionInfo]
+    keyframes: int
+    edges: dict[str, int]
+    extent_m: tuple[F64, F64] | None  # (min, max) corner of the keyframe positions
+    file_bytes: int
+
+    def lines(self) -> list[str]:
+        kb = self.file_bytes / max(self.keyframes, 1) / 1024
+        out = [f"{self.path}: slamkit map, schema {self.schema} (written by slamkit {self.created_by}), "
+               f"{self.file_bytes / 1e6:.1f} MB, {kb:.0f} kB per keyframe",
+               f"{len(self.sessions)} session(s), {self.keyframes} keyframes, edges: "
+               + (", ".join(f"{n} {k}" for k, n in sorted(self.edges.items())) or "none")]
+        if self.extent_m is not None:
+            lo, hi = self.extent_m
+            out.append("camera positions span " + " x ".join(f"{d:.2f}" for d in hi - lo) + " m")
+        for s in self.sessions:
+            state = "finished " + s.finished if s.finished else "not finished (stopped or killed)"
+            out.append(f"  session {s.id}: {s.keyframes} keyframes from {s.source}, started {s.started}, {state}")
+        return out
+
+
+def _now() -> str:
+    return datetime.now(timezone.utc).isoformat(timespec="seconds")
+
+
+def _f64(blob: bytes, shape: tuple[int, ...]) -> F64:
+    out: F64 = np.frombuffer(blob, "<f8").reshape(shape).astype(np.float64)
+    return out
+
+
+def _blob(a: F64) -> bytes:
+    return np.ascontiguousarray(a, "<f8").tobytes()
+
+
+def encode_features(f: Features) -> bytes:
+    arrays: dict[str, Any] = {"keypoints_px": f.keypoints_px, "descriptors": f.descriptors, "points_cam": f.points_cam,
+                              "binary": np.array(f.binary)}
+    if f.sizes is not None:
+        arrays["sizes"] = f.sizes
+    if f.responses is not None:
+        arrays["responses"] = f.responses
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **arrays)
+    return buf.getvalue()
+
+
+def decode_features(blob: bytes) -> Features:
+    with np.load(io.BytesIO(blob), allow_pickle=False) as z:
+        return Features(z["keypoints_px"], z["descriptors"], z["points_cam"], bool(z["binary"]),
+                        z["sizes"] if "sizes" in z else None, z["responses"] if "responses" in z else None)
+
+
+def encode_images(frame: RGBDFrame) -> tuple[bytes, bytes]:
+    """(depth PNG in raw units, colour JPEG) of a frame as the source gave it."""
+    raw = np.rint(np.clip(frame.depth_m, 0, 65535 / frame.camera.depth_scale) * frame.camera.depth_scale)
+    ok_d, png = cv2.imencode(".png", raw.astype(np.uint16))
+    ok_c, jpg = cv2.imencode(".jpg", frame.color, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
+    if not (ok_d and ok_c):
+        raise MapError(f"frame {frame.index}: its images could not be encoded for the map file")
+    return png.tobytes(), jpg.tobytes()
+
+
+class MapFile:
+    """An open map file. ``MapFile.create(path)`` makes a new one, ``MapFile.open(path)`` opens one (read only with
+    ``readonly``: the file is not touched, byte for byte). The writer methods are used from one thread at a time
+    (the mapper's during a run); each is one transaction."""
+
+    def __init__(self, path: Path, conn: sqlite3.Connection, readonly: bool) -> None:
+        self.path, self._conn, self.readonly = path, conn, readonly
+        self._lock = threading.Lock()
+
+    # -- opening -----------------------------------------------------------------------------------------
+    @classmethod
+    def create(cls, path: str | Path) -> MapFile:
+        path = Path(path)
+        if path.exists():
+            raise MapError(f"{path} exists already: open it to add a session, or choose another name")
+        if not path.parent.is_dir():
+            raise MapError(f"{path}: the folder {path.parent} does not exist")
+        try:
+            conn = sqlite3.connect(path, check_same_thread=False, isolation_level=None)
+            conn.executescript("BEGIN;" + _SCHEMA + "COMMIT;")
+            with conn:
+                conn.executemany("INSERT INTO meta VALUES (?, ?)", [
+                    ("format", FORMAT), ("schema", str(SCHEMA_VERSION)), ("created_by", __version__), ("created", _now())])
+        except sqlite3.Error as exc:
+            path.unlink(missing_ok=True)
+            raise MapError(f"{path}: the map file could not be created ({exc})") from None
+        return cls(path, conn, readonly=False)
+
+    @classmethod
+    def open(cls, path: str | Path, readonly: bool = False) -> MapFile:
+        path = Path(path)
+        if not path.is_file():
+            raise MapError(f"{path}: no such map file" + (" (it is a folder)" if path.is_dir() else ""))
+        with path.open("rb") as fh:
+            head = fh.read(16)
+        if head != b"SQLite format 3\x00":
+            raise MapError(f"{path} is not a slamkit map (not an SQLite database)")
+        uri = f"{path.resolve().as_uri()}?mode=ro" if readonly else str(path)
+        try:
+            conn = sqlite3.connect(uri, uri=readonly, check_same_thread=False, isolation_level=None)
+            if readonly:
+                conn.execute("PRAGMA query_only = ON")
+            f = cls(path, conn, readonly)
+            f._check()
+        except sqlite3.Error as exc:
+            raise MapError(f"{path} is damaged ({exc}); a copy taken before the damage, or `slamkit map export` of "
+                           "what can be read, is the way back") from None
+        return f
+
+    def _check(self) -> None:
+        meta = self._meta()
+        if meta.get("format") != FORMAT:
+            raise MapError(f"{self.path} is an SQLite database but not a slamkit map (no '{FORMAT}' format record)")
+        try:
+            schema = int(meta.get("schema", ""))
+        except ValueError:
+            raise MapError(f"{self.path}: its schema version {meta.get('schema')!r} is not a number") from None
+        if schema > SCHEMA_VERSION:
+            raise MapError(f"{self.path} was written by a newer slamkit ({meta.get('created_by', '?')}, map schema "
+                           f"{schema}); this slamkit {__version__} reads schema {SCHEMA_VERSION} and older: upgrade "
+                           "slamkit")
+        if schema < SCHEMA_VERSION:
+            if self.readonly:
+                raise MapError(f"{self.path}: map schema {schema} needs a migration to {SCHEMA_VERSION}, which a "
+                               "read-only open does not do: open it once without --localize")
+            self._migrate(schema)
+        problems = self._conn.execute("PRAGMA quick_check").fetchall()
+        if problems != [("ok",)]:
+            raise sqlite3.DatabaseError("; ".join(str(p[0]) for p in problems[:3]))
+
+    def _meta(self) -> dict[str, str]:
+        try:
+            return dict(self._conn.execute("SELECT key, value FROM meta").fetchall())
+        except sqlite3.OperationalError:  # no such table: some other database
+            return {}
+
+    def _migrate(self, schema: int) -> None:
+        with self._transaction():
+            while schema < SCHEMA_VERSION:
+                _MIGRATIONS[schema](self._conn)
+                schema += 1
+            self._conn.execute("UPDATE meta SET value = ? WHERE key = 'schema'", (str(schema),))
+
+    def _transaction(self) -> Any:
+        return _Transaction(self)
+
+    def close(self) -> None:
+        self._conn.close()
+
+    def __enter__(self) -> MapFile:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- reading -----------------------------------------------------------------------------------------
+    def sessions(self) -> list[SessionInfo]:
+        rows = self._read("SELECT s.id, s.started, s.finished, s.source, s.camera, s.config, s.summary, "
+                          "(SELECT COUNT(*) FROM keyframes k WHERE k.session = s.id) FROM sessions s ORDER BY s.id")
+        return [SessionInfo(r[0], r[1], r[2], r[3], camera_from_dict(json.loads(r[4]), f"{self.path} session {r[0]}"),
+                            r[5], r[7], json.loads(r[6]) if r[6] else None) for r in rows]
+
+    def keyframes(self, session: int | None = None, images: bool = True) -> Iterator[SavedKeyframe]:
+        """The saved keyframes in id order (of one ``session``, or all); without ``images`` their images are empty."""
+        cols = "id, session, frame_index, stamp, segment, pose, velocity, features" + (
+            ", depth_png, color_jpeg" if images else "")
+        where = "" if session is None else f" WHERE session = {int(session)}"
+        for r in self._read(f"SELECT {cols} FROM keyframes{where} ORDER BY id"):
+            try:
+                depth = np.zeros((0, 0), np.uint16)
+                color = np.zeros((0, 0, 3), np.uint8)
+                if images:
+                    depth = _decode(r[8], cv2.IMREAD_UNCHANGED, np.uint16)
+                    color = _decode(r[9], cv2.IMREAD_COLOR, np.uint8)
+                yield SavedKeyframe(r[0], r[1], r[2], r[3], r[4], _f64(r[5], (4, 4)),
+                                    None if r[6] is None else _f64(r[6], (6,)), depth, color,
+                                    None if r[7] is None else decode_features(r[7]))
+            except (ValueError, KeyError, OSError) as exc:
+                raise MapError(f"{self.path}: keyframe {r[0]} is damaged ({exc})") from None
+
+    def poses(self, session: int | None = None) -> list[tuple[int, float, F64]]:
+        """(keyframe id, stamp, T_map_kf) of the saved keyframes, in id order."""
+        where = "" if session is None else f" WHERE session = {int(session)}"
+        return [(r[0], r[1], _f64(r[2], (4, 4))) for r in self._read(f"SELECT id, stamp, pose FROM keyframes{where} ORDER BY id")]
+
+    def trajectory(self, session: int) -> list[tuple[float, F64]]:
+        """Every tracked frame of ``session`` (stamp, T_map_cam), at its keyframe's saved pose."""
+        poses = {k: T for k, _, T in self.poses()}
+        rows = self._read(f"SELECT stamp, keyframe, pose_in_keyframe FROM frames WHERE session = {int(session)} "
+                          "ORDER BY rowid")
+        return [(r[0], poses[r[1]] @ _f64(r[2], (4, 4))) for r in rows if r[1] in poses]
+
+    def edges(self) -> list[SavedEdge]:
+        return [SavedEdge(r[0], r[1], r[2], _f64(r[3], (4, 4)), _f64(r[4], (6, 6)))
+                for r in self._read("SELECT a, b, kind, transform, information FROM edges ORDER BY id")]
+
+    def info(self) -> MapInfo:
+        sessions = self.sessions()
+        kinds = dict(self._read("SELECT kind, COUNT(*) FROM edges GROUP BY kind"))
+        positions = np.array([T[:3, 3] for _, _, T in self.poses()]).reshape(-1, 3)
+        extent = (positions.min(0), positions.max(0)) if len(positions) else None
+        meta = self._meta()
+        return MapInfo(self.path, int(meta["schema"]), meta.get("created_by", "?"), sessions, len(positions), kinds,
+                       extent, self.path.stat().st_size)
+
+    def _read(self, sql: str) -> list[Any]:
+        try:
+            with self._lock:
+                return self._conn.execute(sql).fetchall()
+        except sqlite3.Error as exc:
+            raise MapError(f"{self.path} is damaged ({exc})") from None
+
+    # -- writing -----------------------------------------------------------------------------------------
+    def begin_session(self, source: str, camera: CameraModel, config_yaml: str) -> int:
+        with self._transaction() as c:
+            cur = c.execute("INSERT INTO sessions (started, source, camera, config) VALUES (?, ?, ?, ?)",
+                            (_now(), source, json.dumps(camera_to_dict(camera)), config_yaml))
+            assert cur.lastrowid is not None
+            return int(cur.lastrowid)
+
+    def add(self, session: int, keyframes: Iterable[tuple[int, RGBDFrame, int, F64, F64 | None, Features | None]],
+            edges: Iterable[SavedEdge], poses: dict[int, F64], frames: Iterable[tuple[float, int, F64]] = ()) -> None:
+        """One transaction: new keyframes (id, the frame as the source gave it, segment, pose, velocity, features),
+        new edges, the current pose of every keyframe in ``poses``, and tracked frames (stamp, their keyframe, their
+        pose in it) whose keyframes are in the file."""
+        rows = []
+        for kf_id, frame, segment, T, velocity, feats in keyframes:
+            png, jpg = encode_images(frame)
+            rows.append((kf_id, session, frame.index, frame.timestamp, segment, _blob(T),
+                         None if velocity is None else _blob(velocity), png, jpg,
+                         None if feats is None else encode_features(feats)))
+        with self._transaction() as c:
+            c.executemany("INSERT INTO keyframes VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)", rows)
+            c.executemany("INSERT INTO edges (session, a, b, kind, transform, information) VALUES (?, ?, ?, ?, ?, ?)",
+                          [(session, e.a, e.b, e.kind, _blob(e.T_a_b), _blob(e.information)) for e in edges])
+            c.executemany("UPDATE keyframes SET pose = ? WHERE id = ?", [(_blob(T), k) for k, T in poses.items()])
+            c.executemany("INSERT INTO frames VALUES (?, ?, ?, ?)", [(session, t, k, _blob(T)) for t, k, T in frames])
+
+    def finish_session(self, session: int, summary: dict[str, Any], poses: dict[int, F64], segments: dict[int, int],
+                       frames: Iterable[tuple[float, int, F64]] = ()) -> None:
+        """The session's end: every keyframe's final pose and segment (the group it was joined into), the frames
+        tracked since the last keyframe, its summary."""
+        with self._transaction() as c:
+            c.executemany("INSERT INTO frames VALUES (?, ?, ?, ?)", [(session, t, k, _blob(T)) for t, k, T in frames])
+            c.executemany("UPDATE keyframes SET pose = ?, segment = ? WHERE id = ?",
+                          [(_blob(T), segments[k], k) for k, T in poses.items()])
+            c.execute("UPDATE sessions SET finished = ?, summary = ? WHERE id = ?",
+                      (_now(), json.dumps(summary, default=str), session))
+
+
+    def append(self, other: MapFile, placed: dict[int, F64], segments: dict[int, int], links: Iterable[SavedEdge],
+               note: dict[str, Any]) -> None:
+        """``other``'s sessions, keyframes, edges and frames after this file's (ids shifted past this file's), its
+        keyframes at ``placed`` poses in this map's frame (keyed by their new ids) in ``segments``, and the ``links``
+        found between the two maps, in one transaction. ``note`` goes into each appended session's summary (which
+        loses ``T_gt_map``: that was the other map's frame)."""
+        kf0 = int(self._read("SELECT COALESCE(MAX(id) + 1, 0) FROM keyframes")[0][0])
+        s0 = int(self._read("SELECT COALESCE(MAX(id), 0) FROM sessions")[0][0])
+        sessions = [(s.id + s0, s.started, s.finished, s.source, json.dumps(camera_to_dict(s.camera)), s.config,
+                     json.dumps({**{k: v for k, v in (s.summary or {}).items() if k != "T_gt_map"}, **note}, default=str))
+                    for s in other.sessions()]
+        if self.readonly:
+            raise MapError(f"{self.path} is open read only")
+        with self._lock:
+            self._conn.execute("ATTACH DATABASE ? AS other", (str(other.path),))  # (not inside a transaction)
+        try:
+            with self._transaction() as c:
+                c.executemany("INSERT INTO sessions VALUES (?, ?, ?, ?, ?, ?, ?)", sessions)
+                c.execute("INSERT INTO keyframes SELECT id + ?, session + ?, frame_index, stamp, segment, pose, velocity, "
+                          "depth_png, color_jpeg, features FROM other.keyframes ORDER BY id", (kf0, s0))
+                c.execute("INSERT INTO edges (session, a, b, kind, transform, information) SELECT session + ?, a + ?, "
+                          "b + ?, kind, transform, information FROM other.edges ORDER BY id", (s0, kf0, kf0))
+                c.execute("INSERT INTO frames SELECT session + ?, stamp, keyframe + ?, pose_in_keyframe FROM "
+                          "other.frames ORDER BY rowid", (s0, kf0))
+                c.executemany("UPDATE keyframes SET pose = ?, segment = ? WHERE id = ?",
+                              [(_blob(T), segments[k], k) for k, T in placed.items()])
+                c.executemany("INSERT INTO edges (session, a, b, kind, transform, information) VALUES "
+                              "((SELECT session FROM keyframes WHERE id = ?), ?, ?, ?, ?, ?)",
+                              [(e.b, e.a, e.b, e.kind, _blob(e.T_a_b), _blob(e.information)) for e in links])
+        finally:
+            with self._lock:
+                self._conn.execute("DETACH DATABASE other")
+
+
+class _Transaction:
+    """``BEGIN IMMEDIATE`` ... ``COMMIT`` (``ROLLBACK`` on an error) under the file's lock; SQLite errors as MapError."""
+
+    def __init__(self, f: MapFile) -> None:
+        self.f = f
+
+    def __enter__(self) -> sqlite3.Connection:
+        if self.f.readonly:
+            raise MapError(f"{self.f.path} is open read only (--localize)")
+        self.f._lock.acquire()
+        try:
+            self.f._conn.execute("BEGIN IMMEDIATE")
+        except sqlite3.Error as exc:
+            self.f._lock.release()
+            raise MapError(f"{self.f.path} cannot be written ({exc})") from None
+        return self.f._conn
+
+    def __exit__(self, exc_type: object, exc: object, tb: object) -> None:
+        try:
+            if exc_type is None:
+                self.f._conn.execute("COMMIT")
+            else:
+                self.f._conn.execute("ROLLBACK")
+        except sqlite3.Error as err:
+            raise MapError(f"{self.f.path} cannot be written ({err}); it holds what was committed before") from None
+        finally:
+            self.f._lock.release()
+        if isinstance(exc, sqlite3.Error):
+            raise MapError(f"{self.f.path} cannot be written ({exc}); it holds what was committed before") from exc
+
+
+def _decode(blob: bytes, flags: int, dtype: Any) -> NDArray[Any]:
+    img = cv2.imdecode(np.frombuffer(blob, np.uint8), flags)
+    if img is None:
+        raise ValueError("an image does not decode")
+    return np.asarray(img, dtype)
