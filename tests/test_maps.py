@@ -220,3 +220,56 @@ def test_maps_that_nothing_links_are_not_merged(room, tmp_path, capsys):
     err = capsys.readouterr().err
     assert f"nothing links {b} to {room['map']}" in err and "not merged" in err
     assert not out.exists() and not list(tmp_path.glob(".merged.map*"))
+
+
+class _Recorder:
+    """A view backend that keeps what it was given."""
+
+    def __init__(self) -> None:
+        self.order: list[tuple[str, int]] = []
+
+    def start(self, u):
+        self.order.append(("start", -1))
+
+    def frame(self, u):
+        self.order.append(("frame", u.index))
+
+    def keyframe(self, u):
+        assert len(u.points) == len(u.colors) > 100 and u.T_world_kf.shape == (4, 4)
+        self.order.append(("keyframe", u.kf_id))
+
+    def graph(self, u):
+        pass
+
+    def final(self, u):
+        self.order.append(("final", len(u.points)))
+
+    def log(self, level, text, stamp):
+        pass
+
+    def where(self):
+        return "memory"
+
+    def serving(self):
+        return False
+
+    def republish(self):
+        pass
+
+    def close(self):
+        pass
+
+
+def test_the_live_view_shows_the_saved_map_before_the_first_frame(room, tmp_path):
+    from slamkit.view.live import LiveView
+
+    backend = _Recorder()
+    view = LiveView(backend)
+    try:
+        slamkit.Session.open(room["sweep"]).run(tmp_path / "v", observers=[view], map=room["map"], localize=True)
+    finally:
+        view.close()
+    n = slamkit.Map.open(room["map"]).info().keyframes
+    first_frame = backend.order.index(("frame", 0))
+    drawn = [k for kind, k in backend.order[:first_frame] if kind == "keyframe"]
+    assert drawn[:n] == list(range(n)) and all(k >= n for k in drawn[n:])  # then the session's own

@@ -20,6 +20,9 @@ from .scene import FinalUpdate, FrameUpdate, GraphUpdate, KeyframeUpdate, StartU
 
 __all__ = ["LiveView", "ViewBackend"]
 
+#: points drawn per saved keyframe (a live keyframe's cloud is every cloud_step-th pixel: 4,800 at 640x480)
+SAVED_POINTS = 5000
+
 
 class ViewBackend(Protocol):
     """What draws a view; called from the view's thread only."""
@@ -64,6 +67,19 @@ class LiveView:
         self._put("start", StartUpdate(camera, ground_truth))
         gt = f", ground truth of {len(ground_truth)} poses" if ground_truth else ", no ground truth"
         self._put("log", ("info", f"run started into {run.outputs.folder}{gt}", time.time()))
+        if run.map is not None and run.map.saved and run.mapper is not None:
+            self._saved_map(run)
+
+    def _saved_map(self, run: Run) -> None:
+        """The saved map a session starts from: its keyframes' shares of the map (the store keeps them; the frames'
+        images are gone once loaded), drawn before the first frame, where the graph updates move them."""
+        assert run.map is not None and run.mapper is not None
+        saved = run.mapper.store.records[:run.map.first_keyframe]
+        for r in saved:
+            step = max(1, len(r.cloud_cam) // SAVED_POINTS)
+            self._put("saved", KeyframeUpdate(r.kf.kf_id, r.kf.frame.timestamp, r.kf.T_world_kf.copy(),
+                                              r.cloud_cam[::step].copy(), r.colors[::step, ::-1].copy()))
+        self._put("log", ("info", f"map {run.map.path}: {len(saved)} saved keyframes", time.time()))
 
     def on_frame(self, run: Run, result: FrameResult) -> None:
         t0 = time.perf_counter()
@@ -172,6 +188,8 @@ class LiveView:
             kf_id, frame, T = item
             pts, rgb = keyframe_cloud(frame, self.cloud_step)
             b.keyframe(KeyframeUpdate(kf_id, frame.timestamp, T, pts, rgb))
+        elif kind == "saved":
+            b.keyframe(item)
         elif kind == "graph":
             b.graph(item)
         elif kind == "final":
