@@ -1,4 +1,4 @@
-"""The vocabularies slamkit ships (plugins/mapping/vocabularies/{sift,orb}.npz): k-means words over the
+"""The vocabularies slamkit ships (plugins/slamkit_plugins/mapping/vocabularies/{sift,orb}.npz): k-means words over the
 descriptors of synthetic scenes the project renders itself, seeds 1-4 (seed 0, the tests' and the sample's scene,
 and the real sequences stay unseen), hand-held sweeps and loops, with the default pipeline's SIFT and with ORB.
 
@@ -14,7 +14,7 @@ from pathlib import Path
 import slamkit
 from slamkit.tools.vocabulary import build_vocabulary
 
-OUT = Path(__file__).resolve().parents[1] / "plugins" / "mapping" / "vocabularies"
+OUT = Path(__file__).resolve().parents[1] / "plugins" / "slamkit_plugins" / "mapping" / "vocabularies"
 SCENES = [[f"source.seed={seed}", f"source.path={path}", "source.n_frames=90", "source.turns=1.0"]
           for seed in (1, 2, 3, 4) for path in ("sweep", "loop")]
 

@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pytest
 from slamkit_plugins.mapping.bundle import GtsamBundle, GtsamBundleConfig
 
 from slamkit.contract.settings import MappingSettings
@@ -97,6 +98,7 @@ def test_landmarks_are_found_again_culled_when_not_and_follow_their_anchor() -> 
     assert np.allclose(lm.positions(moved, mine) - lm.positions(poses, mine), [1.0, 0, 0])
 
 
+@pytest.mark.slow
 def test_a_run_with_bundle_adjustment_reports_its_landmarks(tmp_path: Path) -> None:
     result = run_synthetic(tmp_path / "run", ["bundle_adjustment.type=gtsam", "source.n_frames=30"])
     stats = json.loads((tmp_path / "run" / "stats.json").read_text())

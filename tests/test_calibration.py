@@ -268,6 +268,7 @@ def _latency_printed(out: str) -> float:
     return float(re.search(r"depth latency ([+-][0-9.]+) ms", out).group(1)) / 1000
 
 
+@pytest.mark.slow
 def test_depth_latency_recovered_from_a_recording_whose_depth_lags(tmp_path, capsys):
     from slamkit.testing import make_tum_folder
 
@@ -282,6 +283,7 @@ def test_depth_latency_recovered_from_a_recording_whose_depth_lags(tmp_path, cap
     assert source.camera.fx > 0  # the camera file still reads as a camera
 
 
+@pytest.mark.slow
 def test_depth_latency_of_synchronized_streams_is_zero():
     from slamkit.testing import session
     from slamkit.tools.latency import estimate_depth_latency
@@ -300,6 +302,7 @@ def test_depth_latency_needs_enough_moving_frames(small_tum, capsys):
     assert "colour frame pairs" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_depth_latency_of_a_real_kinect(capsys):
     from conftest import real_sequence
 
@@ -328,6 +331,7 @@ def _disparity_estimate(frames):
     return estimate_disparity_gradient(frames, st.features, st.matcher, st.estimator, st.registration, gap=4)
 
 
+@pytest.mark.slow
 def test_disparity_gradient_recovered_and_none_found_where_there_is_none():
     from slamkit.testing import SMALL_SYNTHETIC
 
@@ -362,6 +366,7 @@ def test_disparity_model_inverts_and_applies_once():
     assert apply_depth_model(once) is once  # nothing left to apply
 
 
+@pytest.mark.slow
 def test_calibrate_disparity_cli_writes_the_camera_file_the_source_reads(tmp_path, capsys):
     from slamkit.io.tum_folder import write_tum_folder
     from slamkit.testing import SMALL_SYNTHETIC
@@ -394,6 +399,7 @@ def test_camera_file_rejects_a_bad_disparity_gradient(tmp_path):
             load_camera_file(path)
 
 
+@pytest.mark.slow
 def test_disparity_gradient_of_a_real_kinect(capsys):
     import re
 

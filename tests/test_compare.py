@@ -38,6 +38,7 @@ def _one_line_error(capsys) -> str:
     return lines[0]
 
 
+@pytest.mark.slow
 def test_compare_writes_every_output_and_resumes(two_recordings, tmp_path, capsys):
     out = tmp_path / "cmp"
     args = ["compare", *map(str, two_recordings), "--vary", "registration.type=gicp,point_to_plane", "-j", "2", "-q",
@@ -129,6 +130,7 @@ def test_nonsense_options_are_one_line_errors(two_recordings, tmp_path, capsys, 
     assert says in _one_line_error(capsys)
 
 
+@pytest.mark.slow
 def test_a_results_log_cut_short_is_run_again_and_a_damaged_one_is_an_error(two_recordings, tmp_path, capsys):
     out = tmp_path / "cmp"
     args = ["compare", str(two_recordings[0]), "--vary", "registration.type=gicp,point_to_plane", "-q", "-o", str(out)]
@@ -198,6 +200,7 @@ def test_plugins_lists_what_a_run_uses(capsys):
     assert "so the sampling on" in text  # whole descriptions
 
 
+@pytest.mark.slow
 def test_ray_gives_the_local_executors_results(two_recordings, tmp_path):
     pytest.importorskip("ray")
     args = [*map(str, two_recordings), "--vary", "registration.type=gicp,point_to_plane", "-j", "2", "-q"]

@@ -112,6 +112,7 @@ def loop_run(tmp_path_factory):
     return out, summary
 
 
+@pytest.mark.slow
 def test_tracking_returns_to_the_first_keyframes_when_the_loop_comes_round(tmp_path, loop_run):
     run_synthetic(tmp_path, LOOP)
     stats = json.loads((tmp_path / "stats.json").read_text())
@@ -272,6 +273,7 @@ def test_accuracy_study_against_exact_synthetic_lengths(tmp_path, capsys):
     assert "overall: 3 objects, mean accuracy" in out
 
 
+@pytest.mark.slow
 def test_tracking_lost_then_relocalized_against_an_earlier_keyframe(tmp_path):
     """A covered lens for 13 frames while the camera turns 68 degrees: those frames are lost (no invented
     pose), and when the view returns to the start of the loop the tracker re-localizes on an early keyframe."""
@@ -315,6 +317,7 @@ def _covered_loop(folder, frames, n_frames, turns):
     return rec
 
 
+@pytest.mark.slow
 def test_tracking_restarts_in_a_new_segment_that_a_loop_closure_joins_to_the_map(tmp_path, capsys):
     """The lens is covered for 20 frames while the camera turns 104 degrees, to views no keyframe has: the
     tracker starts a second segment there instead of staying lost, and when the loop comes round to the
@@ -339,6 +342,7 @@ def test_tracking_restarts_in_a_new_segment_that_a_loop_closure_joins_to_the_map
     assert ev["ate"]["rmse_m"] < 0.02 < ev["ate_odometry"]["rmse_m"]  # the raw chain keeps the guessed placement
 
 
+@pytest.mark.slow
 def test_a_segment_that_nothing_joins_is_kept_out_of_the_map(tmp_path, capsys):
     """Never back to the first views: the two segments stay apart; the map is the one with more keyframes,
     and the other, placed only where tracking was lost, goes to a file of its own."""
@@ -359,6 +363,7 @@ def test_a_segment_that_nothing_joins_is_kept_out_of_the_map(tmp_path, capsys):
     assert ev["ate_in_map"]["rmse_m"] < 0.02 < ev["ate"]["rmse_m"]
 
 
+@pytest.mark.slow
 def test_with_icp_tracking_returns_to_the_first_keyframes_by_icp_alone(tmp_path):
     """Flow-followed frames carry no features: the return is found from the tracked pose and verified by ICP."""
     run_synthetic(tmp_path, LOOP[:4])  # the same loop, with the default GICP
@@ -385,6 +390,7 @@ def _palindrome(src, dst):
         (dst / name).write_text("".join(" ".join(r) + "\n" for r in rows + back))
 
 
+@pytest.mark.slow
 def test_real_sequence_played_back_and_forth_reuses_its_keyframes(tmp_path):
     """On fr1_xyz played forward and then backward, the way back returns to the keyframes of the way out (no
     new keyframes, no frame lost) and the trajectory stays as accurate as the way out alone."""
@@ -405,6 +411,7 @@ def test_real_sequence_played_back_and_forth_reuses_its_keyframes(tmp_path):
     assert stats["evaluation"]["ate"]["rmse_m"] < 0.02
 
 
+@pytest.mark.slow
 def test_real_sequence_with_a_covered_lens_relocalizes(tmp_path):
     """fr1_rpy with frames 60-79 black and without depth (a covered lens, 0.67 s while the camera turns): those
     frames are lost with their reason, and the first frame after is re-localized against an earlier keyframe
@@ -437,6 +444,7 @@ def test_real_sequence_with_a_covered_lens_relocalizes(tmp_path):
     assert len(T) == 130
 
 
+@pytest.mark.slow
 def test_released_keyframes_are_rebuilt_when_the_camera_returns(tmp_path):
     """With mapping.hot_keyframes=2 the first keyframes give back their registration structures long before the
     camera comes back to them; the returns rebuild them, and the trajectory is the same (to a micrometre)."""
@@ -451,6 +459,7 @@ def test_released_keyframes_are_rebuilt_when_the_camera_returns(tmp_path):
     assert json.loads((tmp_path / "all" / "stats.json").read_text())["mapping"]["released"] == 0
 
 
+@pytest.mark.slow
 def test_the_thumbnail_baseline_still_closes_the_loop(tmp_path):
     run_synthetic(tmp_path, [*LOOP, "mapping.revisit=false", "loop_closure.type=thumbnail"])
     stats = json.loads((tmp_path / "stats.json").read_text())

@@ -62,6 +62,7 @@ def test_a_recording_with_colour_and_depth_stamps_apart_replays_as_its_folder(sm
     _replays_as_its_folder(folder, tmp_path)
 
 
+@pytest.mark.slow
 def test_a_recording_of_a_real_sequence_replays_as_its_folder(tmp_path):
     from conftest import real_sequence
 

@@ -160,6 +160,7 @@ def _stream(port: int, robot: str, *extra: str, timeout: float = 120) -> subproc
                           capture_output=True, text=True, timeout=timeout, env={**os.environ, "SLAMKIT_PASSWORD": ""})
 
 
+@pytest.mark.slow
 def test_two_reliable_robots_get_the_offline_run(tmp_path: Path) -> None:
     port = free_port()
     views = ["--view", "rerun", "--save", str(tmp_path / "views")] if importlib.util.find_spec("rerun") else []
@@ -184,6 +185,7 @@ def test_two_reliable_robots_get_the_offline_run(tmp_path: Path) -> None:
         assert (tmp_path / "views" / "r1.rrd").stat().st_size > 0 and (tmp_path / "views" / "r2.rrd").stat().st_size > 0
 
 
+@pytest.mark.slow
 def test_a_server_killed_and_restarted_mid_stream(tmp_path: Path) -> None:
     port = free_port()
     out = tmp_path / "srv"
@@ -212,6 +214,7 @@ def test_a_server_killed_and_restarted_mid_stream(tmp_path: Path) -> None:
     assert resumed["frames"] == report["final"]["frames"] > 0 and resumed["stream"]["robot"] == "r1"
 
 
+@pytest.mark.slow
 def test_bad_names_and_wrong_credentials_are_refused(tmp_path: Path) -> None:
     port = free_port()
     users = tmp_path / "users.txt"
@@ -286,6 +289,7 @@ def test_a_malformed_message_is_skipped_and_a_robot_that_comes_back_continues(tm
     assert not (tmp_path / "srv" / "r.9").exists()
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(shutil.which("openssl") is None, reason="needs openssl to make certificates")
 def test_tls_from_a_zenoh_config_file(tmp_path: Path) -> None:
     def openssl(*args: str) -> None:

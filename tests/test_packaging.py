@@ -17,8 +17,8 @@ def test_every_package_is_listed_for_the_wheel() -> None:
     project = tomllib.loads((ROOT / "pyproject.toml").read_text())
     listed = set(project["tool"]["setuptools"]["packages"])
     found = {".".join(p.parent.relative_to(ROOT).parts) for p in (ROOT / "slamkit").rglob("__init__.py")}
-    found |= {".".join(("slamkit_plugins", *p.parent.relative_to(ROOT / "plugins").parts)).rstrip(".")
-              for p in (ROOT / "plugins").rglob("__init__.py")}
+    found |= {".".join(("slamkit_plugins", *p.parent.relative_to(ROOT / "plugins" / "slamkit_plugins").parts)).rstrip(".")
+              for p in (ROOT / "plugins" / "slamkit_plugins").rglob("__init__.py")}
     assert found - listed == set(), "add these to [tool.setuptools] packages in pyproject.toml"
     data = project["tool"]["setuptools"]["package-data"]["slamkit_plugins"]
-    assert "mapping/vocabularies/*.npz" in data and list((ROOT / "plugins" / "mapping" / "vocabularies").glob("*.npz"))
+    assert "mapping/vocabularies/*.npz" in data and list((ROOT / "plugins" / "slamkit_plugins" / "mapping" / "vocabularies").glob("*.npz"))

@@ -69,6 +69,7 @@ def test_set_uses_the_plugin_and_its_config_is_checked(package, tmp_path):
     assert bad.returncode == 2 and "preprocess.0.kernel" in bad.stderr and "Traceback" not in bad.stderr
 
 
+@pytest.mark.slow
 def test_compare_sets_the_plugin_beside_a_built_in_variant(package, small_tum, tmp_path):
     done = _slamkit("compare", str(small_tum), "--vary", "registration.type=gicp,acme_icp", "-o", str(tmp_path / "cmp"))
     assert done.returncode == 0, done.stderr
@@ -77,6 +78,7 @@ def test_compare_sets_the_plugin_beside_a_built_in_variant(package, small_tum, t
     assert all(r["status"] == "ok" and r["lost"] == 0 for r in rows), rows
 
 
+@pytest.mark.slow
 def test_the_packages_own_tests_pass_while_it_is_installed(package):
     """Its tests hand the module to slamkit.testing although the entry point registers it too."""
     done = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "tests"], cwd=package,

@@ -180,6 +180,7 @@ def test_record_never_writes_over_its_input(small_tum, tmp_path, capsys):
 
 
 # -- 4. however a run ends ---------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_sigterm_ends_a_run_like_ctrl_c_with_every_file_whole(tmp_path):
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "slamkit.cli", "run", "-q", "-o", str(out), *_sets([*SMALL_SYNTHETIC[:-1], "source.n_frames=2000"])]
@@ -209,7 +210,7 @@ def test_signals_wait_while_the_outputs_are_written(capsys):
 
 
 def test_a_failed_write_keeps_the_previous_file_whole(tmp_path):
-    from slamkit.io.outputs import replacing
+    from slamkit.io.files import replacing
 
     path = tmp_path / "stats.json"
     path.write_text('{"old": true}')

@@ -72,6 +72,7 @@ def test_a_colour_keypoint_is_lifted_with_the_depth_of_its_own_ray_at_the_frame_
     np.testing.assert_array_equal(lift_color_pixels(still, uv), lift_frame_pixels(still, uv))
 
 
+@pytest.mark.slow
 def test_pipeline_undoes_the_rolling_shutter(tmp_path):
     overrides = [*FAST_ROLLING, "source.n_frames=40"]
     undone = run_synthetic(tmp_path / "on", overrides)

@@ -8,7 +8,7 @@ import time
 from pathlib import Path
 
 from ..core.errors import ConfigError
-from ..io.outputs import replacing
+from ..io.files import replacing
 from ..view import LiveView, ViewBackend, open_backend
 from ._common import say
 

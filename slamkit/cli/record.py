@@ -9,8 +9,8 @@ from typing import Any
 
 from ..core.errors import OutputError
 from ..core.types import UnreadableFrame, readable
+from ..io.files import replacing
 from ..io.mcap_format import write_mcap
-from ..io.outputs import replacing
 from ..io.tum_folder import write_tum_folder
 from ._common import add_config_options, open_session, require
 

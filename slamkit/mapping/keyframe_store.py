@@ -45,8 +45,10 @@ class KeyframeStore:
         self.registration, self.place, self.settings = registration, place, settings
         self.records: list[KeyframeRecord] = []
         self.lock = threading.Lock()
-        #: keyframe id -> the newest keyframe id when it was last registered against (mapping.hot_keyframes)
+        #: keyframe id -> the newest keyframe id when it was last registered against (mapping.hot_keyframes); both
+        #: threads note uses (``touch``), under ``_use_lock``
         self._last_used: dict[int, int] = {}
+        self._use_lock = threading.Lock()
         self._newest = 0
         self.released = 0
 
@@ -59,8 +61,9 @@ class KeyframeStore:
     # -- the tracker's view (KeyframeIndex) --------------------------------------------------------------
     def touch(self, kf_id: int) -> None:
         """``kf_id`` is being registered against: keep its registration structures (mapping.hot_keyframes)."""
-        self._newest = max(self._newest, kf_id)
-        self._last_used[kf_id] = self._newest
+        with self._use_lock:
+            self._newest = max(self._newest, kf_id)
+            self._last_used[kf_id] = self._newest
 
     def nearest(self, T_world_cam: F64, segment: int, n: int = 3) -> list[Keyframe]:
         """The ``n`` keyframes of ``segment`` whose poses (as tracked) are nearest to ``T_world_cam``: translation
@@ -91,8 +94,7 @@ class KeyframeStore:
     # -- the mapper's ------------------------------------------------------------------------------------
     def insert(self, kf: Keyframe) -> None:
         """Add a keyframe whose edges are in the graph: index it, keep its share of the map, release what went
-        unused, and drop the images of the keyframe before it (nobody's reference any more: later verifications
-        use only its features and prepared cloud)."""
+        unused."""
         s = self.settings
         if self.place is not None:
             call_plugin(self.place, "add", kf.kf_id, kf.frame, kf.features)
@@ -102,9 +104,13 @@ class KeyframeStore:
         colors = kf.frame.color.reshape(-1, 3)[idx[keep]]
         self.records.append(KeyframeRecord(kf, pts[keep], colors))
         self._release_unused()
-        if len(self.records) >= 2:
-            prev = self.records[-2].kf
-            prev.frame = replace(prev.frame, color=np.zeros((1, 1, 3), np.uint8), depth_m=np.zeros((1, 1), np.float32))
+
+    def drop_images(self, kf_id: int) -> None:
+        """Keyframe ``kf_id``'s images go (their memory on long runs): once it is in the place index and the map,
+        its verifications use only its features and prepared cloud. Its frame is replaced by one without images
+        (its index, stamp, camera and velocity stay); the record's own map share is kept."""
+        kf = self.records[kf_id].kf
+        kf.frame = replace(kf.frame, color=np.zeros((1, 1, 3), np.uint8), depth_m=np.zeros((1, 1), np.float32))
 
     def _release_unused(self) -> None:
         """Give back the registration structures of the inserted keyframes unused while mapping.hot_keyframes newer
@@ -113,8 +119,10 @@ class KeyframeStore:
         if hot is None or registration is None:
             return
         inserted = len(self.records)
-        for kf_id, used in list(self._last_used.items()):
-            if used <= self._newest - hot and kf_id < inserted:
+        with self._use_lock:
+            unused = [k for k, used in self._last_used.items() if used <= self._newest - hot and k < inserted]
+            for kf_id in unused:
                 del self._last_used[kf_id]
-                call_plugin(registration, "release", self.records[kf_id].kf.prepared)
-                self.released += 1
+        for kf_id in unused:
+            call_plugin(registration, "release", self.records[kf_id].kf.prepared)
+            self.released += 1

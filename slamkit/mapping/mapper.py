@@ -156,6 +156,8 @@ class Mapper:
             self.graph.update()
             for kf in keyframes:
                 self.store.insert(kf)
+                if kf.kf_id > 0:
+                    self.store.drop_images(kf.kf_id - 1)
 
     def link(self, kf: Keyframe) -> list[dict[str, Any]]:
         """Loop closures of ``kf``, the newest keyframe in the store (a map being merged into another): candidates
@@ -178,6 +180,8 @@ class Mapper:
                 self._loop_closures(kf, estimate)
             self.graph.update()
             self.store.insert(kf)
+            if kf.kf_id > 0:  # the keyframe before it: its images are needed no more
+                self.store.drop_images(kf.kf_id - 1)
         if self.adjustment is not None:
             self.adjustment.add_keyframe(kf, self.graph.poses(), self.graph.measurements)
         self.keyframe_ms.append((time.perf_counter() - t0) * 1e3)

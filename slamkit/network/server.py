@@ -168,6 +168,7 @@ class _Robot:
         self.streams += 1
         folder = self.server.folder_for(self.name)
         run = Run(self.server.config, folder, log=lambda line: self.server.log(f"{self.name}: {line}"))
+        run.open()
         if self.server.make_view is not None:
             self.view = self.server.make_view(self.name)
             run.observers.append(self.view)

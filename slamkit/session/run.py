@@ -12,6 +12,7 @@ import queue
 import threading
 import time
 from collections.abc import Callable, Iterator
+from dataclasses import replace
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -29,9 +30,9 @@ from ..core.logs import SAID, RunLog, in_run_context
 from ..core.types import RGBDFrame, StampedPose, UnreadableFrame
 from ..frontend.registrar import Registrar
 from ..frontend.tracker import FrameResult, Tracker
-from ..io.outputs import RunOutputs
 from ..mapping.mapper import Mapper, MapResult
 from .maps import MapSession
+from .outputs import RunOutputs
 from .result import RunResult, stage_stats
 
 __all__ = ["Prefetcher", "Run", "RunObserver", "timed_frames"]
@@ -90,14 +91,15 @@ class Prefetcher:
 
 
 def timed_frames(frames: Iterator[RGBDFrame | UnreadableFrame]) -> Iterator[RGBDFrame | UnreadableFrame]:
-    """The frames, each stamped with the milliseconds it took to read and decode (``meta["decode_ms"]``)."""
+    """The frames, each with the milliseconds it took to read and decode in its ``meta["decode_ms"]`` (a new frame:
+    a frame is not changed once made)."""
     while True:
         t0 = time.perf_counter()
         frame = next(frames, None)
         if frame is None:
             return
         if isinstance(frame, RGBDFrame):
-            frame.meta["decode_ms"] = (time.perf_counter() - t0) * 1e3
+            frame = replace(frame, meta={**frame.meta, "decode_ms": (time.perf_counter() - t0) * 1e3})
         yield frame
 
 
@@ -116,10 +118,10 @@ class RunObserver(Protocol):
 
 class Run:
     """One run of a configured pipeline into ``output``: ``process`` each frame in time order, then ``finish``. The
-    resolved config is written first; a folder that holds a run already is refused unless ``overwrite``. ``log``
-    receives what a user should read at once (the camera, a guess about it, warnings). Everything the run logs,
-    tracebacks included, goes to ``run.log`` in the folder: the calling thread is the run's from here until
-    ``finish``."""
+    constructor touches no file: ``open`` makes the folder ready (a folder that holds a run already is refused unless
+    ``overwrite``), starts ``run.log`` and writes the resolved config; ``start`` builds the pipeline. ``log`` receives
+    what a user should read at once (the camera, a guess about it, warnings). Everything the run logs, tracebacks
+    included, goes to ``run.log``: the thread that opens the run is the run's until ``finish``."""
 
     def __init__(self, config: ResolvedConfig, output: Path, overwrite: bool = False,
                  log: Callable[[str], None] | None = None, map: MapSession | None = None) -> None:
@@ -127,10 +129,9 @@ class Run:
         #: the map file the run relocalizes in and (unless it localizes only) saves into
         self.map = map
         self._say = log
-        self.outputs = RunOutputs(output, overwrite)
+        self._overwrite = overwrite
+        self.outputs = RunOutputs(output)
         self.run_log = RunLog(self.outputs.folder)
-        self.run_log.open()
-        self.outputs.write_config(config)
         self.result = RunResult(Path(output))
         self.camera: CameraChoice | None = None
         self.records: list[dict[str, Any]] = []
@@ -140,6 +141,17 @@ class Run:
         self.mapper: Mapper | None = None
         self.tracker: Tracker | None = None
         self.observers: list[RunObserver] = []
+
+    def open(self) -> None:
+        """The run folder made ready (refused where it holds a run, unless ``overwrite``), run.log started and the
+        resolved config written: the first files of the run."""
+        self.outputs.prepare(self._overwrite)
+        self.run_log.open()
+        try:
+            self.outputs.write_config(self.config)
+        except BaseException:
+            self.run_log.close()
+            raise
 
     def start(self) -> None:
         """Open the trajectories, build the tracker and the mapper (each with its own stages), open the sinks."""

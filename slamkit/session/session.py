@@ -127,6 +127,7 @@ class Session:
         """A run into ``output`` fed by the caller, frame by frame (a network stream): ``process`` each frame,
         then ``finish``."""
         run = Run(self.config, Path(output), overwrite)
+        run.open()
         run.start()
         return run
 
@@ -147,6 +148,7 @@ class Session:
     def _run(self, out: Path, progress: bool | None, overwrite: bool, log: Callable[[str], None] | None,
              observers: Sequence[RunObserver], map_path: str | Path | None, localize: bool) -> RunResult:
         run = Run(self.config, out, overwrite, log)
+        run.open()
         run.observers.extend(observers)
         source = self.source()
         try:

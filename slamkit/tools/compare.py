@@ -23,7 +23,7 @@ import yaml
 from ..contract.registry import PluginCatalog
 from ..core.errors import ConfigError, DataError
 from ..core.text import read_yaml
-from ..io.outputs import replacing
+from ..io.files import replacing
 from ..session.recording import open_recording
 from ..session.session import Session
 from .executors import LocalExecutor, RayExecutor, Task

@@ -19,8 +19,8 @@ from ..core.projection import frame_points
 from ..core.sensor import apply_depth_model
 from ..core.types import StampedPose
 from ..frontend.registrar import Registrar
+from ..io.files import replacing, write_floorplan, write_ply
 from ..io.mapfile import MapFile, MapInfo, SavedEdge
-from ..io.outputs import replacing, write_floorplan, write_ply
 from ..io.trajectory import TrajectoryWriter
 from ..mapping.floorplan import find_floor, render_floorplan
 from ..mapping.mapper import Mapper

@@ -11,7 +11,8 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from slamkit.plugin import CALIBRATION_TOPIC, COLOR_TOPIC, DEPTH_TOPIC, SourceError, decode_image
+from slamkit.plugin import SourceError
+from slamkit.plugin.sources import CALIBRATION_TOPIC, COLOR_TOPIC, DEPTH_TOPIC, decode_image
 
 __all__ = ["Damaged", "choose_topics", "decode_color", "decode_depth_m", "read_channels", "read_messages", "read_metadata",
            "stamp_s"]

@@ -10,17 +10,8 @@ import numpy as np
 from pydantic import Field
 from scipy.spatial import cKDTree
 
-from slamkit.plugin import (
-    ConfigError,
-    Features,
-    PlaceRecognizer,
-    PluginConfig,
-    PluginRegistry,
-    RGBDFrame,
-    Vocabulary,
-    bow_vector,
-    hookimpl,
-)
+from slamkit.plugin import ConfigError, Features, PlaceRecognizer, PluginConfig, PluginRegistry, RGBDFrame, hookimpl
+from slamkit.plugin.mapping import Vocabulary, bow_vector
 
 #: the vocabularies shipped with slamkit, built by `slamkit vocabulary build` from the synthetic scene
 PACKAGED = Path(__file__).with_name("vocabularies")

@@ -19,17 +19,8 @@ from numpy.typing import NDArray
 from pydantic import Field
 from scipy.spatial.transform import Rotation
 
-from slamkit.plugin import (
-    CameraModel,
-    PluginConfig,
-    PluginRegistry,
-    RGBDFrame,
-    Source,
-    StampedPose,
-    hookimpl,
-    kinect_sigma_z,
-    pixel_rays,
-)
+from slamkit.plugin import CameraModel, PluginConfig, PluginRegistry, RGBDFrame, Source, StampedPose, hookimpl, kinect_sigma_z
+from slamkit.plugin.sources import pixel_rays
 
 TEXELS_PER_M = 150.0
 ATLAS = 2048

@@ -6,7 +6,8 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import Field
 
-from slamkit.plugin import KeyframePolicy, PluginConfig, PluginRegistry, hookimpl, rotation_angle_deg
+from slamkit.plugin import KeyframePolicy, PluginConfig, PluginRegistry, hookimpl
+from slamkit.plugin.mapping import rotation_angle_deg
 
 
 class MotionConfig(PluginConfig):

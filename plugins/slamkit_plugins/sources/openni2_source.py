@@ -11,23 +11,15 @@ from __future__ import annotations
 import math
 import sysconfig
 from collections.abc import Iterator
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from pydantic import Field
 
-from slamkit.plugin import (
-    CameraModel,
-    CameraSpec,
-    PluginConfig,
-    PluginRegistry,
-    RGBDFrame,
-    Source,
-    SourceError,
-    hookimpl,
-    resolve_camera,
-)
+from slamkit.plugin import CameraModel, PluginConfig, PluginRegistry, RGBDFrame, Source, SourceError, hookimpl
+from slamkit.plugin.sources import CameraSpec, resolve_camera
 
 INSTALL_HINT = ("install the OpenNI2 runtime (Debian: apt-get install libopenni2-0 libopenni2-dev; a Kinect v1 also "
                 "needs the libfreenect OpenNI2 driver) and the bindings (pip install openni)")
@@ -158,9 +150,7 @@ class OpenNI2Source(Source[OpenNI2Config]):
                     if not self.live:
                         return  # end of the recording
                     raise SourceError(f"openni2 source: reading frame {index} failed: {_status(exc)}") from None
-                frame = frame_from_openni(d, col, camera, index)
-                frame.meta["dropped_before"] = self.dropped
-                yield frame
+                yield replace(frame_from_openni(d, col, camera, index), meta={"dropped_before": self.dropped})
                 index += 1
                 if not self.live and index >= depth.get_number_of_frames():
                     return

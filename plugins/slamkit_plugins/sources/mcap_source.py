@@ -11,15 +11,7 @@ from pydantic import Field
 from scipy.spatial.transform import Rotation
 
 from slamkit.plugin import (
-    CALIBRATION_TOPIC,
-    COLOR_TOPIC,
-    DEPTH_TOPIC,
-    GT_TOPIC,
-    CameraChoice,
     CameraModel,
-    CameraSpec,
-    DepthToColor,
-    ImageSizeError,
     PluginRegistry,
     RGBDFrame,
     Source,
@@ -27,13 +19,23 @@ from slamkit.plugin import (
     SourceSettings,
     StampedPose,
     UnreadableFrame,
+    hookimpl,
+    se3,
+)
+from slamkit.plugin.sources import (
+    CALIBRATION_TOPIC,
+    COLOR_TOPIC,
+    DEPTH_TOPIC,
+    GT_TOPIC,
+    CameraChoice,
+    CameraSpec,
+    DepthToColor,
+    ImageSizeError,
     associate,
     camera_from_calibration,
     choose_camera,
-    hookimpl,
     resolve_depth_latency,
     resolve_depth_registration,
-    se3,
 )
 
 from .mcap_decode import Damaged, choose_topics, decode_color, decode_depth_m, read_channels, read_messages, read_metadata

@@ -17,7 +17,8 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import Field, field_validator
 
-from slamkit.plugin import PluginConfig, PluginRegistry, RGBDFrame, Sink, StampedPose, frame_points, hookimpl, quat_xyzw_from_rotation
+from slamkit.plugin import PluginConfig, PluginRegistry, RGBDFrame, Sink, StampedPose, frame_points, hookimpl
+from slamkit.plugin.sources import quat_xyzw_from_rotation
 
 F64 = NDArray[np.float64]
 MAP_FRAME = "slamkit_map"

@@ -2,39 +2,36 @@
 
 - ``config.yaml``: before the first frame, the fully resolved configuration (rewritten with the camera once the
   source says which it is);
+- ``run.log``: the run's log, as it goes (``slamkit.core.logs.RunLog``);
 - ``trajectory.txt``, ``trajectory_odometry.txt``: line by line as frames are tracked (``trajectory.txt`` is
   rewritten optimized at the end);
 - ``keyframes.g2o``, ``map.ply``, ``map_segmentN.ply``, ``floorplan.png`` and ``.json``, ``floorplan.pgm`` and
   ``.yaml`` (a ROS map_server map): at the end, from the mapper's result;
 - ``stats.json``: at the end, however the run ends.
 
-Every file written whole goes to a temporary name first and is renamed into place, so an interrupted write (a
-second Ctrl-C, a full disk) leaves the previous file or the whole new one, never half of one.
+Every file written whole is written by ``slamkit.io.files`` (a temporary name, then renamed).
 """
 
 from __future__ import annotations
 
 import json
 import shutil
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 import yaml
 from numpy.typing import NDArray
 
 from ..contract.config import ResolvedConfig
 from ..core.errors import OutputError
-from ..mapping.floorplan import map_server_yaml
+from ..io.files import replacing, write_floorplan, write_ply, write_text
+from ..io.trajectory import TrajectoryWriter
 from ..mapping.graph import PoseGraph
 from ..mapping.mapper import MapResult
 from ..mapping.voxel_map import VoxelMap
-from .trajectory import TrajectoryWriter
 
-__all__ = ["RUN_FILES", "RunOutputs", "replacing", "write_floorplan", "write_ply"]
+__all__ = ["RUN_FILES", "RunOutputs"]
 
 #: what a run writes (a folder holding any of them holds a run); ``map_segment*.ply`` too, and run.mcap is the
 #: mcap_output sink's default
@@ -42,63 +39,20 @@ RUN_FILES = ("config.yaml", "stats.json", "trajectory.txt", "trajectory_odometry
              "floorplan.png", "floorplan.json", "floorplan.pgm", "floorplan.yaml", "run.mcap", "run.log")
 
 
-@contextmanager
-def replacing(path: Path) -> Iterator[Path]:
-    """A temporary path beside ``path`` to write to; renamed onto ``path`` when the block ends without an error (and
-    wrote something). A failed write (a full disk) leaves ``path`` as it was and raises OutputError."""
-    tmp = path.with_name(f".{path.stem}.partial{path.suffix}")  # the suffix stays: writers choose the format by it
-    try:
-        yield tmp
-        if tmp.exists():
-            tmp.replace(path)
-    except OSError as exc:
-        raise OutputError(f"{path} could not be written ({exc.strerror or exc}); the previous file, if any, is kept") from None
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
-def write_ply(path: Path, points: NDArray[np.float64], colors_bgr: NDArray[np.uint8]) -> None:
-    """Binary little-endian PLY of coloured points (float32 xyz, uint8 rgb): MeshLab, CloudCompare, Open3D."""
-    from plyfile import PlyData, PlyElement
-
-    v = np.empty(len(points), dtype=[("x", "f4"), ("y", "f4"), ("z", "f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1")])
-    v["x"], v["y"], v["z"] = points[:, 0], points[:, 1], points[:, 2]
-    v["red"], v["green"], v["blue"] = colors_bgr[:, 2], colors_bgr[:, 1], colors_bgr[:, 0]
-    with replacing(path) as tmp:
-        PlyData([PlyElement.describe(v, "vertex")], byte_order="<").write(str(tmp))
-
-
-def write_floorplan(folder: Path, plan: tuple[NDArray[np.uint8], dict[str, Any], NDArray[np.uint8]]) -> None:
-    """``floorplan.png`` and ``.json``, and the ROS map_server map ``floorplan.pgm`` and ``.yaml``, in ``folder``."""
-    img, meta, grid = plan
-    for name, picture in (("floorplan.png", img), ("floorplan.pgm", grid)):
-        with replacing(folder / name) as tmp:
-            if not cv2.imwrite(str(tmp), picture):
-                raise OutputError(f"{folder / name} could not be written (OpenCV refused it)")
-    _write_text(folder / "floorplan.json", json.dumps(meta, indent=1))
-    _write_text(folder / "floorplan.yaml", map_server_yaml(meta, "floorplan.pgm"))
-
-
 def _write_map(path: Path, vmap: VoxelMap) -> None:
     write_ply(path, vmap.points, vmap.colors_bgr)
 
 
-def _write_text(path: Path, text: str) -> None:
-    with replacing(path) as tmp:
-        tmp.write_text(text)
-
-
 class RunOutputs:
-    """The files of one run in ``folder``. A folder that holds a run already is refused unless ``overwrite``, which
-    clears that run's files first (so nothing of the old run stays beside the new one)."""
+    """The files of one run in ``folder``, which ``prepare`` makes ready: a folder that holds a run already is refused
+    unless ``overwrite``, which clears that run's files first (so nothing of the old run stays beside the new one)."""
 
-    def __init__(self, folder: Path, overwrite: bool = False) -> None:
+    def __init__(self, folder: Path) -> None:
         self.folder = Path(folder)
-        self._prepare(overwrite)
         self._trajectory: TrajectoryWriter | None = None
         self._odometry: TrajectoryWriter | None = None
 
-    def _prepare(self, overwrite: bool) -> None:
+    def prepare(self, overwrite: bool = False) -> None:
         f = self.folder
         if f.exists() and not f.is_dir():
             raise OutputError(f"output folder {f} is a file; choose another -o")
@@ -124,7 +78,7 @@ class RunOutputs:
         data = config.to_dict()
         if camera is not None and isinstance(data.get("source"), dict) and "camera" in data["source"]:
             data["source"]["camera"] = camera
-        _write_text(self.folder / "config.yaml", yaml.safe_dump(data, sort_keys=False))
+        write_text(self.folder / "config.yaml", yaml.safe_dump(data, sort_keys=False))
 
     def open_trajectories(self) -> None:
         try:
@@ -166,7 +120,7 @@ class RunOutputs:
 
     def write_stats(self, doc: dict[str, Any]) -> None:
         """``stats.json``, whole or the previous one."""
-        _write_text(self.folder / "stats.json", json.dumps(doc, indent=1, default=_json_default))
+        write_text(self.folder / "stats.json", json.dumps(doc, indent=1, default=_json_default))
 
 
 def _json_default(value: Any) -> Any:

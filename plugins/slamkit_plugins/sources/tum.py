@@ -11,19 +11,12 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import Field
 
-from slamkit.plugin import (
+from slamkit.plugin import PluginRegistry, RGBDFrame, Source, SourceError, SourceSettings, StampedPose, UnreadableFrame, hookimpl
+from slamkit.plugin.sources import (
     CameraSpec,
-    PluginRegistry,
-    RGBDFrame,
-    Source,
-    SourceError,
-    SourceSettings,
-    StampedPose,
-    UnreadableFrame,
     associate,
     choose_camera,
     decode_image,
-    hookimpl,
     image_size,
     read_text,
     read_tum,

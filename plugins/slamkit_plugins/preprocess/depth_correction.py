@@ -7,7 +7,8 @@ from pathlib import Path
 import numpy as np
 from pydantic import Field, model_validator
 
-from slamkit.plugin import ConfigError, PluginConfig, PluginRegistry, Preprocessor, RGBDFrame, hookimpl, read_yaml
+from slamkit.plugin import ConfigError, PluginConfig, PluginRegistry, Preprocessor, RGBDFrame, hookimpl
+from slamkit.plugin.sources import read_yaml
 
 
 class DepthCorrectionConfig(PluginConfig):
