@@ -60,6 +60,8 @@ class FrameResult:
     #: the frame's keypoints (pixels) where it has its own, and the feature inliers its pose rests on
     keypoints: F32 | None = None
     inliers: F32 | None = None
+    #: the frame as the source gave it (before the depth model and the preprocessors), where the run keeps it
+    source_frame: RGBDFrame | None = None
 
     @property
     def tracked(self) -> bool:

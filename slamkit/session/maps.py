@@ -105,7 +105,6 @@ class MapSession:
                         len(self.file.sessions()), self.timings_s["open"] + self.timings_s["load"])
         if not self.localize:
             self._config_yaml = yaml.safe_dump(config.to_dict(), sort_keys=False)
-            mapper.listeners.append(self._commit)
 
     # -- as the run goes -------------------------------------------------------------------------------------
     def note_frame(self, kf_id: int, frame: RGBDFrame) -> None:
@@ -114,9 +113,11 @@ class MapSession:
             with self._lock:
                 self._frames[kf_id] = frame
 
-    def _commit(self, mapper: Mapper) -> None:
+    def commit(self, mapper: Mapper) -> None:
         """In the mapper's thread, after a graph update: the new keyframes, the new edges and every keyframe's pose,
-        in one transaction."""
+        in one transaction (nothing where the session only localizes)."""
+        if self.localize:
+            return
         records = mapper.store.records[self._written_keyframes:]
         measurements = mapper.graph.measurements[self._written_edges:]
         if not records and not measurements:

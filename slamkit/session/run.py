@@ -104,8 +104,9 @@ def timed_frames(frames: Iterator[RGBDFrame | UnreadableFrame]) -> Iterator[RGBD
 
 
 class RunObserver(Protocol):
-    """Something that watches a run (a live view): told of the start, each frame, each graph update (in the
-    mapper's thread) and the end. It must not hold the run up: copy what it needs and return."""
+    """Something that watches a run: told of the start, each frame, each graph update (in the mapper's thread) and
+    the end. The one way to watch a run: a live view is one, and each of the pipeline's sinks is one
+    (``SinkObserver``). It must not hold the run up: copy what it needs and return."""
 
     def on_start(self, run: Run, ground_truth: list[StampedPose] | None) -> None: ...
 
@@ -114,6 +115,39 @@ class RunObserver(Protocol):
     def on_graph(self, poses: dict[int, F64], edges: list[tuple[int, int, str]]) -> None: ...
 
     def on_finish(self, run: Run, mapped: MapResult | None) -> None: ...
+
+
+class SinkObserver:
+    """A sink plugin watching the run: opened at the start in the run folder, given every frame as the source gave
+    it (with its pose and record), the final trajectory and keyframes where there is a map, and closed at the end.
+    An error in the sink names it, its method and the frame."""
+
+    def __init__(self, sink: Sink[Any]) -> None:
+        self.sink = sink
+        self._ground_truth: list[StampedPose] | None = None
+
+    def on_start(self, run: Run, ground_truth: list[StampedPose] | None) -> None:
+        call_plugin(self.sink, "open", run.outputs.folder)
+        self._ground_truth = ground_truth
+
+    def on_frame(self, run: Run, result: FrameResult) -> None:
+        f = result.source_frame if result.source_frame is not None else result.frame
+        try:
+            call_plugin(self.sink, "write", f, result.T_world_cam, result.record)
+        except PluginError as exc:
+            raise PluginError(f"frame {f.index} (t={f.timestamp:.6f}): {exc}") from exc
+
+    def on_graph(self, poses: dict[int, F64], edges: list[tuple[int, int, str]]) -> None:
+        pass
+
+    def on_finish(self, run: Run, mapped: MapResult | None) -> None:
+        try:
+            if mapped is not None:
+                first = run.first_stamp
+                T_world_map = map_in_ground_truth(self._ground_truth or [], first) if first is not None else None
+                call_plugin(self.sink, "finish", run.result.poses, mapped.keyframe_poses, T_world_map)
+        finally:
+            call_plugin(self.sink, "close")
 
 
 class Run:
@@ -135,12 +169,13 @@ class Run:
         self.result = RunResult(Path(output))
         self.camera: CameraChoice | None = None
         self.records: list[dict[str, Any]] = []
-        self.sinks: list[Sink[Any]] = config.build_all("sinks", Sink)
         self._t_start = time.perf_counter()
         self._tracked: list[tuple[float, F64]] = []
         self.mapper: Mapper | None = None
         self.tracker: Tracker | None = None
-        self.observers: list[RunObserver] = []
+        #: what watches the run: the pipeline's sinks, then any added (a live view) before ``start``
+        self.observers: list[RunObserver] = [SinkObserver(s) for s in config.build_all("sinks", Sink)]
+        self._started: list[RunObserver] = []
 
     def open(self) -> None:
         """The run folder made ready (refused where it holds a run, unless ``overwrite``), run.log started and the
@@ -153,8 +188,14 @@ class Run:
             self.run_log.close()
             raise
 
-    def start(self) -> None:
-        """Open the trajectories, build the tracker and the mapper (each with its own stages), open the sinks."""
+    @property
+    def first_stamp(self) -> float | None:
+        """The stamp of the first tracked frame (the map's frame is its camera's)."""
+        return self._tracked[0][0] if self._tracked else None
+
+    def start(self, ground_truth: list[StampedPose] | None = None) -> None:
+        """Open the trajectories, build the tracker and the mapper (each with its own stages), and tell the
+        observers (the sinks, a live view) that the run starts (with the recording's ``ground_truth``)."""
         self.outputs.open_trajectories()
         c = self.config
         backend = c.build("backend", Backend)
@@ -166,15 +207,19 @@ class Run:
             self.map.attach(self.mapper, self.mapper.registrar, c)
             first = (self.map.first_keyframe, self.map.first_segment)
         self.tracker = Tracker.from_config(c, index=self.mapper.store, first_keyframe=first[0], first_segment=first[1])
-        if self.observers:
-            self.mapper.listeners.append(self._graph_updated)
-        for sink in self.sinks:
-            sink.open(self.outputs.folder)
+        self.mapper.listeners.append(self._graph_updated)
+        for o in self.observers:
+            o.on_start(self, ground_truth)
+            self._started.append(o)
 
     def _graph_updated(self, mapper: Mapper) -> None:
-        poses, edges = mapper.graph.poses(), list(mapper.graph.edges)
-        for o in self.observers:
-            o.on_graph(poses, edges)
+        """In the mapper's thread, after each graph update: the map file commits, the observers see the graph."""
+        if self.map is not None:
+            self.map.commit(mapper)
+        if self.observers:
+            poses, edges = mapper.graph.poses(), list(mapper.graph.edges)
+            for o in self.observers:
+                o.on_graph(poses, edges)
 
     def log(self, line: str) -> None:
         """A line for the user: given to the run's ``log`` (the command's console) and kept in run.log."""
@@ -220,6 +265,7 @@ class Run:
             result = self.tracker.process(frame)
         except PluginError as exc:  # the plugin and its method are named; the frame is the run's to name
             raise PluginError(f"frame {frame.index} (t={frame.timestamp:.6f}): {exc}") from exc
+        result.source_frame = frame
         rec = result.record
         rec["timings_ms"]["decode"] = frame.meta.get("decode_ms", wait_ms)
         rec["timings_ms"]["decode_wait"] = wait_ms
@@ -240,11 +286,6 @@ class Run:
             summary.lost += 1
         if "dropped_before" in frame.meta:  # a live source that skipped frames to keep up
             summary.dropped = int(frame.meta["dropped_before"])
-        for sink in self.sinks:
-            try:
-                call_plugin(sink, "write", frame, result.T_world_cam, rec)
-            except PluginError as exc:
-                raise PluginError(f"frame {frame.index} (t={frame.timestamp:.6f}): {exc}") from exc
         self.records.append(rec)
         summary.frames += 1
         for o in self.observers:
@@ -282,14 +323,6 @@ class Run:
                 summary.mapping = {"error": str(exc) if isinstance(exc, SlamkitError) else f"{type(exc).__name__}: {exc}"}
         final = optimized if optimized is not None else self._tracked
         summary.poses = [StampedPose(t, T) for t, T in final]
-        try:
-            if mapped is not None:
-                T_world_map = map_in_ground_truth(ground_truth or [], self._tracked[0][0]) if self._tracked else None
-                for sink in self.sinks:
-                    sink.finish(summary.poses, mapped.keyframe_poses, T_world_map)
-        finally:
-            for sink in self.sinks:
-                sink.close()
         summary.wall_s = time.perf_counter() - self._t_start
         summary.stage_ms = stage_stats(self.records)
         if ground_truth and len(self._tracked) >= 3:
@@ -300,9 +333,22 @@ class Run:
         self.outputs.write_stats(summary.stats)
         for line in summary.lines():
             logger.info("%s", line, extra=SAID)  # the command prints them itself
-        for o in self.observers:
-            o.on_finish(self, mapped)
+        self._finish_observers(mapped)  # (after stats.json: what they do at the end cannot lose it)
         return summary
+
+    def _finish_observers(self, mapped: MapResult | None) -> None:
+        """Every observer that started is told of the end, each even where one before it failed (a sink's file is
+        closed); the first error is raised after."""
+        failed: BaseException | None = None
+        for o in self._started:
+            try:
+                o.on_finish(self, mapped)
+            except Exception as exc:
+                logger.error("%s failed at the end of the run", type(o).__name__, exc_info=True)
+                failed = failed or exc
+        self._started = []
+        if failed is not None:
+            raise failed
 
     def _finish_map(self, mapped: MapResult | None, ground_truth: list[StampedPose] | None,
                     final: list[tuple[float, F64]]) -> None:

@@ -156,10 +156,8 @@ class Session:
                 rec = self.recording
                 label = str(rec.path.resolve()) if rec is not None and rec.path is not None else self.source_name
                 run.map = MapSession(map_path, localize, source=label)
-            run.start()
-            run.note_camera(source.camera_choice)
-            if observers:
-                self._observe_start(run, source)
+            run.note_camera(source.camera_choice)  # (a view shows it from the start)
+            run.start(self._ground_truth_for_view(source))
             self._feed(run, source, self.config.pipeline.progress if progress is None else progress)
         except KeyboardInterrupt:
             run.result.interrupted = True
@@ -184,13 +182,14 @@ class Session:
         return run.result
 
     @staticmethod
-    def _observe_start(run: Run, source: Source[Any]) -> None:
+    def _ground_truth_for_view(source: Source[Any]) -> list[StampedPose] | None:
+        """The recording's ground truth for the observers (a view draws it); one that cannot be read is said at the
+        end of the run."""
         try:
-            gt = source.ground_truth()
-        except SlamkitError:  # said at the end of the run
+            gt: list[StampedPose] | None = source.ground_truth()
+        except SlamkitError:
             gt = None
-        for o in run.observers:
-            o.on_start(run, gt)
+        return gt
 
     def _feed(self, run: Run, source: Source[Any], show: bool) -> None:
         """Every frame of the source into the run, read ahead in a thread (a live sensor: on demand; with
