@@ -10,6 +10,7 @@ import pytest
 
 from slamkit.core.geometry import se3_inverse, transform_points
 from slamkit.frontend.flow import FlowTracker
+from slamkit.frontend.record import FrameRecord
 from slamkit.frontend.tracker import Tracker
 from slamkit.testing import resolve, run_synthetic
 
@@ -132,9 +133,9 @@ def test_a_drifted_pose_estimate_does_not_rule_out_returning_to_a_keyframe(seque
     tracker = Tracker.from_config(resolve(SMALL), index=_Index(drifted))
     obs = tracker.registrar.observe(frames[1])
     T_true = se3_inverse(gt[0]) @ gt[1]  # frame 1 in keyframe 0, which is the world of the odometry
-    rec: dict = {}
+    rec = FrameRecord(frames[1].index, frames[1].timestamp)
     back = tracker._revisit(obs, dataclasses.replace(kf0, kf_id=2), T_true, rec)
-    assert back is not None and back[0].kf_id == 1 and rec["revisited"] == 1
+    assert back is not None and back[0].kf_id == 1 and rec.revisited == 1
     assert np.linalg.norm(back[1].T[:3, 3] - T_true[:3, 3]) < 0.01  # the images decide, not the estimate
 
 
@@ -148,11 +149,11 @@ def test_icp_from_the_motion_model_counts_only_if_it_converges(sequence, max_ite
     assert tracker.process(frames[1]).tracked
     blank = dataclasses.replace(frames[2], color=np.full_like(frames[2].color, 128))
     out = tracker.process(blank)
-    assert out.record.get("fallback") == "constant_velocity"
+    assert out.record.fallback == "constant_velocity"
     if max_iterations == 1:
-        assert not out.tracked and "did not converge" in out.record["reason"], out.record
+        assert not out.tracked and "did not converge" in out.record.reason, out.record
     else:
-        assert out.tracked and out.record["icp"]["converged"]
+        assert out.tracked and out.record.icp.converged
         T_true = se3_inverse(gt[0]) @ gt[2]
         assert np.linalg.norm(out.T_world_cam[:3, 3] - T_true[:3, 3]) < 0.01
 
@@ -166,10 +167,10 @@ def test_a_feature_estimate_with_too_few_inliers_is_only_a_seed_that_icp_must_co
                                            f"registration.max_iterations={max_iterations}"]))
     tracker.process(frames[0])
     out = tracker.process(frames[2])
-    assert out.record["initial_guess"] == "weak_features" and "< pipeline.min_inliers" in out.record["feature_failure"]
+    assert out.record.initial_guess == "weak_features" and "< pipeline.min_inliers" in out.record.feature_failure
     if max_iterations == 1:
-        assert not out.tracked and "did not converge" in out.record["reason"], out.record
+        assert not out.tracked and "did not converge" in out.record.reason, out.record
     else:
-        assert out.tracked and out.record["method"] == "icp"
+        assert out.tracked and out.record.method == "icp"
         T_true = se3_inverse(gt[0]) @ gt[2]
         assert np.linalg.norm(out.T_world_cam[:3, 3] - T_true[:3, 3]) < 0.01

@@ -19,7 +19,7 @@ def _tracker(truth, sees=lambda a, b: True, index=None, **kw):
 def test_the_first_frame_is_keyframe_zero_at_the_origin():
     r = _tracker(moving(3)).process(frame(0))
     assert r.tracked and np.array_equal(r.T_world_cam, np.eye(4))
-    assert r.new_keyframe is not None and r.new_keyframe.kf_id == 0 and r.record["method"] == "first_frame"
+    assert r.new_keyframe is not None and r.new_keyframe.kf_id == 0 and r.record.method == "first_frame"
 
 
 def test_frames_chain_onto_the_keyframe_and_a_new_one_is_taken_when_the_overlap_falls():
@@ -36,8 +36,8 @@ def test_frames_chain_onto_the_keyframe_and_a_new_one_is_taken_when_the_overlap_
 def test_a_frame_that_does_not_register_is_lost_and_keeps_no_pose():
     t = _tracker(moving(5), sees=lambda a, b: a != 2)
     results = [t.process(frame(i)) for i in range(4)]
-    assert results[2].T_world_cam is None and results[2].record["status"] == "lost"
-    assert "RANSAC found 2 inliers" in results[2].record["reason"]
+    assert results[2].T_world_cam is None and results[2].record.status == "lost"
+    assert "RANSAC found 2 inliers" in results[2].record.reason
     assert results[3].tracked and np.allclose(results[3].T_world_cam, moving(5)[3])  # against the keyframe again
 
 
@@ -45,7 +45,7 @@ def test_a_frame_without_depth_is_lost():
     t = _tracker(moving(3))
     t.process(frame(0))
     r = t.process(frame(1, depth=False))
-    assert not r.tracked and r.record["reason"] == "no valid depth"
+    assert not r.tracked and r.record.reason == "no valid depth"
 
 
 def test_a_lost_frame_is_relocalized_against_a_keyframe_that_looks_alike():
@@ -59,7 +59,7 @@ def test_a_lost_frame_is_relocalized_against_a_keyframe_that_looks_alike():
             index.keyframes.append(r.new_keyframe)
     index.alike = [(0, 0.9)]
     lost = t.process(frame(5))
-    assert lost.tracked and lost.record["relocalized_to"] == 0 and np.allclose(lost.T_world_cam, truth[5])
+    assert lost.tracked and lost.record.relocalized_to == 0 and np.allclose(lost.T_world_cam, truth[5])
     assert 0 in index.touched
 
 
@@ -73,7 +73,7 @@ def test_relocalization_needs_the_loop_closure_evidence():
             index.keyframes.append(r.new_keyframe)
     index.alike = [(0, 0.1)]  # below mapping.loop_min_similarity: not even tried
     r = t.process(frame(5))
-    assert not r.tracked and r.record["relocalization"] == "no earlier keyframe confirmed (tried none)"
+    assert not r.tracked and r.record.relocalization == "no earlier keyframe confirmed (tried none)"
 
 
 def test_tracking_that_stays_lost_begins_a_new_segment():
@@ -82,7 +82,7 @@ def test_tracking_that_stays_lost_begins_a_new_segment():
     results = [t.process(frame(i)) for i in range(8)]
     assert [r.tracked for r in results[3:6]] == [False, False, False]
     seg = results[6]
-    assert seg.tracked and seg.record["method"] == "new_segment" and seg.new_keyframe.segment == 1
+    assert seg.tracked and seg.record.method == "new_segment" and seg.new_keyframe.segment == 1
     assert seg.new_keyframe.information is None  # placed where tracking was lost: no measurement
     assert results[7].tracked and results[7].kf_id == seg.new_keyframe.kf_id
 
@@ -129,7 +129,7 @@ def test_a_session_in_a_saved_map_starts_where_the_map_recognizes_it():
     t = Tracker(FakeRegistrar(reg_truth), OverlapPolicy(), pipeline(), mapping(), index, first_keyframe=2,
                 first_segment=1)
     r = t.process(frame(3))  # the camera starts near saved keyframe 1
-    assert r.tracked and r.record["relocalized_to"] == 1 and np.allclose(r.T_world_cam, truth[3])
+    assert r.tracked and r.record.relocalized_to == 1 and np.allclose(r.T_world_cam, truth[3])
     # tracked from the saved keyframe: a keyframe it makes is the map's (its segment), tied to saved keyframe 1
     kf = r.new_keyframe
     assert kf is None or (kf.kf_id == 2 and kf.segment == 0 and kf.ref_id == 1 and kf.information is not None)
@@ -143,7 +143,7 @@ def test_a_session_the_map_does_not_recognize_begins_a_segment_of_its_own():
     r = t.process(frame(0))
     kf = r.new_keyframe
     assert kf is not None and kf.kf_id == 1 and kf.segment == 3 and kf.ref_id == 0 and kf.information is None
-    assert "not relocalized in the map" in r.record["note"]
+    assert "not relocalized in the map" in r.record.note
 
 
 def test_a_policy_that_raises_is_named():
@@ -162,3 +162,17 @@ def test_close_ends_the_registrars_threads():
     t = _tracker(moving(2))
     t.close()
     assert t.registrar.closed
+
+
+def test_a_frame_record_keeps_what_its_attempts_reported():
+    from slamkit.frontend.record import FrameRecord
+    from slamkit.frontend.registrar import RegistrationOutcome
+
+    rec = FrameRecord(3, 0.1)
+    rec.registered(RegistrationOutcome(None, None, 0.0, None, "features", n_matches=12, n_inliers=4,
+                                       feature_failure="RANSAC found 4 inliers (< 10)"))
+    rec.registered(RegistrationOutcome(None, None, 0.0, None, "identity"))  # reports no counts of its own
+    row = rec.to_dict()
+    assert row["n_matches"] == 12 and row["initial_guess"] == "identity" and row["status"] == "lost"
+    assert rec.failure_reason() == "RANSAC found 4 inliers (< 10)"
+    assert "keyframe" not in row and "new_keyframe" not in row and row["timings_ms"] == {}

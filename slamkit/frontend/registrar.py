@@ -65,17 +65,6 @@ class Observation:
     prepared: Any
     valid_depth: float
 
-    def to_record(self) -> dict[str, Any]:
-        rec: dict[str, Any] = {}
-        v = self.frame.velocity
-        if v is not None and self.frame.camera.depth_readout_s:  # the motion the depth was deskewed by
-            rec["deskew_deg_s"] = round(float(np.degrees(np.linalg.norm(v[:3]))), 1)
-            rec["deskew_m_s"] = round(float(np.linalg.norm(v[3:6])), 3)
-        rec["valid_depth"] = self.valid_depth
-        if self.features is not None:
-            rec["n_keypoints"] = len(self.features)
-        return rec
-
 
 class Reference(Protocol):
     """What a frame is registered to: a keyframe, or another observation."""
@@ -133,7 +122,7 @@ class RegistrationOutcome:
     @property
     def reason(self) -> str:
         """Why it produced no pose (feature and ICP reasons)."""
-        return failure_reason(self.to_record())
+        return failure_reason(self.feature_failure, self.icp.rejected if self.icp is not None else None)
 
     def to_record(self) -> dict[str, Any]:
         rec: dict[str, Any] = {}
@@ -153,9 +142,9 @@ class RegistrationOutcome:
         return rec
 
 
-def failure_reason(rec: dict[str, Any]) -> str:
-    """Why the registration attempts recorded in ``rec`` produced no pose (feature and ICP reasons)."""
-    reasons = [r for r in (rec.get("feature_failure"), rec.get("icp", {}).get("rejected")) if r]
+def failure_reason(feature_failure: str | None, icp_rejected: str | None) -> str:
+    """Why registration attempts produced no pose, from the features' and ICP's reasons."""
+    reasons = [r for r in (feature_failure, icp_rejected) if r]
     return "; ".join(reasons) or "no estimator produced a pose"
 
 

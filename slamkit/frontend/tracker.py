@@ -11,7 +11,7 @@ frame becomes the keyframe.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -27,7 +27,8 @@ from ..core.information import chained_information
 from ..core.types import RGBDFrame, UnreadableFrame
 from .flow import FlowTracker
 from .keyframe import Edge, Keyframe, KeyframeIndex
-from .registrar import Observation, Registrar, RegistrationOutcome, failure_reason
+from .record import FrameRecord
+from .registrar import Observation, Registrar, RegistrationOutcome
 from .timing import StageTimer
 
 __all__ = ["FrameResult", "Tracker"]
@@ -51,7 +52,7 @@ class FrameResult:
 
     frame: RGBDFrame
     T_world_cam: F64 | None
-    record: dict[str, Any] = field(default_factory=dict)
+    record: FrameRecord
     kf_id: int | None = None
     T_kf_cur: F64 | None = None
     new_keyframe: Keyframe | None = None
@@ -126,18 +127,17 @@ class Tracker:
 
     # -- one frame ---------------------------------------------------------------------------------------
     def process(self, frame: RGBDFrame) -> FrameResult:
-        timings: dict[str, float] = {}
-        timed = StageTimer(timings)
-        rec: dict[str, Any] = {"index": frame.index, "timestamp": frame.timestamp}
+        rec = FrameRecord(frame.index, frame.timestamp)
+        timed = StageTimer(rec.timings_ms)
         kf = self.keyframe
         follow = self.flow is not None and kf is not None and self.flow.following(kf.kf_id)
         obs = self.registrar.observe(frame, self.velocity(), timed, features=not follow)  # flow: features on demand
-        rec.update(obs.to_record())
+        rec.observed(obs)
         if kf is None:
-            return self._first(obs, rec, timings, timed)
+            return self._first(obs, rec, timed)
         if not obs.valid_depth:
             self._seed_flow(kf, obs.frame, None)  # the tracks end here
-            return self._fail(obs.frame, rec, timings, "no valid depth")
+            return self._fail(obs.frame, rec, "no valid depth")
         obs, outcome = self._register_to_keyframe(obs, kf, follow, rec, timed)
         if outcome is None:
             found = self._relocalize(obs, rec, timed)
@@ -146,51 +146,46 @@ class Tracker:
         if outcome is None:
             n, feats = self.settings.new_segment_after, obs.features
             if n and self._lost_in_row >= n and feats is not None and len(feats) >= self.settings.min_inliers:
-                return self._new_segment(obs, rec, timings, kf)
-            return self._fail(obs.frame, rec, timings, failure_reason(rec))
-        result = self._tracked(obs, kf, outcome, rec, timed)
-        rec["timings_ms"] = timings
-        return result
+                return self._new_segment(obs, rec, kf)
+            return self._fail(obs.frame, rec, rec.failure_reason())
+        return self._tracked(obs, kf, outcome, rec, timed)
 
-    def skip(self, frame: UnreadableFrame) -> dict[str, Any]:
+    def skip(self, frame: UnreadableFrame) -> FrameRecord:
         """A frame the source could not read: it is lost (it counts towards a new segment), and the flow tracks end,
         since the images between are missing. Its record for stats.json."""
         self._lost_in_row += 1
         if self.flow is not None:
             self.flow.stop()
-        return {"index": frame.index, "timestamp": frame.timestamp, "status": "lost", "reason": frame.reason,
-                "unreadable": True, "timings_ms": {}}
+        return FrameRecord(frame.index, frame.timestamp, reason=frame.reason, unreadable=True)
 
-    def _first(self, obs: Observation, rec: dict[str, Any], timings: dict[str, float], timed: StageTimer) -> FrameResult:
+    def _first(self, obs: Observation, rec: FrameRecord, timed: StageTimer) -> FrameResult:
         if not obs.valid_depth:
-            return self._fail(obs.frame, rec, timings, "no valid depth in the first frame")
+            return self._fail(obs.frame, rec, "no valid depth in the first frame")
         self._t_last = obs.frame.timestamp
         if self.in_map:
             found = self._relocalize(obs, rec, timed)
             if found is not None:  # in the map's frame from here on
-                result = self._tracked(obs, *found, rec, timed)
-                rec["timings_ms"] = timings
-                return result
+                return self._tracked(obs, *found, rec, timed)
         new = self._make_keyframe(obs, np.eye(4), segment=self._first_segment)
-        rec.update(status="ok", method="first_frame", keyframe=new.kf_id, new_keyframe=True, new_keyframe_id=new.kf_id)
+        rec.status, rec.method, rec.keyframe, rec.new_keyframe_id = "ok", "first_frame", new.kf_id, new.kf_id
         if self.in_map:  # not found in the map: a segment of its own, placed at the map's origin until joined
             assert self.index is not None
             new.T_prev_kf, new.ref_id = se3_inverse(self.index.pose(0)), 0
-            rec.update(segment=new.segment, note="not relocalized in the map: this session begins a segment of its "
-                       "own, placed at the map's origin until a loop closure or a relocalization joins it")
-            logger.info("frame %d: %s", obs.frame.index, rec["note"])
-        rec["timings_ms"] = timings
+            rec.segment = new.segment
+            rec.note = ("not relocalized in the map: this session begins a segment of its own, placed at the map's "
+                        "origin until a loop closure or a relocalization joins it")
+            logger.info("frame %d: %s", obs.frame.index, rec.note)
         return FrameResult(obs.frame, np.eye(4), rec, kf_id=new.kf_id, T_kf_cur=np.eye(4), new_keyframe=new)
 
-    def _register(self, obs: Observation, ref: Keyframe, guess: F64, rec: dict[str, Any], timed: StageTimer | None = None,
+    def _register(self, obs: Observation, ref: Keyframe, guess: F64, rec: FrameRecord, timed: StageTimer | None = None,
                   **kw: Any) -> RegistrationOutcome | None:
         """A registration whose details go into ``rec``; the outcome when it gave a pose."""
         out = self.registrar.register(obs, ref, guess, timed, **kw)
-        rec.update(out.to_record())
+        rec.registered(out)
         return out if out.success else None
 
     def _register_to_keyframe(
-        self, obs: Observation, kf: Keyframe, follow: bool, rec: dict[str, Any], timed: StageTimer
+        self, obs: Observation, kf: Keyframe, follow: bool, rec: FrameRecord, timed: StageTimer
     ) -> tuple[Observation, RegistrationOutcome | None]:
         """The frame registered to the current keyframe: by flow tracks of its keypoints while they last (the
         frame's own features are extracted only when they do not), else by the frame's features."""
@@ -201,18 +196,18 @@ class Tracker:
             with timed("flow"):
                 tracked = self.flow.track(obs.frame, kf.features)
             if tracked is not None:
-                rec["n_tracked"] = len(tracked[1])
+                rec.n_tracked = len(tracked[1])
                 outcome = self._register(replace(obs, features=tracked[0]), kf, guess, rec, timed, matches=tracked[1])
             if outcome is not None and outcome.inliers is not None:
                 self.flow.keep_only(outcome.inliers[1])
                 return obs, outcome
-            rec["flow"], outcome = "fallback", None  # too few tracks, or no motion estimate from them
+            rec.flow, outcome = "fallback", None  # too few tracks, or no motion estimate from them
             obs = self._with_features(obs, rec, timed)
         outcome = self._register(obs, kf, guess, rec, timed)
         self._seed_flow(kf, obs.frame, outcome)
         return obs, outcome
 
-    def _tracked(self, obs: Observation, kf: Keyframe, outcome: RegistrationOutcome, rec: dict[str, Any],
+    def _tracked(self, obs: Observation, kf: Keyframe, outcome: RegistrationOutcome, rec: FrameRecord,
                  timed: StageTimer) -> FrameResult:
         """Chain the registered frame onto its keyframe; then, where the policy asks for a new keyframe, return to
         an earlier one instead, or make it."""
@@ -224,7 +219,7 @@ class Tracker:
         self._velocity = se3_inverse(self._T_kf_last) @ T_kf_cur
         self._velocity_dt, self._t_last = stamp - self._t_last, stamp
         self._T_kf_last = T_kf_cur
-        rec.update(status="ok", keyframe=kf.kf_id, segment=kf.segment)
+        rec.status, rec.keyframe, rec.segment = "ok", kf.kf_id, kf.segment
         T_world_cam = self._T_odom_map @ T_map_cam
         result = FrameResult(obs.frame, T_world_cam, rec, kf_id=kf.kf_id, T_kf_cur=T_kf_cur,
                              keypoints=obs.features.keypoints_px if obs.features is not None else None,
@@ -245,18 +240,18 @@ class Tracker:
             self._T_odom_map = T_world_cam @ se3_inverse(old.T_world_kf @ T_old_cur)
             self._switch(old, T_old_cur, stamp)
             self._seed_flow(old, obs.frame, there)
-            rec["keyframe"] = old.kf_id
+            rec.keyframe = old.kf_id
             result.kf_id, result.T_kf_cur = old.kf_id, T_old_cur
         else:
             obs = self._with_features(obs, rec, timed)  # a new keyframe needs its own
             new = self._make_keyframe(obs, T_map_cam)
             new.T_prev_kf, new.information, new.ref_id = T_kf_cur, outcome.information, kf.kf_id
-            rec["new_keyframe"], rec["new_keyframe_id"] = True, new.kf_id
+            rec.new_keyframe_id = new.kf_id
             result.new_keyframe = new
             result.kf_id, result.T_kf_cur = new.kf_id, np.eye(4)
         return result
 
-    def _new_segment(self, obs: Observation, rec: dict[str, Any], timings: dict[str, float], kf: Keyframe) -> FrameResult:
+    def _new_segment(self, obs: Observation, rec: FrameRecord, kf: Keyframe) -> FrameResult:
         """Restart tracking at this frame: a keyframe of a new segment, placed where tracking was lost (its
         relation to the map is unknown until the mapper joins the segments by a verified edge)."""
         lost = self._lost_in_row
@@ -267,17 +262,17 @@ class Tracker:
         self._velocity, self._velocity_dt = np.eye(4), None
         self._t_last = obs.frame.timestamp
         self._lost_in_row = 0
-        rec.update(status="ok", method="new_segment", keyframe=new.kf_id, segment=new.segment, new_keyframe=True,
-                   new_keyframe_id=new.kf_id,
-                   lost_reason=failure_reason(rec), note=f"tracking restarted after {lost} lost frames: segment "
-                   f"{new.segment} starts here, placed where tracking was lost until an edge joins it to the map")
-        rec["timings_ms"] = timings
-        logger.info("frame %d: %s", obs.frame.index, rec["note"])
+        rec.lost_reason = rec.failure_reason()
+        rec.status, rec.method, rec.keyframe, rec.segment = "ok", "new_segment", new.kf_id, new.segment
+        rec.new_keyframe_id = new.kf_id
+        rec.note = (f"tracking restarted after {lost} lost frames: segment {new.segment} starts here, placed where "
+                    "tracking was lost until an edge joins it to the map")
+        logger.info("frame %d: %s", obs.frame.index, rec.note)
         return FrameResult(obs.frame, self._T_odom_map @ T_map, rec, kf_id=new.kf_id, T_kf_cur=np.eye(4), new_keyframe=new)
 
     # -- earlier keyframes -------------------------------------------------------------------------------
     def _revisit(
-        self, obs: Observation, current: Keyframe, T_map_cam: F64, rec: dict[str, Any], n_candidates: int = 2
+        self, obs: Observation, current: Keyframe, T_map_cam: F64, rec: FrameRecord, n_candidates: int = 2
     ) -> tuple[Keyframe, RegistrationOutcome] | None:
         """An earlier keyframe this frame is close enough to for the policy to keep tracking against it, and
         the frame's registration to it, seeded with the current pose estimate.
@@ -294,16 +289,16 @@ class Tracker:
                 continue  # dense confirmation is required where a registration stage exists
             assert out.T is not None
             if not call_plugin(self.policy, "is_keyframe", out.T, 0.0, out.overlap):
-                rec["revisited"] = other.kf_id
+                rec.revisited = other.kf_id
                 return other, out
         return None
 
-    def _relocalize(self, obs: Observation, rec: dict[str, Any], timed: StageTimer) -> tuple[Keyframe, RegistrationOutcome] | None:
+    def _relocalize(self, obs: Observation, rec: FrameRecord, timed: StageTimer) -> tuple[Keyframe, RegistrationOutcome] | None:
         """A lost frame registered to the earlier keyframes that look most alike (verified like a loop closure:
         ``mapping.loop_min_inliers``); on success tracking goes on from there."""
         if self.index is None:
             return None
-        lost_reason = failure_reason(rec)
+        lost_reason = rec.failure_reason()
         with timed("relocalization"):
             found = self._look_alike(obs, rec)
         if found is None:
@@ -313,12 +308,12 @@ class Tracker:
         self._switch(kf, outcome.T, obs.frame.timestamp)
         self._velocity, self._velocity_dt = np.eye(4), None
         outcome = replace(outcome, overlap=0.0)
-        rec["lost_reason"] = lost_reason
+        rec.lost_reason = lost_reason
         logger.info("frame %d: relocalized to keyframe %d (lost: %s)", obs.frame.index, kf.kf_id, lost_reason)
         self._seed_flow(kf, obs.frame, outcome)
         return kf, outcome
 
-    def _look_alike(self, obs: Observation, rec: dict[str, Any]) -> tuple[Keyframe, RegistrationOutcome] | None:
+    def _look_alike(self, obs: Observation, rec: FrameRecord) -> tuple[Keyframe, RegistrationOutcome] | None:
         assert self.index is not None
         m = self.mapping
         candidates = self.index.look_alike(obs.frame, obs.features, m.loop_candidates + 1)
@@ -332,9 +327,9 @@ class Tracker:
             out = self.registrar.register(obs, other, np.eye(4))
             tried.append(other.kf_id)
             if out.success and (out.n_inliers or 0) >= m.loop_min_inliers:
-                rec.update(relocalized_to=other.kf_id, method=out.method, n_inliers=out.n_inliers)
+                rec.relocalized_to, rec.method, rec.n_inliers = other.kf_id, out.method, out.n_inliers
                 return other, out
-        rec["relocalization"] = f"no earlier keyframe confirmed (tried {tried or 'none'})"
+        rec.relocalization = f"no earlier keyframe confirmed (tried {tried or 'none'})"
         return None
 
     # -- helpers -----------------------------------------------------------------------------------------
@@ -343,12 +338,12 @@ class Tracker:
         consecutive tracked frames); None before there is one."""
         return body_velocity(self._velocity, self._velocity_dt)
 
-    def _with_features(self, obs: Observation, rec: dict[str, Any], timed: StageTimer) -> Observation:
+    def _with_features(self, obs: Observation, rec: FrameRecord, timed: StageTimer) -> Observation:
         """The observation with its own features (extracted now if it was followed by flow)."""
         if obs.features is None and self.registrar.features is not None:
             obs = self.registrar.with_features(obs, timed)
             assert obs.features is not None
-            rec["n_keypoints"] = len(obs.features)
+            rec.n_keypoints = len(obs.features)
         return obs
 
     def _seed_flow(self, kf: Keyframe, frame: RGBDFrame, registered: RegistrationOutcome | None) -> None:
@@ -373,7 +368,7 @@ class Tracker:
     def _switch(self, kf: Keyframe, T_kf_cur: F64, stamp: float) -> None:
         self.keyframe, self._T_kf_last, self._kf_since = kf, T_kf_cur, stamp
 
-    def _fail(self, frame: RGBDFrame, rec: dict[str, Any], timings: dict[str, float], reason: str) -> FrameResult:
+    def _fail(self, frame: RGBDFrame, rec: FrameRecord, reason: str) -> FrameResult:
         self._lost_in_row += 1
-        rec.update(status="lost", reason=reason, timings_ms=timings)
+        rec.status, rec.reason = "lost", reason
         return FrameResult(frame, None, rec)

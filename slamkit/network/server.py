@@ -148,7 +148,7 @@ class _Robot:
         c.frames += 1
         c.tracked += result.tracked
         c.lost += not result.tracked
-        reply = pose_reply(current.stream, header.seq, frame, result.T_world_cam, result.record, c.as_dict())
+        reply = pose_reply(current.stream, header.seq, frame, result.T_world_cam, result.record.to_dict(), c.as_dict())
         current.replies[header.seq] = reply
         while len(current.replies) > 256:
             current.replies.popitem(last=False)

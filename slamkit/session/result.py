@@ -107,11 +107,11 @@ def _mapping_lines(m: dict[str, Any] | None) -> list[str]:
     return out
 
 
-def stage_stats(records: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
-    """Median, 95th percentile and mean milliseconds of every timed stage over the frames' records."""
+def stage_stats(timings: list[dict[str, float]]) -> dict[str, dict[str, float]]:
+    """Median, 95th percentile and mean milliseconds of every timed stage over the frames' timings."""
     out: dict[str, dict[str, float]] = {}
     for stage in (*STAGES, "total"):
-        vals = np.array([r["timings_ms"][stage] for r in records if stage in r.get("timings_ms", {})])
+        vals = np.array([t[stage] for t in timings if stage in t])
         if vals.size:
             out[stage] = {"median": float(np.median(vals)), "p95": float(np.percentile(vals, 95)), "mean": float(vals.mean())}
     return out

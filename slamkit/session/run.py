@@ -28,6 +28,7 @@ from ..core.errors import PluginError, SlamkitError
 from ..core.evaluation import absolute_trajectory_error, ate_in_frame, evaluate, map_in_ground_truth
 from ..core.logs import SAID, RunLog, in_run_context
 from ..core.types import RGBDFrame, StampedPose, UnreadableFrame
+from ..frontend.record import FrameRecord
 from ..frontend.registrar import Registrar
 from ..frontend.tracker import FrameResult, Tracker
 from ..mapping.mapper import Mapper, MapResult
@@ -133,7 +134,7 @@ class SinkObserver:
     def on_frame(self, run: Run, result: FrameResult) -> None:
         f = result.source_frame if result.source_frame is not None else result.frame
         try:
-            call_plugin(self.sink, "write", f, result.T_world_cam, result.record)
+            call_plugin(self.sink, "write", f, result.T_world_cam, result.record.to_dict())
         except PluginError as exc:
             raise PluginError(f"frame {f.index} (t={f.timestamp:.6f}): {exc}") from exc
 
@@ -168,7 +169,7 @@ class Run:
         self.run_log = RunLog(self.outputs.folder)
         self.result = RunResult(Path(output))
         self.camera: CameraChoice | None = None
-        self.records: list[dict[str, Any]] = []
+        self.records: list[FrameRecord] = []
         self._t_start = time.perf_counter()
         self._tracked: list[tuple[float, F64]] = []
         self.mapper: Mapper | None = None
@@ -267,16 +268,16 @@ class Run:
             raise PluginError(f"frame {frame.index} (t={frame.timestamp:.6f}): {exc}") from exc
         result.source_frame = frame
         rec = result.record
-        rec["timings_ms"]["decode"] = frame.meta.get("decode_ms", wait_ms)
-        rec["timings_ms"]["decode_wait"] = wait_ms
+        rec.timings_ms["decode"] = frame.meta.get("decode_ms", wait_ms)
+        rec.timings_ms["decode_wait"] = wait_ms
         if result.new_keyframe is not None and self.map is not None:
             self.map.note_frame(result.new_keyframe.kf_id, frame)  # before the mapper's thread can commit it
         mapper_failed = None
         try:
-            self.mapper.on_frame(result, rec["timings_ms"])
+            self.mapper.on_frame(result, rec.timings_ms)
         except SlamkitError as exc:  # raised once this frame is kept: its pose was computed
             mapper_failed = exc
-        rec["timings_ms"]["total"] = (time.perf_counter() - t1) * 1e3
+        rec.timings_ms["total"] = (time.perf_counter() - t1) * 1e3
         summary = self.result
         if result.T_world_cam is not None:
             self.outputs.tracked(frame.timestamp, result.T_world_cam)  # trajectory.txt: replaced by the optimized one
@@ -324,7 +325,7 @@ class Run:
         final = optimized if optimized is not None else self._tracked
         summary.poses = [StampedPose(t, T) for t, T in final]
         summary.wall_s = time.perf_counter() - self._t_start
-        summary.stage_ms = stage_stats(self.records)
+        summary.stage_ms = stage_stats([r.timings_ms for r in self.records])
         if ground_truth and len(self._tracked) >= 3:
             summary.evaluation = self._evaluate(ground_truth, np.array([T for _, T in final]))
         if self.map is not None:
@@ -356,13 +357,13 @@ class Run:
         their ATE in its frame (the first session's ground-truth alignment, not aligned again)."""
         m, mapper, s = self.map, self.mapper, self.result
         assert m is not None and mapper is not None
-        tracked = [r for r in self.records if r.get("status") == "ok"]
-        inside = [r["index"] for r in tracked if m.saved and mapped is not None and m.in_map(mapper, r["keyframe"])]
+        inside = [r.index for r in self.records if r.status == "ok" and r.keyframe is not None and m.saved
+                  and mapped is not None and m.in_map(mapper, r.keyframe)]
         s.map = {"file": str(m.path), "localize": m.localize, "saved_keyframes": m.first_keyframe,
                  "new_keyframes": m.committed if not m.localize else len(mapper.store) - m.first_keyframe,
                  "open_s": round(m.timings_s["open"], 3), "load_s": round(m.timings_s.get("load", 0.0), 3)}
         if m.saved:
-            s.map.update(localized=len(inside), not_localized=sorted({r["index"] for r in self.records} - set(inside)))
+            s.map.update(localized=len(inside), not_localized=sorted({r.index for r in self.records} - set(inside)))
         T_gt_map = m.ground_truth_alignment()
         ev = s.evaluation
         if ev is not None and "ate" in ev and T_gt_map is not None and ground_truth:
@@ -410,7 +411,7 @@ class Run:
         if all(g["in_map"] for g in segments):
             return None
         inside = {g["segment"] for g in segments if g["in_map"]}
-        return np.array([r.get("segment") in inside for r in self.records if r.get("status") == "ok"], bool)
+        return np.array([r.segment in inside for r in self.records if r.status == "ok"], bool)
 
     def _stats(self) -> dict[str, Any]:
         s, records = self.result, self.records
@@ -419,8 +420,8 @@ class Run:
             "frames": s.frames,
             "tracked": s.tracked,
             "lost": s.lost,
-            "lost_frames": [r["index"] for r in records if r.get("status") != "ok"],
-            "fallbacks": sum(1 for r in records if r.get("fallback")),
+            "lost_frames": [r.index for r in records if r.status != "ok"],
+            "fallbacks": sum(1 for r in records if r.fallback),
             "dropped_frames": s.dropped,
             "wall_s": round(s.wall_s, 3),
             "fps": round(s.fps, 2),
@@ -433,5 +434,5 @@ class Run:
             "mapping": s.mapping,
             **({"map": s.map} if s.map is not None else {}),
             **({"stream": s.stream} if s.stream is not None else {}),
-            "per_frame": records,
+            "per_frame": [r.to_dict() for r in records],
         }

@@ -13,6 +13,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from ..core.types import StampedPose
+from ..frontend.record import FrameRecord
 from ..frontend.tracker import FrameResult
 from ..mapping.mapper import MapResult
 from ..session.run import Run
@@ -94,11 +95,11 @@ class LiveView:
             kf = result.new_keyframe
             self._put("keyframe", (kf.kf_id, kf.frame, kf.T_world_kf.copy()))
         loops = run.mapper.loops_accepted if run.mapper else 0
-        status = {"index": f.index, "stamp": f.timestamp, "status": rec.get("status"), "reason": rec.get("reason"),
-                  "method": rec.get("method"), "frames": s.frames, "tracked": s.tracked, "lost": s.lost,
+        status = {"index": f.index, "stamp": f.timestamp, "status": rec.status, "reason": rec.reason,
+                  "method": rec.method, "frames": s.frames, "tracked": s.tracked, "lost": s.lost,
                   "keyframes": self._keyframes, "loop_closures": loops,
                   "fps": round(s.frames / max(time.perf_counter() - self._t0, 1e-9), 2),
-                  "ms": {k: round(float(v), 2) for k, v in rec.get("timings_ms", {}).items()},
+                  "ms": {k: round(float(v), 2) for k, v in rec.timings_ms.items()},
                   "view_dropped": self.dropped}
         self._events(status, loops, rec)
         T = None if result.T_world_cam is None else result.T_world_cam.copy()
@@ -125,13 +126,13 @@ class LiveView:
                           + (f", ATE {ate * 100:.2f} cm" if ate is not None else ""), s.poses[-1].timestamp if s.poses else 0.0))
         self._put("final", FinalUpdate([(p.timestamp, p.T_world_cam) for p in s.poses], pts, cols, status, plan))
 
-    def _events(self, status: dict[str, Any], loops: int, rec: dict[str, Any]) -> None:
+    def _events(self, status: dict[str, Any], loops: int, rec: FrameRecord) -> None:
         lost = status["status"] != "ok"
         stamp = status["stamp"]
         if lost and not self._was_lost:
-            self._put("log", ("warning", f"frame {status['index']}: tracking lost ({rec.get('reason') or 'no pose'})", stamp))
+            self._put("log", ("warning", f"frame {status['index']}: tracking lost ({rec.reason or 'no pose'})", stamp))
         elif not lost and self._was_lost:
-            how = "a new segment" if rec.get("method") == "new_segment" else "relocalized"
+            how = "a new segment" if rec.method == "new_segment" else "relocalized"
             self._put("log", ("info", f"frame {status['index']}: tracking back ({how})", stamp))
         if loops > self._loops:
             self._put("log", ("info", f"frame {status['index']}: loop closure ({loops} so far)", stamp))
