@@ -110,3 +110,13 @@ def test_every_shipped_config_validates(catalog):
     for path in configs:
         cfg = load_config(path, ["source.type=synthetic"], catalog)
         assert yaml.safe_load(yaml.safe_dump(cfg.to_dict()))
+
+
+def test_a_misspelt_key_gets_the_nearest_one(tmp_path, capsys):
+    from slamkit.cli import main
+
+    for key, nearest in (("mapping.loop_min_inlier=30", "loop_min_inliers"),
+                         ("features.max_feature=500", "max_features"),
+                         ("pipeline.min_inlier=5", "min_inliers")):
+        assert main(["run", "--set", key, "-q", "-o", str(tmp_path / "r")]) == 2
+        assert f"unknown key; did you mean {nearest!r}?" in capsys.readouterr().err

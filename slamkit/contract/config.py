@@ -10,6 +10,7 @@ off. ``pipeline`` and ``mapping`` hold the core's own settings (``slamkit.contra
 from __future__ import annotations
 
 import copy
+import difflib
 from collections.abc import Sequence
 from dataclasses import dataclass
 from importlib import resources
@@ -125,13 +126,15 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     return key.strip().split("."), parsed
 
 
-def _format_validation(err: ValidationError, prefix: str) -> str:
+def _format_validation(err: ValidationError, prefix: str, fields: Sequence[str] = ()) -> str:
+    """The errors as one line; an unknown key gets the nearest of ``fields`` (the model's keys) as a suggestion."""
     parts = []
     for e in err.errors():
         loc = ".".join(str(p) for p in (prefix, *e["loc"]) if p != "")
         msg = e["msg"]
         if e["type"] == "extra_forbidden":
-            msg = "unknown key"
+            close = difflib.get_close_matches(str(e["loc"][-1]), list(fields), n=1) if e["loc"] else []
+            msg = "unknown key" + (f"; did you mean {close[0]!r}?" if close else "")
         elif "input" in e and not isinstance(e["input"], dict):
             msg = f"{msg} (got {e['input']!r})"
         parts.append(f"{loc}: {msg}")
@@ -153,7 +156,7 @@ def _resolve_stage(catalog: PluginCatalog, kind: StageKind, raw: Any, where: str
     try:
         config = info.cls.Config.model_validate(fields)
     except ValidationError as exc:
-        msg = _format_validation(exc, label)
+        msg = _format_validation(exc, label, list(info.cls.Config.model_fields))
         if "unknown key" in msg:
             msg += f" (valid keys of {name}: {', '.join(info.cls.Config.model_fields) or 'none'})"
         raise ConfigError(f"{where}: {msg}") from None
@@ -303,7 +306,7 @@ def load_config(path: Path | None, overrides: Sequence[str], catalog: PluginCata
         try:
             settings[name] = model.model_validate(raw.get(name) or {})
         except ValidationError as exc:
-            raise ConfigError(f"{where}: {_format_validation(exc, name)}") from None
+            raise ConfigError(f"{where}: {_format_validation(exc, name, list(model.model_fields))}") from None
     if stages["features"] and not (stages["matcher"] and stages["estimator"]):
         raise ConfigError(f"{where}: features needs a matcher and an estimator (or set features: null)")
     if not stages["features"] and not stages["registration"]:
