@@ -181,7 +181,9 @@ def test_record_never_writes_over_its_input(small_tum, tmp_path, capsys):
 
 # -- 4. however a run ends ---------------------------------------------------------------------------------
 @pytest.mark.slow
-def test_sigterm_ends_a_run_like_ctrl_c_with_every_file_whole(tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP])
+def test_sigterm_ends_a_run_like_ctrl_c_with_every_file_whole(tmp_path, sig):
+    """SIGTERM, and SIGHUP (a dropped SSH session), end a run as Ctrl-C does."""
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "slamkit.cli", "run", "-q", "-o", str(out), *_sets([*SMALL_SYNTHETIC[:-1], "source.n_frames=2000"])]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -189,7 +191,7 @@ def test_sigterm_ends_a_run_like_ctrl_c_with_every_file_whole(tmp_path):
     while time.time() < deadline and not (out / "trajectory.txt").exists():
         time.sleep(0.2)
     time.sleep(3)  # some frames tracked
-    proc.send_signal(signal.SIGTERM)
+    proc.send_signal(sig)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130 and "Traceback" not in err, err
     stats = json.loads((out / "stats.json").read_text())
@@ -197,6 +199,50 @@ def test_sigterm_ends_a_run_like_ctrl_c_with_every_file_whole(tmp_path):
     for name in ("map.ply", "trajectory.txt", "trajectory_odometry.txt", "keyframes.g2o", "config.yaml"):
         assert (out / name).stat().st_size > 0, name
     assert len((out / "trajectory.txt").read_text().splitlines()) == stats["tracked"] + 1
+
+
+@pytest.mark.slow
+def test_a_closed_console_does_not_end_a_run(tmp_path):
+    """`slamkit run ... | head -1`: the run goes on to its end and writes its outputs; exit 0, nothing said of it."""
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "slamkit.cli", "run", "-q", "-o", str(out), *_sets([*SMALL_SYNTHETIC, "source.n_frames=12"])]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert proc.stdout is not None and proc.stdout.readline().startswith("slamkit ")
+    proc.stdout.close()  # the reader goes away, as `head -1` does
+    err = proc.stderr.read() if proc.stderr is not None else ""
+    assert proc.wait(timeout=120) == 0 and "Traceback" not in err and "Broken" not in err, err
+    stats = json.loads((out / "stats.json").read_text())
+    assert stats["frames"] == 12 and not stats["interrupted"]
+
+
+def test_a_folder_another_run_writes_into_is_refused(tmp_path, capsys):
+    from slamkit.session.outputs import RunOutputs
+
+    out = tmp_path / "run"
+    first = RunOutputs(out)
+    first.prepare()  # a run holds the folder
+    try:
+        assert main(["run", *_sets([*SMALL_SYNTHETIC, "source.n_frames=3"]), "-q", "-o", str(out), "--overwrite"]) == 2
+        err = capsys.readouterr().err
+        assert f"output folder {out} is being written by another run (process {os.getpid()})" in err
+    finally:
+        first.release()
+    assert main(["run", *_sets([*SMALL_SYNTHETIC, "source.n_frames=3"]), "-q", "-o", str(out), "--overwrite"]) == 0
+
+
+def test_overwrite_never_deletes_the_runs_own_input(tmp_path, capsys, small_tum):
+    folder = tmp_path / "d"
+    folder.mkdir()
+    assert main(["record", str(small_tum), "--out", str(folder / "run.mcap"), "-q"]) == 0
+    data = (folder / "run.mcap").read_bytes()
+    assert main(["run", str(folder / "run.mcap"), "-q", "-o", str(folder), "--overwrite"]) == 2
+    assert "run.mcap is this run's input and has the name of a file a run writes" in capsys.readouterr().err
+    assert (folder / "run.mcap").read_bytes() == data
+    cfg = tmp_path / "c" / "config.yaml"  # a config file inside the output folder, under a run file's name
+    cfg.parent.mkdir()
+    cfg.write_text("pipeline:\n  progress: false\n")
+    assert main(["run", str(small_tum), "-c", str(cfg), "-q", "-o", str(cfg.parent), "--overwrite"]) == 2
+    assert cfg.read_text() == "pipeline:\n  progress: false\n"
 
 
 def test_signals_wait_while_the_outputs_are_written(capsys):
@@ -462,3 +508,42 @@ def test_any_damaged_recording_gives_its_whole_frames_or_a_one_line_source_error
     # what comes back is frames of the recording, at their own stamps, with images of the camera's size
     assert {round(f.timestamp, 6) for f in frames} <= {round(t, 6) for t in stamps}
     assert all(f.color.shape[:2] == f.depth_m.shape == (240, 320) for f in frames)
+
+
+def test_a_zero_byte_image_is_a_lost_frame_and_the_rest_is_read(small_tum, tmp_path):
+    import shutil
+
+    broken = tmp_path / "zero"
+    shutil.copytree(small_tum, broken)
+    victim = sorted((broken / "rgb").iterdir())[3]
+    victim.write_bytes(b"")
+    out = tmp_path / "run"
+    assert main(["run", str(broken), "-q", "-o", str(out)]) == 0
+    stats = json.loads((out / "stats.json").read_text())
+    assert stats["frames"] == 12 and stats["lost_frames"] == [3]
+    assert "empty file" in stats["per_frame"][3]["reason"] and stats["tracked"] == 11
+
+
+@pytest.mark.parametrize("text, says", [
+    ("a: &a [1, 1, 1, 1, 1, 1, 1, 1]\nb: &b [*a, *a, *a, *a, *a, *a, *a, *a]\npreprocess: [*b, *b, *b, *b, *b]\n",
+     "aliases (*name) are not allowed"),
+    ("pipeline: " + "[" * 200 + "]" * 200 + "\n", "nested deeper than 32 levels"),
+])
+def test_yaml_that_would_take_unbounded_memory_or_depth_is_one_line(tmp_path, capsys, text, says):
+    cfg = tmp_path / "bomb.yaml"
+    cfg.write_text(text)
+    assert main(["run", "-c", str(cfg), "-q", "-o", str(tmp_path / "r")]) == 2
+    err = capsys.readouterr().err
+    assert says in err and str(cfg) in err and "Traceback" not in err
+
+
+def test_a_device_or_a_huge_file_is_not_read_as_a_config(tmp_path, capsys):
+    assert main(["run", "-c", "/dev/zero", "-q", "-o", str(tmp_path / "r")]) == 2
+    assert "/dev/zero is not a regular file" in capsys.readouterr().err
+    big = tmp_path / "big.yaml"
+    with big.open("wb") as fh:
+        fh.truncate(17 * 2**20)  # sparse: no disk taken
+    assert main(["run", "-c", str(big), "-q", "-o", str(tmp_path / "r2")]) == 2
+    assert "is 17 MiB" in capsys.readouterr().err
+    assert main(["run", "--set", "source.camera=[&a [1, 2], *a]", "-q", "-o", str(tmp_path / "r3")]) == 2
+    assert "--set source.camera: aliases (*name) are not allowed" in capsys.readouterr().err

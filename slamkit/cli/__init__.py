@@ -13,7 +13,8 @@ from typing import Any
 
 from .._version import __version__
 from ..core.errors import MappingError, SlamkitError
-from ..core.logs import console_logging, parse_level
+from ..core.logs import PipeTolerantStdout, console_logging, parse_level
+from ..session.session import TERMINATING
 from . import (
     bench,
     calibrate,
@@ -76,7 +77,7 @@ def _add_logging_options(p: argparse.ArgumentParser, default: bool) -> None:
 
 
 def _terminate(signum: int, frame: object) -> None:
-    raise KeyboardInterrupt  # SIGTERM ends a command as Ctrl-C does: a run keeps what it computed
+    raise KeyboardInterrupt  # SIGTERM and SIGHUP end a command as Ctrl-C does: a run keeps what it computed
 
 
 def _level(text: str) -> str:
@@ -91,9 +92,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGTERM, _terminate)
-    with console_logging(parse_level(args.log_level)):
-        return _command(parser, args)
+        for sig in TERMINATING:
+            signal.signal(sig, _terminate)
+    stdout, sys.stdout = sys.stdout, PipeTolerantStdout(sys.stdout)
+    try:
+        with console_logging(parse_level(args.log_level)):
+            return _command(parser, args)
+    finally:
+        sys.stdout = stdout
 
 
 def _command(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
@@ -114,6 +120,5 @@ def _command(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         print("slamkit: interrupted", file=sys.stderr)
         return EXIT_INTERRUPT
-    except BrokenPipeError:  # output piped into `head` and the like
-        sys.stderr.close()
+    except BrokenPipeError:  # stderr closed as well: nothing is left to say it to
         return 0

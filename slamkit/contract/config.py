@@ -21,7 +21,7 @@ import yaml
 from pydantic import ValidationError
 
 from ..core.errors import ConfigError, PluginError, SlamkitError, unknown_message
-from ..core.text import read_yaml
+from ..core.text import load_yaml, read_yaml
 from .kinds import KINDS, STAGE_KINDS, StageKind
 from .registry import PluginCatalog, PluginInfo
 from .settings import SETTINGS, MappingSettings, PipelineSettings
@@ -114,13 +114,21 @@ def default_config() -> dict[str, Any]:
     return data
 
 
+#: the longest ``--set`` value (a camera or a preprocessor's list fits many times over)
+MAX_OVERRIDE_CHARS = 64 * 1024
+
+
 def parse_override(text: str) -> tuple[list[str], Any]:
     """``a.b.0.c=value`` -> (["a", "b", "0", "c"], value parsed as YAML)."""
     key, sep, value = text.partition("=")
     if not sep or not key.strip():
         raise ConfigError(f"--set {text!r}: expected KEY=VALUE, for example registration.max_iterations=30")
+    if len(value) > MAX_OVERRIDE_CHARS:
+        raise ConfigError(f"--set {key.strip()}: a value of {len(value)} characters is not a setting")
     try:
-        parsed = yaml.safe_load(value) if value.strip() else None
+        parsed = load_yaml(value) if value.strip() else None
+    except yaml.composer.ComposerError as exc:  # an alias or deep nesting: refused, not taken as a string
+        raise ConfigError(f"--set {key.strip()}: {exc.problem}") from None
     except yaml.YAMLError:
         parsed = value
     return key.strip().split("."), parsed

@@ -14,12 +14,14 @@ from __future__ import annotations
 
 import contextvars
 import logging
+import os
 import sys
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
 
-__all__ = ["LOG_NAME", "RUN", "SAID", "ConsoleHandler", "RunLog", "console_logging", "in_run_context", "parse_level"]
+__all__ = ["LOG_NAME", "RUN", "SAID", "ConsoleHandler", "PipeTolerantStdout", "RunLog", "console_logging", "in_run_context",
+           "parse_level"]
 
 #: the log file of every run folder
 LOG_NAME = "run.log"
@@ -130,6 +132,44 @@ class ConsoleHandler(logging.Handler):
                 print(f"debug: {record.name}: {text}", file=sys.stderr, flush=True)
         except Exception:
             self.handleError(record)
+
+
+class PipeTolerantStdout:
+    """``sys.stdout`` for the length of a command, so that a closed console (``slamkit run ... | head -1``, a
+    dropped terminal) never ends a run: once writing raises BrokenPipeError the output goes nowhere (the file
+    descriptor too, so that the interpreter's last flush says nothing) and the command goes on."""
+
+    def __init__(self, stream: Any) -> None:
+        self._stream = stream
+        self.broken = False
+
+    def write(self, text: str) -> int:
+        if not self.broken:
+            try:
+                return int(self._stream.write(text))
+            except BrokenPipeError:
+                self._broke()
+        return len(text)
+
+    def flush(self) -> None:
+        if not self.broken:
+            try:
+                self._stream.flush()
+            except BrokenPipeError:
+                self._broke()
+
+    def _broke(self) -> None:
+        self.broken = True
+        try:
+            fd = self._stream.fileno()
+        except (AttributeError, OSError, ValueError):  # a stream without a descriptor (a test's capture)
+            return
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, fd)
+        os.close(devnull)
+
+    def __getattr__(self, name: str) -> Any:  # isatty, encoding, fileno ... of the stream
+        return getattr(self._stream, name)
 
 
 class console_logging:

@@ -54,7 +54,12 @@ def decode_image(data: bytes, flags: int, expect: tuple[int, int] | None = None)
     size = image_size(data)
     if expect is not None and size is not None and size != expect:
         raise ImageSizeError(f"the image is {size[0]}x{size[1]}, the camera {expect[0]}x{expect[1]}")
-    img = cv2.imdecode(np.frombuffer(data, np.uint8), flags)
+    if not data:
+        raise ValueError("an empty file (0 bytes)")
+    try:
+        img = cv2.imdecode(np.frombuffer(data, np.uint8), flags)
+    except cv2.error as exc:  # OpenCV raises, rather than returning None, for some damaged buffers
+        raise ValueError(f"not a readable image ({str(exc).strip().splitlines()[-1]})") from None
     if img is None:
         raise ValueError("not a readable image (damaged, cut short, or not PNG/JPEG)")
     return np.asarray(img)

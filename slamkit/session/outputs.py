@@ -14,8 +14,11 @@ Every file written whole is written by ``slamkit.io.files`` (a temporary name, t
 
 from __future__ import annotations
 
+import fcntl
 import json
+import os
 import shutil
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -31,7 +34,10 @@ from ..mapping.graph import PoseGraph
 from ..mapping.mapper import MapResult
 from ..mapping.voxel_map import VoxelMap
 
-__all__ = ["RUN_FILES", "RunOutputs"]
+__all__ = ["LOCK_NAME", "RUN_FILES", "RunOutputs"]
+
+#: held by the run writing into a folder
+LOCK_NAME = ".slamkit.lock"
 
 #: what a run writes (a folder holding any of them holds a run); ``map_segment*.ply`` too, and run.mcap is the
 #: mcap_output sink's default
@@ -51,8 +57,11 @@ class RunOutputs:
         self.folder = Path(folder)
         self._trajectory: TrajectoryWriter | None = None
         self._odometry: TrajectoryWriter | None = None
+        self._lock_fd: int | None = None
 
-    def prepare(self, overwrite: bool = False) -> None:
+    def prepare(self, overwrite: bool = False, inputs: Sequence[Path] = ()) -> None:
+        """The folder made, locked for this run (a second run into it is refused while this one runs), and, with
+        ``overwrite``, an old run's files removed: never one of the run's ``inputs`` (its recording, its config)."""
         f = self.folder
         if f.exists() and not f.is_dir():
             raise OutputError(f"output folder {f} is a file; choose another -o")
@@ -60,10 +69,18 @@ class RunOutputs:
             f.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise OutputError(f"output folder {f} cannot be made ({exc.strerror or exc}); choose another -o") from None
+        self._lock()
         old = [p for p in (*(f / n for n in RUN_FILES), *f.glob("map_segment*.ply")) if p.exists()]
         if old and not overwrite:
+            self.release()
             raise OutputError(f"output folder {f} holds a run already ({old[0].name}); choose another -o, or pass "
                               "--overwrite to replace it")
+        kept = {p.resolve() for p in inputs}
+        ours = [p for p in old if p.resolve() in kept]
+        if ours:
+            self.release()
+            raise OutputError(f"{ours[0]} is this run's input and has the name of a file a run writes: --overwrite "
+                              "would delete it; choose another -o")
         try:
             for p in old:
                 shutil.rmtree(p) if p.is_dir() else p.unlink()
@@ -72,6 +89,32 @@ class RunOutputs:
             probe.unlink()
         except OSError as exc:
             raise OutputError(f"output folder {f} is not writable ({exc.strerror or exc}); choose another -o") from None
+
+    def _lock(self) -> None:
+        """An exclusive lock on ``.slamkit.lock`` in the folder, held until ``release`` (or the process ends: the
+        system drops it, so a killed run leaves no stale lock)."""
+        path = self.folder / LOCK_NAME
+        try:
+            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as exc:
+            raise OutputError(f"output folder {self.folder} is not writable ({exc.strerror or exc}); choose another -o") from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.read(fd, 32).decode(errors="replace").strip() or "?"
+            os.close(fd)
+            raise OutputError(f"output folder {self.folder} is being written by another run (process {holder}); "
+                              "wait for it to end, or choose another -o") from None
+        os.ftruncate(fd, 0)
+        os.write(fd, str(os.getpid()).encode())
+        self._lock_fd = fd
+
+    def release(self) -> None:
+        """The folder's lock given back (the end of the run)."""
+        if self._lock_fd is not None:
+            fcntl.flock(self._lock_fd, fcntl.LOCK_UN)
+            os.close(self._lock_fd)
+            self._lock_fd = None
 
     def write_config(self, config: ResolvedConfig, camera: dict[str, Any] | None = None) -> None:
         """The resolved config; ``camera`` (the source's camera mapping, once known) replaces ``source.camera``."""

@@ -11,7 +11,7 @@ import logging
 import queue
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import replace
 from pathlib import Path
 from typing import Any, Protocol
@@ -159,8 +159,11 @@ class Run:
     included, goes to ``run.log``: the thread that opens the run is the run's until ``finish``."""
 
     def __init__(self, config: ResolvedConfig, output: Path, overwrite: bool = False,
-                 log: Callable[[str], None] | None = None, map: MapSession | None = None) -> None:
+                 log: Callable[[str], None] | None = None, map: MapSession | None = None,
+                 inputs: Sequence[Path] = ()) -> None:
         self.config = config
+        #: files the run reads (its recording, its config): ``overwrite`` never deletes them
+        self.inputs = tuple(inputs)
         #: the map file the run relocalizes in and (unless it localizes only) saves into
         self.map = map
         self._say = log
@@ -181,12 +184,12 @@ class Run:
     def open(self) -> None:
         """The run folder made ready (refused where it holds a run, unless ``overwrite``), run.log started and the
         resolved config written: the first files of the run."""
-        self.outputs.prepare(self._overwrite)
+        self.outputs.prepare(self._overwrite, self.inputs)
         self.run_log.open()
         try:
             self.outputs.write_config(self.config)
         except BaseException:
-            self.run_log.close()
+            self.close_log()
             raise
 
     @property
@@ -305,7 +308,7 @@ class Run:
             self._close_threads()
             if self.map is not None:
                 self.map.close()
-            self.run_log.close()
+            self.close_log()
 
     def _finish(self, ground_truth: list[StampedPose] | None) -> RunResult:
         self.outputs.close_trajectories()
@@ -387,8 +390,10 @@ class Run:
             self.mapper.close()
 
     def close_log(self) -> None:
-        """Stop writing run.log (``finish`` does; this is for a run that never got there)."""
+        """Stop writing run.log and give the folder's lock back (``finish`` does; this is for a run that never got
+        there)."""
         self.run_log.close()
+        self.outputs.release()
 
     def _evaluate(self, gt: list[StampedPose], final: F64) -> dict[str, Any]:
         t_gt = np.array([p.timestamp for p in gt])

@@ -37,7 +37,10 @@ from .recording import Recording, open_recording
 from .result import RunResult
 from .run import Prefetcher, Run, RunObserver, timed_frames
 
-__all__ = ["Session", "default_output_dir", "finishing", "run", "single_threaded_blas"]
+__all__ = ["TERMINATING", "Session", "default_output_dir", "finishing", "run", "single_threaded_blas"]
+
+#: the signals that end a command as Ctrl-C does (a dropped SSH session sends SIGHUP)
+TERMINATING = (signal.SIGTERM, signal.SIGHUP)
 
 logger = logging.getLogger(__name__)
 
@@ -56,9 +59,11 @@ class Session:
     """A pipeline configuration resolved for one recording (``config``: defaults <- a YAML file <- overrides,
     with the recording's source), and what can be done with it: run it, read its frames, register its frames."""
 
-    def __init__(self, config: ResolvedConfig, recording: Recording | None = None) -> None:
+    def __init__(self, config: ResolvedConfig, recording: Recording | None = None,
+                 config_file: Path | None = None) -> None:
         self.config = config
         self.recording = recording
+        self.config_file = config_file
 
     @classmethod
     def open(
@@ -72,7 +77,7 @@ class Session:
             recording = open_recording(recording, catalog=catalog)
         opening = recording.overrides() if recording is not None else []
         resolved = load_config(Path(config) if config is not None else None, [*opening, *overrides], catalog)
-        return cls(resolved, recording)
+        return cls(resolved, recording, Path(config) if config is not None else None)
 
     @property
     def source_name(self) -> str:
@@ -147,7 +152,7 @@ class Session:
 
     def _run(self, out: Path, progress: bool | None, overwrite: bool, log: Callable[[str], None] | None,
              observers: Sequence[RunObserver], map_path: str | Path | None, localize: bool) -> RunResult:
-        run = Run(self.config, out, overwrite, log)
+        run = Run(self.config, out, overwrite, log, inputs=self._inputs())
         run.open()
         run.observers.extend(observers)
         source = self.source()
@@ -180,6 +185,11 @@ class Session:
             raise SourceError(f"{self._name}: no frame to process (an empty recording, or its images were not found; "
                               "for an MCAP file, name its topics with source.color_topic and source.depth_topic)")
         return run.result
+
+    def _inputs(self) -> list[Path]:
+        """The files the run reads (the recording, where it is a file or a folder, and the config file)."""
+        rec = self.recording.path if self.recording is not None else None
+        return [p for p in (rec, self.config_file) if p is not None]
 
     @staticmethod
     def _ground_truth_for_view(source: Source[Any]) -> list[StampedPose] | None:
@@ -256,7 +266,8 @@ def source_frames(source: Source[Any]) -> Iterator[RGBDFrame | UnreadableFrame]:
 
 @contextmanager
 def finishing() -> Iterator[None]:
-    """While the outputs are written, Ctrl-C and SIGTERM wait: a second signal would leave them half written."""
+    """While the outputs are written, Ctrl-C, SIGTERM and SIGHUP wait: a second signal would leave them half
+    written."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
@@ -267,7 +278,7 @@ def finishing() -> Iterator[None]:
             print("slamkit: finishing: the outputs are being written", file=sys.stderr)
             said.append(signum)
 
-    saved = {sig: signal.signal(sig, wait) for sig in (signal.SIGINT, signal.SIGTERM)}
+    saved = {sig: signal.signal(sig, wait) for sig in (signal.SIGINT, *TERMINATING)}
     try:
         yield
     finally:
