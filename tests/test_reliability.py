@@ -547,3 +547,23 @@ def test_a_device_or_a_huge_file_is_not_read_as_a_config(tmp_path, capsys):
     assert "is 17 MiB" in capsys.readouterr().err
     assert main(["run", "--set", "source.camera=[&a [1, 2], *a]", "-q", "-o", str(tmp_path / "r3")]) == 2
     assert "--set source.camera: aliases (*name) are not allowed" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("x", ["1e308", "1e200"])
+def test_ground_truth_beyond_any_room_is_said_and_the_run_kept(small_tum, tmp_path, capsys, x):
+    import shutil
+
+    rec = tmp_path / "gt"
+    shutil.copytree(small_tum, rec)
+    lines = (rec / "groundtruth.txt").read_text().splitlines()
+    i = next(k for k, line in enumerate(lines) if not line.startswith("#")) + 2
+    parts = lines[i].split()
+    lines[i] = " ".join([parts[0], x, *parts[2:]])
+    (rec / "groundtruth.txt").write_text("\n".join(lines) + "\n")
+    out = tmp_path / "run"
+    assert main(["run", str(rec), "-q", "-o", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert "no ATE: the ground truth cannot be read" in err and "not a camera pose" in err and "Traceback" not in err
+    stats = json.loads((out / "stats.json").read_text())
+    assert stats["tracked"] == 12 and "ate" not in (stats["evaluation"] or {})
+    assert main(["eval", str(out / "trajectory.txt"), str(rec / "groundtruth.txt"), "--json"]) == 2

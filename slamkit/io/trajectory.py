@@ -11,9 +11,14 @@ from scipy.spatial.transform import Rotation
 
 from ..core.errors import DataError
 from ..core.geometry import quat_xyzw_from_rotation
+from ..core.text import read_text
 from ..core.types import StampedPose
 
-__all__ = ["TrajectoryWriter", "format_tum_line", "read_tum", "write_tum"]
+__all__ = ["MAX_POSITION_M", "TrajectoryWriter", "format_tum_line", "read_tum", "write_tum"]
+
+#: no camera pose is this far from its origin (and no quaternion component this large): beyond it the numbers of an
+#: alignment overflow (an SVD of 1e308), so a file that holds one is refused, not scored
+MAX_POSITION_M = 1e6
 
 
 def format_tum_line(timestamp: float, T_world_cam: NDArray[np.float64]) -> str:
@@ -32,16 +37,11 @@ def write_tum(path: Path, poses: list[StampedPose]) -> None:
 def read_tum(path: Path) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Read a TUM trajectory: returns (N timestamps, Nx4x4 T_world_cam), sorted by time.
 
-    Comments and blank lines are skipped; a malformed line, NaN, or an empty file is a ``DataError``
-    naming the file and line. Duplicate timestamps keep the first pose.
+    Comments and blank lines are skipped; a malformed line, NaN, a position beyond ``MAX_POSITION_M``, a zero
+    quaternion or an empty file is a ``DataError`` naming the file and line. Duplicate timestamps keep the first pose.
     """
     path = Path(path)
-    try:
-        lines = path.read_text().splitlines()
-    except FileNotFoundError:
-        raise DataError(f"trajectory file {path} does not exist") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise DataError(f"trajectory file {path} cannot be read: {exc}") from None
+    lines = read_text(path, "trajectory file", DataError).splitlines()
     rows = []
     for no, line in enumerate(lines, 1):
         s = line.strip()
@@ -56,6 +56,8 @@ def read_tum(path: Path) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
             raise DataError(f"{path}:{no}: not a number in {s!r}") from None
         if not np.all(np.isfinite(vals)):
             raise DataError(f"{path}:{no}: NaN or infinite value")
+        if max(abs(v) for v in vals[1:4]) > MAX_POSITION_M or max(abs(v) for v in vals[4:]) > MAX_POSITION_M:
+            raise DataError(f"{path}:{no}: a value beyond {MAX_POSITION_M:g} (metres or quaternion): not a camera pose")
         rows.append(vals)
     if not rows:
         raise DataError(f"{path}: no poses (empty or only comments)")
