@@ -241,6 +241,8 @@ def test_bad_names_and_wrong_credentials_are_refused(tmp_path: Path) -> None:
 
 def test_a_malformed_message_is_skipped_and_a_robot_that_comes_back_continues(tmp_path: Path) -> None:
     """In process: a server, and a Zenoh client that plays a robot by hand."""
+    import zenoh
+
     from slamkit.network.server import Server
     from slamkit.network.transport import key, open_zenoh
     from slamkit.network.wire import camera_message
@@ -254,6 +256,9 @@ def test_a_malformed_message_is_skipped_and_a_robot_that_comes_back_continues(tm
     camera = camera_message("s", frames[0].camera, "test")
     queryable = z.declare_queryable(key("r9", "camera"), lambda q: q.reply(key("r9", "camera"), camera))
 
+    def put(k: str, payload: bytes) -> None:  # blocking, as the robot's sender puts: none lost to a full queue
+        z.put(k, payload, congestion_control=zenoh.CongestionControl.BLOCK)
+
     def wait_for(what: str) -> None:
         deadline = time.monotonic() + 10
         while what not in "\n".join(lines) and time.monotonic() < deadline:
@@ -261,20 +266,20 @@ def test_a_malformed_message_is_skipped_and_a_robot_that_comes_back_continues(tm
 
     try:
         time.sleep(0.5)  # the server's subscriptions reach the client
-        z.put(key("r9", "frame"), b"not a frame")
+        put(key("r9", "frame"), b"not a frame")
         payload = encode_frame(frames[0], "s", 0, time.time())
-        z.put(key("r9", "frame"), payload[: len(payload) // 2])
-        z.put("slamkit/r.9/frame", payload)
+        put(key("r9", "frame"), payload[: len(payload) // 2])
+        put("slamkit/r.9/frame", payload)
         token = z.liveliness().declare_token(key("r9", "alive"))
         for seq in (0, 1, 2, 2):  # 2 twice: sent again, answered as before
-            z.put(key("r9", "frame"), encode_frame(frames[seq], "s", seq, time.time()))
+            put(key("r9", "frame"), encode_frame(frames[seq], "s", seq, time.time()))
         time.sleep(1.5)
         token.undeclare()  # the robot goes away and comes back; frames 3 and 4 never arrived
         wait_for("r9: disconnected")
         token = z.liveliness().declare_token(key("r9", "alive"))
         wait_for("r9: back")
-        z.put(key("r9", "frame"), encode_frame(frames[5], "s", 5, time.time()))
-        z.put(key("r9", "end"), b'{"stream": "s"}')
+        put(key("r9", "frame"), encode_frame(frames[5], "s", 5, time.time()))
+        put(key("r9", "end"), b'{"stream": "s", "last": 5}')  # as a robot ends: its last frame may come after
         wait_for("r9: run finished")
     finally:
         queryable.undeclare()

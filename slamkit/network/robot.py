@@ -13,6 +13,7 @@ Frames go through a ``Sender``, which decides what happens when the server is sl
 
 from __future__ import annotations
 
+import json
 import threading
 import time
 import uuid
@@ -288,7 +289,8 @@ class Streamer:
                 self._status()
         finally:
             self.sender.drain(o.final_timeout_s if o.reliable else 5.0)
-            self.z.put(key(o.robot, "end"), f'{{"stream": "{self.stream}"}}'.encode())
+            # the last frame's number: the end may overtake frames still on their way (another key expression)
+            self.z.put(key(o.robot, "end"), json.dumps({"stream": self.stream, "last": seq}).encode())
             if not self._final.wait(o.final_timeout_s if self.sender.server_alive else 0.5):
                 self.log(f"{o.robot}: the server did not confirm the end of the run")
             self.sender.close()

@@ -36,6 +36,8 @@ logger = logging.getLogger(__name__)
 
 #: messages waiting per robot; a robot's window is far smaller, so only a flood from one fills it
 QUEUE = 64
+#: how long the end of a stream waits for the frames the robot says it sent before it
+END_GRACE_S = 3.0
 
 
 @dataclass
@@ -63,6 +65,9 @@ class RobotRun:
     folder: Path
     source: str = ""
     last_seq: int = -1
+    #: the robot said its stream ended with this frame, which has not arrived yet (the end overtook it)
+    end_after: int | None = None
+    end_said: float = 0.0
     counts: _Counts = field(default_factory=_Counts)
     replies: OrderedDict[int, bytes] = field(default_factory=OrderedDict)
 
@@ -153,6 +158,8 @@ class _Robot:
         while len(current.replies) > 256:
             current.replies.popitem(last=False)
         self._pub.put(reply)
+        if current.end_after is not None and header.seq >= current.end_after:
+            self._finish("the robot ended its stream")
 
     def _camera_of(self, cam_id: str) -> CameraModel:
         """The camera a frame names, asked of the robot when its camera message was missed."""
@@ -180,8 +187,13 @@ class _Robot:
     def _end(self, payload: bytes) -> None:
         data = read_json(payload, "end message")
         current = self.current
-        if current is not None and data.get("stream") == current.stream:
-            self._finish("the robot ended its stream")
+        if current is None or data.get("stream") != current.stream:
+            return
+        last = data.get("last")
+        if isinstance(last, int) and not isinstance(last, bool) and current.last_seq < last <= current.last_seq + QUEUE:
+            current.end_after, current.end_said = last, time.monotonic()  # its last frames are still on their way
+            return
+        self._finish("the robot ended its stream")
 
     def _finish(self, why: str) -> None:
         current, self.current = self.current, None
@@ -202,6 +214,10 @@ class _Robot:
                         f"{current.counts.gap_frames} never arrived -> {current.folder}")
 
     def _check_idle(self) -> None:
+        c = self.current
+        if c is not None and c.end_after is not None and time.monotonic() - c.end_said > END_GRACE_S:
+            self._finish(f"the robot ended its stream; frames {c.last_seq + 1} to {c.end_after} never arrived")
+            return
         if self.current is not None and not self.alive and time.monotonic() - self.idle_since > self.server.idle_timeout_s:
             self._finish(f"the robot was away {self.server.idle_timeout_s:g} s")
 
