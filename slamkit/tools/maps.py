@@ -17,6 +17,7 @@ from ..core.errors import ConfigError, MapError, OutputError
 from ..core.geometry import se3_inverse, transform_points, voxel_keys
 from ..core.projection import frame_points
 from ..core.sensor import apply_depth_model
+from ..core.text import load_yaml
 from ..core.types import StampedPose
 from ..frontend.registrar import Registrar
 from ..io.files import replacing, write_floorplan, write_ply
@@ -82,7 +83,7 @@ class Map:
 
 def _mapping_settings(config_yaml: str) -> dict[str, Any]:
     try:
-        data = yaml.safe_load(config_yaml) or {}
+        data = load_yaml(config_yaml) or {}  # (a map file is input: bounded as every YAML slamkit reads)
     except yaml.YAMLError:
         data = {}
     mapping = data.get("mapping") if isinstance(data, dict) else None
