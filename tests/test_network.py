@@ -70,6 +70,44 @@ def test_a_damaged_or_foreign_message_is_a_wire_error() -> None:
         decode_frame(bytes(flipped), header, frame.camera)
 
 
+def _forged(payload: bytes, color: bytes | None = None, depth: bytes | None = None, **fields: object) -> bytes:
+    """``payload`` with its colour or depth bytes replaced and header fields changed (the byte counts follow)."""
+    import struct
+
+    n = struct.unpack(">I", payload[4:8])[0]
+    header = json.loads(payload[8:8 + n])
+    body = payload[8 + n:]
+    c, d = body[:header["nc"]], body[header["nc"]:]
+    c, d = color if color is not None else c, depth if depth is not None else d
+    header.update(nc=len(c), nd=len(d), **fields)
+    text = json.dumps(header).encode()
+    return b"SKF1" + struct.pack(">I", len(text)) + text + c + d
+
+
+def test_bombs_and_impossible_stamps_are_refused_before_they_reach_memory() -> None:
+    import cv2
+    import zstandard
+
+    frame = sample_frames(1)[0]
+    payload = encode_frame(frame, "s1", 0, 0.0, depth="zstd")
+    header = read_header(payload)
+    cam = frame.camera
+    # a zstd frame that declares ten times the image's bytes (a real bomb declares gigabytes)
+    big = zstandard.ZstdCompressor(write_content_size=True).compress(bytes(20 * cam.width * cam.height))
+    with pytest.raises(WireError, match="declares"):
+        bomb = _forged(payload, depth=big)
+        decode_frame(bomb, read_header(bomb), cam)
+    # a BMP sent as colour PNG: OpenCV would decode it whatever size it claims
+    bmp = cv2.imencode(".bmp", frame.color)[1].tobytes()
+    with pytest.raises(WireError, match="not a PNG or JPEG"):
+        forged = _forged(payload, color=bmp)
+        decode_frame(forged, read_header(forged), cam)
+    for stamp in (float("nan"), float("inf")):
+        with pytest.raises(WireError, match="not a finite number"):
+            read_header(_forged(payload, t=stamp))
+    assert decode_frame(payload, header, cam).index == frame.index  # the honest message still decodes
+
+
 @pytest.mark.parametrize("name", ["../x", "a/b", "", "-r", "_server", "r*", "x" * 65, "r 1", "r1.2"])
 def test_robot_names_cannot_leave_the_output_folder(name: str) -> None:
     with pytest.raises(ConfigError):

@@ -27,6 +27,9 @@ def register(sub: Any) -> None:
     s.add_argument("--zenoh-config", help="a Zenoh configuration file (JSON5) to start from: TLS, routers")
     s.add_argument("--idle-timeout", type=float, default=300.0, metavar="SECONDS",
                    help="finish a robot's run when it has been away this long (default 300)")
+    s.add_argument("--max-robots", type=int, default=32, metavar="N",
+                   help="robots served at once (default 32): a new robot beyond them is refused until one has been "
+                        "quiet 30 s after its run ended")
     s.add_argument("--duration", type=float, default=None, metavar="SECONDS", help="stop after this long (default: Ctrl-C)")
     s.add_argument("--view", choices=["foxglove", "rerun"], help="watch each robot's run: Foxglove on --view-port + "
                    "k for the k-th robot, or Rerun (--save DIR: a NAME.rrd per robot)")
@@ -58,15 +61,16 @@ def _views(args: argparse.Namespace) -> Callable[[str], LiveView] | None:
 
 
 def main(args: argparse.Namespace) -> int:
-    if args.idle_timeout <= 0 or (args.duration is not None and args.duration <= 0):
-        raise ConfigError("--idle-timeout and --duration must be positive")
+    if args.idle_timeout <= 0 or (args.duration is not None and args.duration <= 0) or args.max_robots < 1:
+        raise ConfigError("--idle-timeout, --duration and --max-robots must be positive")
     config = Session.open(None, config=args.config, overrides=args.set).config  # errors now, not per robot
     views = _views(args)
     # a Zenoh file that says where to listen (TLS) is kept as it is unless --listen is given
     listen = [args.listen or DEFAULT_ENDPOINT] if args.listen or not args.zenoh_config else None
     z = open_zenoh("peer", listen=listen,
                    credentials=Credentials.for_server(args.users), config_file=args.zenoh_config)
-    server = Server(z, config, Path(args.output), log=say, idle_timeout_s=args.idle_timeout, make_view=views)
+    server = Server(z, config, Path(args.output), log=say, idle_timeout_s=args.idle_timeout, make_view=views,
+                    max_robots=args.max_robots)
     where = listen[0] if listen else f"the endpoints of {args.zenoh_config}"
     say(f"slamkit serve: listening on {where}, runs into {args.output}/ROBOT "
         f"(Ctrl-C to stop){'; robots need a user and password' if args.users else ''}")

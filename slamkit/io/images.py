@@ -50,8 +50,12 @@ def image_size(data: bytes) -> tuple[int, int] | None:
 
 def decode_image(data: bytes, flags: int, expect: tuple[int, int] | None = None) -> NDArray[Any]:
     """A PNG or JPEG image decoded with OpenCV (``cv2.IMREAD_*`` ``flags``). Its header is checked against ``expect``
-    (width, height) before decoding: a size that differs raises ImageSizeError, bytes that do not decode ValueError."""
+    (width, height) before decoding: a size that differs raises ImageSizeError, bytes that do not decode ValueError.
+    With ``expect``, bytes that are not PNG or JPEG are refused undecoded: OpenCV would decode any format it knows,
+    and a small BMP or TIFF can claim an image of gigabytes."""
     size = image_size(data)
+    if expect is not None and size is None and data:
+        raise ValueError("not a PNG or JPEG image (or its header is cut short)")
     if expect is not None and size is not None and size != expect:
         raise ImageSizeError(f"the image is {size[0]}x{size[1]}, the camera {expect[0]}x{expect[1]}")
     if not data:

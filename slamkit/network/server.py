@@ -38,6 +38,10 @@ logger = logging.getLogger(__name__)
 QUEUE = 64
 #: how long the end of a stream waits for the frames the robot says it sent before it
 END_GRACE_S = 3.0
+#: a robot without a run that sent nothing for this long gives its thread back (it gets a new one when it returns)
+RETIRE_S = 30.0
+#: names refused that are said one by one; after them, only a count (a peer inventing names cannot flood the log)
+SAID_REFUSALS = 20
 
 
 @dataclass
@@ -84,6 +88,7 @@ class _Robot:
         self.streams = 0
         self.alive = False
         self.idle_since = time.monotonic()
+        self.last_message = time.monotonic()
         self.view: Any = None
         self._pub = server.z.declare_publisher(key(name, "pose"))
         self.thread = threading.Thread(target=self._loop, name=f"slamkit-robot-{name}", daemon=True)
@@ -109,7 +114,10 @@ class _Robot:
                 kind, payload = self.queue.get(timeout=1.0)
             except queue.Empty:
                 self._check_idle()
+                if self.current is None and self.server.retire(self):
+                    return
                 continue
+            self.last_message = time.monotonic()
             if kind == "stop":
                 self._finish("the server stops")
                 return
@@ -173,11 +181,15 @@ class _Robot:
 
     def _open(self, stream: str) -> RobotRun:
         self.streams += 1
+        if self.server.make_view is not None and self.view is None:
+            try:
+                self.view = self.server.make_view(self.name)
+            except SlamkitError as exc:  # (a port taken): the robot is mapped all the same
+                self.server.log(f"{self.name}: no live view ({exc}); its run goes on without one")
         folder = self.server.folder_for(self.name)
         run = Run(self.server.config, folder, log=lambda line: self.server.log(f"{self.name}: {line}"))
         run.open()
-        if self.server.make_view is not None:
-            self.view = self.server.make_view(self.name)
+        if self.view is not None:
             run.observers.append(self.view)
         run.start()
         self.current = RobotRun(self.name, stream, run, folder, self.source)
@@ -232,7 +244,9 @@ class _Robot:
             self.server.log(f"{self.name}: {'back' if alive else 'disconnected; its run waits for it'}")
 
     def close(self) -> None:
-        self._pub.undeclare()
+        if self._pub is not None:
+            self._pub.undeclare()
+            self._pub = None
 
 
 class Server:
@@ -240,7 +254,8 @@ class Server:
     server operator reads (a robot's stream starts or ends, a message skipped)."""
 
     def __init__(self, session: Any, config: ResolvedConfig, output: Path, log: Callable[[str], None] = print,
-                 idle_timeout_s: float = 300.0, make_view: Callable[[str], Any] | None = None) -> None:
+                 idle_timeout_s: float = 300.0, make_view: Callable[[str], Any] | None = None,
+                 max_robots: int = 32) -> None:
         self.z, self.config, self.output = session, config, Path(output)
         #: a live view for a robot's run (its name given): a RunObserver with a close()
         self.make_view = make_view
@@ -248,7 +263,10 @@ class Server:
         self._say = log
         self.idle_timeout_s = idle_timeout_s
         self.robots: dict[str, _Robot] = {}
+        #: robots served at once; a new name beyond them is refused until one gives its thread back
+        self.max_robots = max_robots
         self._refused: set[str] = set()
+        self.refused = 0
         self._lock = threading.Lock()
         self.output.mkdir(parents=True, exist_ok=True)
         self._subs = [session.declare_subscriber(f"slamkit/*/{what}", self._on(what))
@@ -268,29 +286,54 @@ class Server:
         return folder
 
     def _robot(self, key_expr: str) -> _Robot | None:
+        """The robot a key names, made at its first message (under ``_lock``); None where it is refused."""
         name = key_expr.split("/")[1]
+        robot = self.robots.get(name)
+        if robot is None:
+            try:
+                check_robot_name(name)
+                if len(self.robots) >= self.max_robots:
+                    raise SlamkitError(f"robot {name!r}: {self.max_robots} robots are served already "
+                                       "(slamkit serve --max-robots)")
+            except SlamkitError as exc:
+                self._refuse(name, str(exc))
+                return None
+            robot = self.robots[name] = _Robot(self, name)
+        return robot
+
+    def _refuse(self, name: str, why: str) -> None:
+        self.refused += 1
+        if name in self._refused:
+            return
+        if len(self._refused) < SAID_REFUSALS:
+            self._refused.add(name)
+            self.log(f"refused: {why}")
+        elif len(self._refused) == SAID_REFUSALS:
+            self._refused.add(name)
+            self.log(f"refused: {why}; further refusals are counted, not said")
+
+    def retire(self, robot: _Robot) -> bool:
+        """Called by an idle robot's thread: whether it is to end (no run, nothing queued, quiet for ``RETIRE_S``);
+        if so it is no longer the server's, and its next message makes a new one."""
         with self._lock:
-            robot = self.robots.get(name)
-            if robot is None:
-                try:
-                    check_robot_name(name)
-                except SlamkitError as exc:
-                    if name not in self._refused:
-                        self._refused.add(name)
-                        self.log(f"refused: {exc}")
-                    return None
-                robot = self.robots[name] = _Robot(self, name)
-            return robot
+            if robot.current is not None or not robot.queue.empty() or time.monotonic() - robot.last_message < RETIRE_S:
+                return False
+            if self.robots.get(robot.name) is robot:
+                del self.robots[robot.name]
+        robot.close()
+        return True
 
     def _on(self, what: str) -> Callable[[Any], None]:
         def callback(sample: Any) -> None:
-            robot = self._robot(str(sample.key_expr))
-            if robot is not None:
-                robot.offer(what, sample.payload.to_bytes())
+            with self._lock:  # (offering under the lock: a robot retiring cannot miss the message)
+                robot = self._robot(str(sample.key_expr))
+                if robot is not None:
+                    robot.offer(what, sample.payload.to_bytes())
         return callback
 
     def _on_presence(self, sample: Any) -> None:
-        robot = self._robot(str(sample.key_expr))
+        with self._lock:
+            robot = self._robot(str(sample.key_expr))
         if robot is not None:
             robot.presence(str(sample.kind).endswith("PUT"))
 
@@ -298,7 +341,8 @@ class Server:
         """Finish every robot's run (its outputs written) and leave the network."""
         for entity in (*self._subs, self._presence, self._token):
             entity.undeclare()
-        robots = list(self.robots.values())
+        with self._lock:
+            robots = list(self.robots.values())
         for robot in robots:
             robot.offer("stop", b"")
         for robot in robots:

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import re
 import struct
 from dataclasses import dataclass
@@ -110,6 +111,9 @@ class FrameHeader:
                     int(data["h"]), int(data["nc"]), int(data["nd"]), float(data["captured"]))
         except (KeyError, TypeError, ValueError) as exc:
             raise WireError(f"frame header: bad or missing field ({exc})") from None
+        stamps = (h.timestamp, h.captured, *(x for x in (h.color_stamp, h.depth_stamp) if x is not None))
+        if not all(math.isfinite(x) for x in stamps):
+            raise WireError(f"frame {h.index}: a stamp that is not a finite number ({stamps})")
         if h.color not in ("png", "jpeg") or h.depth not in ("png", "zstd"):
             raise WireError(f"frame {h.index}: unknown encoding colour {h.color!r}, depth {h.depth!r}")
         if min(h.width, h.height, h.color_bytes, h.depth_bytes) <= 0 or h.width * h.height > 16_000_000:
@@ -169,8 +173,7 @@ def decode_frame(payload: bytes, header: FrameHeader, cam: CameraModel) -> RGBDF
         if header.depth == "png":
             raw = decode_image(ddata, cv2.IMREAD_UNCHANGED, size)
         else:
-            raw = np.frombuffer(_zstd().ZstdDecompressor().decompress(ddata, max_output_size=2 * size[0] * size[1]),
-                                ">u2").reshape(size[1], size[0])
+            raw = np.frombuffer(_unzstd(ddata, 2 * size[0] * size[1]), ">u2").reshape(size[1], size[0])
     except Exception as exc:  # a damaged image (OpenCV, zstd or numpy raise their own types)
         raise WireError(f"frame {header.index}: image cannot be decoded ({exc})") from None
     if raw.dtype.kind != "u" or raw.dtype.itemsize != 2 or raw.ndim != 2:
@@ -191,6 +194,19 @@ def pose_reply(stream: str, seq: int, frame: RGBDFrame | None, T_world_cam: Any,
     return json.dumps({"v": VERSION, "stream": stream, "seq": seq, "index": frame.index if frame is not None else None,
                        "t": frame.timestamp if frame is not None else None, "status": record.get("status"),
                        "reason": record.get("reason"), "pose": pose, **counts}).encode()
+
+
+def _unzstd(data: bytes, n: int) -> bytes:
+    """A zstd frame that decompresses to exactly ``n`` bytes. zstandard ignores ``max_output_size`` where the frame
+    declares its content size, so a declared size is checked first: a small frame could demand gigabytes."""
+    zstd = _zstd()
+    declared = zstd.frame_content_size(data)
+    if declared not in (-1, n):  # (-1: not declared, and then max_output_size bounds it)
+        raise ValueError(f"its zstd frame declares {declared} bytes, the image has {n}")
+    out: bytes = zstd.ZstdDecompressor().decompress(data, max_output_size=n)
+    if len(out) != n:
+        raise ValueError(f"its zstd frame holds {len(out)} bytes, the image has {n}")
+    return out
 
 
 def _zstd() -> Any:

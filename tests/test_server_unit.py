@@ -1,0 +1,130 @@
+"""The server's bookkeeping of robots with a fake Zenoh session (no network): a robot's thread is given back when it
+has been quiet, the robots served at once are bounded, and a peer inventing names cannot flood the log."""
+
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+import slamkit
+from slamkit.network import server as server_module
+from slamkit.network.server import Server
+
+
+class _Entity:
+    def undeclare(self) -> None:
+        pass
+
+    def put(self, payload: bytes) -> None:
+        pass
+
+
+class _Sample:
+    def __init__(self, key: str, payload: bytes = b"", kind: str = "SampleKind.PUT") -> None:
+        self.key_expr, self.kind = key, kind
+        self.payload = type("P", (), {"to_bytes": lambda _self: payload})()
+
+
+class FakeZenoh:
+    """Enough of a Zenoh session for ``Server``: subscriptions kept by key, publishers that drop what they get."""
+
+    def __init__(self) -> None:
+        self.subs: dict[str, Any] = {}
+
+    def declare_subscriber(self, key: str, callback: Any, **kw: Any) -> _Entity:
+        self.subs[key] = callback
+        return _Entity()
+
+    def liveliness(self) -> FakeZenoh:
+        return self
+
+    def declare_token(self, key: str) -> _Entity:
+        return _Entity()
+
+    def declare_publisher(self, key: str) -> _Entity:
+        return _Entity()
+
+    def get(self, key: str, timeout: float) -> list[Any]:
+        return []
+
+    def send(self, robot: str, what: str, payload: bytes) -> None:
+        self.subs[f"slamkit/*/{what}"](_Sample(f"slamkit/{robot}/{what}", payload))
+
+
+def _threads() -> list[str]:
+    return [t.name for t in threading.enumerate() if t.name.startswith("slamkit-robot-")]
+
+
+def _until(condition: Any, timeout_s: float = 10.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if condition():
+            return True
+        time.sleep(0.05)
+    return False
+
+
+@pytest.fixture
+def config() -> Any:
+    return slamkit.Session.open(None).config
+
+
+def test_a_quiet_robot_gives_its_thread_back_and_comes_back_as_new(config: Any, tmp_path: Path,
+                                                                  monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(server_module, "RETIRE_S", 0.3)
+    z = FakeZenoh()
+    server = Server(z, config, tmp_path / "srv", log=lambda line: None)
+    try:
+        for i in range(5):
+            z.send(f"r{i}", "end", b'{"stream": "none"}')  # a message, and no run
+        assert len(server.robots) == 5 and len(_threads()) == 5
+        assert _until(lambda: not server.robots and not _threads())  # each robot's thread ended
+        z.send("r0", "end", b'{"stream": "none"}')
+        assert list(server.robots) == ["r0"] and _threads() == ["slamkit-robot-r0"]
+    finally:
+        server.close()
+    assert _threads() == []
+
+
+def test_the_robots_served_at_once_are_bounded_and_refusals_are_not_a_flood(config: Any, tmp_path: Path) -> None:
+    z = FakeZenoh()
+    lines: list[str] = []
+    server = Server(z, config, tmp_path / "srv", log=lines.append, max_robots=3)
+    try:
+        for i in range(5):
+            z.send(f"r{i}", "end", b"{}")
+        assert sorted(server.robots) == ["r0", "r1", "r2"]
+        assert any("robot 'r3': 3 robots are served already" in line for line in lines)
+        for i in range(500):  # a peer that invents names
+            z.send(f"bad.{i}", "frame", b"")
+        assert server.refused == 502 and len(lines) <= server_module.SAID_REFUSALS + 1
+        assert len(_threads()) == 3
+    finally:
+        server.close()
+
+
+def test_a_view_that_cannot_open_leaves_the_robot_mapped(config: Any, tmp_path: Path) -> None:
+    from slamkit.core.errors import ConfigError
+    from slamkit.network.wire import camera_message, encode_frame
+
+    def no_view(name: str) -> Any:
+        raise ConfigError("--view foxglove: cannot serve on 127.0.0.1:8765 (address in use)")
+
+    frames = list(slamkit.Session.open(slamkit.open_recording()).frames(limit=3, depth_model=False))
+    z = FakeZenoh()
+    lines: list[str] = []
+    server = Server(z, config, tmp_path / "srv", log=lines.append, make_view=no_view)
+    try:
+        z.send("r1", "camera", camera_message("s1", frames[0].camera, "test"))
+        for seq, f in enumerate(frames):
+            z.send("r1", "frame", encode_frame(f, "s1", seq, time.time()))
+        z.send("r1", "end", b'{"stream": "s1", "last": 2}')
+        assert _until(lambda: (tmp_path / "srv" / "r1" / "stats.json").exists(), 60)
+    finally:
+        server.close()
+    assert any("r1: no live view (--view foxglove: cannot serve" in line for line in lines)
+    assert sorted(p.name for p in (tmp_path / "srv").iterdir()) == ["r1"]  # one run folder, not one per frame
