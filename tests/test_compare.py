@@ -8,6 +8,7 @@ import json
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
@@ -211,3 +212,13 @@ def test_ray_gives_the_local_executors_results(two_recordings, tmp_path):
     for r in ray.values():  # each run's files came back into its run folder here
         assert (Path(r["run_dir"]) / "trajectory.txt").read_text() == (
             Path(local[(r["recording"], r["variant"])]["run_dir"]) / "trajectory.txt").read_text()
+
+
+def test_the_report_draws_the_ground_truth_of_the_span_that_was_run():
+    from slamkit.tools.report import in_span
+
+    t_gt = np.arange(0.0, 10.0, 0.01)  # 10 s of ground truth; the runs cover 3.0-6.5 s
+    inside = in_span(t_gt, [np.arange(3.0, 6.0, 0.033), np.arange(3.5, 6.5, 0.033)])
+    assert t_gt[inside].min() >= 2.95 and t_gt[inside].max() <= 6.55
+    assert inside.sum() == pytest.approx((6.5 - 3.0 + 0.1) / 0.01, abs=3)
+    assert not in_span(t_gt, []).any()

@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from .._version import __version__
 from ..core.errors import SlamkitError
@@ -23,7 +24,9 @@ if TYPE_CHECKING:
     from .compare import Plan
     from .statistics import ConfigDiff, PairTest, VariantSummary
 
-__all__ = ["STAGES", "slug", "write_report"]
+__all__ = ["STAGES", "in_span", "slug", "write_report"]
+
+F64 = NDArray[np.float64]
 
 #: the stages a comparison tabulates (the reader thread's waits and relocalization are not per-frame work)
 STAGES = (*(s for s in RUN_STAGES if s not in ("decode_wait", "relocalization")), "total")
@@ -251,19 +254,33 @@ def _ground_truth(recording: str) -> tuple[np.ndarray, np.ndarray] | None:
     return np.array([p.timestamp for p in gt]), np.stack([p.T_world_cam for p in gt])
 
 
+def in_span(t_gt: F64, t: list[F64], margin_s: float = 0.05) -> NDArray[np.bool_]:
+    """Which ground-truth stamps ``t_gt`` lie within the span the trajectories ``t`` cover (a recording's ground
+    truth starts before the run's first frame and ends after its last: the plot shows what was run)."""
+    if not t or not any(len(x) for x in t):
+        return np.zeros(len(t_gt), bool)
+    lo = min(float(x[0]) for x in t if len(x)) - margin_s
+    hi = max(float(x[-1]) for x in t if len(x)) + margin_s
+    return (t_gt >= lo) & (t_gt <= hi)
+
+
 def _trajectories(rec: str, rows: list[dict[str, Any]], path: Path) -> str:
-    """Top view of every variant's trajectory aligned to the ground truth, and its error over time."""
+    """Top view of every variant's trajectory aligned to the ground truth (drawn over the runs' span only), and
+    its error over time."""
     import matplotlib.pyplot as plt
 
     fig, (top, err) = plt.subplots(1, 2, figsize=(WIDTH_IN, 4.6))
     gt = _ground_truth(rows[0]["recording_path"])
-    if gt is not None:
-        top.plot(gt[1][:, 0, 3], gt[1][:, 1, 3], "k--", lw=1.5, label="ground truth")
+    runs = []
     for r in rows:
         try:
-            t, T = read_tum(Path(r["run_dir"]) / "trajectory.txt")
+            runs.append((r["variant"], *read_tum(Path(r["run_dir"]) / "trajectory.txt")))
         except SlamkitError:
             continue
+    if gt is not None:
+        inside = in_span(gt[0], [t for _, t, _ in runs])
+        top.plot(gt[1][inside, 0, 3], gt[1][inside, 1, 3], "k--", lw=1.5, label="ground truth")
+    for variant, t, T in runs:
         p = T[:, :3, 3]
         if gt is not None:
             i, j = associate(t, gt[0], 0.02)
@@ -271,8 +288,8 @@ def _trajectories(rec: str, rows: list[dict[str, Any]], path: Path) -> str:
                 continue
             S = umeyama(p[i], gt[1][j, :3, 3])
             p = p[i] @ S[:3, :3].T + S[:3, 3]
-            err.plot(t[i] - t[i][0], np.linalg.norm(p - gt[1][j, :3, 3], axis=1) * 100, label=r["variant"])
-        top.plot(p[:, 0], p[:, 1], label=r["variant"])
+            err.plot(t[i] - t[i][0], np.linalg.norm(p - gt[1][j, :3, 3], axis=1) * 100, label=variant)
+        top.plot(p[:, 0], p[:, 1], label=variant)
     top.set(title=f"{rec}: top view (x-y, m)", aspect="equal", adjustable="datalim")
     err.set(title="translation error over time", xlabel="s", ylabel="cm")
     top.legend(fontsize=7)
