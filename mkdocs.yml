@@ -18,6 +18,7 @@ nav:
       - Watching a run: guide/viewing.md
       - Streaming to a server: guide/streaming.md
       - Maps that last: guide/maps.md
+      - The surface (a mesh): guide/surface.md
       - From Python: guide/python.md
       - Commands: guide/commands.md
   - Writing a plugin: plugins.md
@@ -43,6 +44,7 @@ nav:
       - What a live view costs: benchmarks/view.md
       - Place recognition: benchmarks/place_recognition.md
       - Maps across sessions: benchmarks/maps.md
+      - The surface: benchmarks/surface.md
   - Research notes: research.md
   - API reference:
       - slamkit: reference/slamkit.md

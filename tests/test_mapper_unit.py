@@ -108,3 +108,37 @@ def test_wait_closes_the_mappers_registrar():
     _feed(m, _chain(1))
     m.wait()
     assert m.registrar.closed
+
+
+@pytest.mark.parametrize("depth", ["observed", "sensor"])
+def test_the_surface_is_handed_the_frame_its_setting_names(depth):
+    from dataclasses import replace
+
+    from slamkit.contract.stages import PluginConfig, SurfaceFusion
+    from slamkit.core.types import SurfaceMesh
+
+    class Fusion(SurfaceFusion[PluginConfig]):
+        name = "depth_probe"
+
+        def __init__(self):
+            super().__init__()
+            self.seen: list[float] = []
+
+        def integrate(self, frame, T_world_cam):
+            self.seen.append(float(frame.depth_m[0, 0]))
+
+        def mesh(self):
+            return SurfaceMesh.empty()
+
+        def reset(self):
+            self.seen = []
+
+    fusion = Fusion()
+    m = Mapper(FakeRegistrar(TRUTH), RecordingBackend(), None, mapping(surface_depth=depth), surface=fusion)
+    kf = _chain(1)[0]
+    result = FrameResult(kf.frame, kf.T_world_kf, {}, 0, np.eye(4), new_keyframe=kf)
+    result.source_frame = replace(kf.frame, depth_m=kf.frame.depth_m * 2)  # the sensor's, before the depth model
+    m.on_frame(result, {})
+    m.finalize()
+    m.close()
+    assert fusion.seen == [2.0 if depth == "sensor" else 1.0]

@@ -487,3 +487,77 @@ def test_a_vocabulary_built_from_a_recording_serves_the_bag_of_words(tmp_path, c
     assert "it is for float descriptors of 128, the features give binary ones of 32" in said.err
     assert "Traceback" not in said.out + said.err and (tmp_path / "b" / "trajectory_odometry.txt").stat().st_size
     assert main(["run", "-q", "--set", "features.type=orb", "-o", str(tmp_path / "c")]) == 0  # the packaged ORB words
+
+
+def _pitched_cameras(n: int, height_m: float, pitch_deg: float, rng: np.random.Generator) -> np.ndarray:
+    """Hand-held cameras (world z up) at ``height_m``, looking down by ``pitch_deg`` in varied headings."""
+    cams = np.repeat(np.eye(4)[None], n, axis=0)
+    for k in range(n):
+        yaw, pitch = rng.uniform(-0.4, 0.4), np.radians(pitch_deg + rng.uniform(-5, 5))
+        forward = np.array([np.cos(pitch) * np.cos(yaw), np.cos(pitch) * np.sin(yaw), -np.sin(pitch)])
+        right = np.cross(forward, [0.0, 0.0, 1.0])
+        right /= np.linalg.norm(right)
+        cams[k, :3, :3] = np.column_stack([right, np.cross(forward, right), forward])  # x right, y down, z forward
+        cams[k, :3, 3] = [rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3), height_m]
+    return cams
+
+
+def _box_surface(rng: np.random.Generator, lo: tuple[float, ...], hi: tuple[float, ...], n: int,
+                 faces: tuple[int, ...] = (0, 1, 2)) -> np.ndarray:
+    """``n`` points on the faces of an axis-aligned box across ``faces`` (axes: 2 is the top and bottom), with 3 mm
+    noise."""
+    p = rng.uniform(lo, hi, (n, 3))
+    axis = rng.choice(np.array(faces), n)
+    side = rng.integers(0, 2, n)
+    p[np.arange(n), axis] = np.where(side, np.asarray(hi)[axis], np.asarray(lo)[axis])
+    return p + rng.normal(0, 0.003, p.shape)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_the_floor_is_level_whatever_the_cameras_pitch(seed: int) -> None:
+    """A camera pitched 40 degrees down at a desk in a room: its own up is 40 degrees off, the plan must not be.
+    With the floor in view the plan stands on it; with only the desk and what is under it, on the desk, said."""
+    from slamkit.mapping.floorplan import find_floor
+
+    rng = np.random.default_rng(seed)
+    cams = _pitched_cameras(30, 1.4, 40.0, rng)
+    floor = np.column_stack([rng.uniform(-1, 3, 6000), rng.uniform(-2, 2, 6000), rng.normal(0, 0.004, 6000)])
+    desk = np.column_stack([rng.uniform(1.0, 1.8, 4000), rng.uniform(-0.6, 0.6, 4000), rng.normal(0.75, 0.003, 4000)])
+    under = _box_surface(rng, (1.05, -0.55, 0.0), (1.75, 0.55, 0.70), 3000, faces=(0, 1))  # legs, drawers
+    clutter = _box_surface(rng, (1.2, -0.3, 0.75), (1.4, 0.0, 0.95), 600)
+    wall = np.column_stack([np.full(3000, 2.5), rng.uniform(-2, 2, 3000), rng.uniform(0, 2.5, 3000)])
+    ff = find_floor(np.concatenate([floor, desk, under, clutter, wall]), cams)
+    assert ff.reference == "floor" and ff.floor_seen and abs(ff.origin[2]) < 0.02
+    assert np.degrees(np.arccos(ff.up[2])) < 1.5 and ff.below_cameras_m == pytest.approx(1.4, abs=0.05)
+    assert "stands on the floor" in ff.line()
+    # close by: the desk fills the view, the floor under it is seen only at a slant (not a plane)
+    slant = np.column_stack([rng.uniform(0.9, 1.9, 300), rng.uniform(-0.7, 0.7, 300), rng.uniform(0, 0.3, 300)])
+    near = find_floor(np.concatenate([desk, under, clutter, slant]), cams)
+    assert near.reference == "surface" and not near.floor_seen
+    assert np.degrees(np.arccos(near.up[2])) < 1.5 and near.origin[2] == pytest.approx(0.75, abs=0.02)
+    assert "no floor seen" in near.line()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("name", "sets"), [("tum_fr1_xyz_head150", ["registration.type=irls"]),
+                                            ("tum_fr1_rpy_head150", [])])
+def test_the_plan_of_a_real_desk_is_level_and_says_what_it_stands_on(tmp_path, name, sets) -> None:
+    """The camera looks down at a desk (its own up 40 degrees off): the plan stands on a surface within 3 degrees of
+    the motion capture's vertical, and the console says which and how sure."""
+    from conftest import real_sequence
+
+    import slamkit
+    from slamkit.core.evaluation import pose_alignment
+
+    folder = real_sequence(name)
+    said: list[str] = []
+    slamkit.Session.open(folder, overrides=sets).run(tmp_path / "r", log=said.append)
+    up = np.array(json.loads((tmp_path / "r" / "floorplan.json").read_text())["floor"]["up"])
+    source = Session.open(folder).source()
+    gt = source.ground_truth() or []
+    source.close()
+    t, T = read_tum(tmp_path / "r" / "trajectory.txt")
+    G = pose_alignment(t, T, np.array([p.timestamp for p in gt]), np.array([p.T_world_cam for p in gt]))
+    assert np.degrees(np.arccos(abs((G[:3, :3] @ up)[2]))) < 3.0
+    line = next(s for s in said if s.startswith("floor plan: stands on "))
+    assert "% of the map's points" in line and "m below the cameras" in line

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from plyfile import PlyData
 
 import slamkit
 from slamkit.cli import main
@@ -118,6 +119,14 @@ def test_map_commands(room, tmp_path, capsys):
     assert (exp / "map.ply").stat().st_size > 1000 and (exp / "floorplan.pgm").exists()
     t, _ = read_tum(exp / "trajectory_session1.txt")
     assert len(t) == 90
+    assert not (exp / "mesh.ply").exists()  # the map was made without a surface stage
+    pytest.importorskip("open3d")
+    capsys.readouterr()
+    assert main(["map", "export", str(room["map"]), "-o", str(tmp_path / "mesh"), "--set", "surface.type=tsdf",
+                 "--set", "surface.voxel_m=0.02", "--set", "surface.truncation_m=0.06"]) == 0
+    assert "triangles)" in capsys.readouterr().out
+    faces = PlyData.read(str(tmp_path / "mesh" / "mesh.ply"))["face"]
+    assert len(faces) > 1000
 
 
 def test_localize_without_a_map_file_is_one_line(tmp_path, capsys, small_tum):
@@ -241,8 +250,11 @@ class _Recorder:
     def graph(self, u):
         pass
 
+    def mesh(self, u):
+        pass
+
     def final(self, u):
-        self.order.append(("final", len(u.points)))
+        self.order.append(("final", len(u.map_points)))
 
     def log(self, level, text, stamp):
         pass

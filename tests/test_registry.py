@@ -24,6 +24,7 @@ BUILTIN = {
     "backend": {"gtsam", "none"},
     "loop_closure": {"thumbnail", "bow"},
     "bundle_adjustment": {"gtsam"},
+    "surface": {"tsdf"},
     "sinks": {"mcap_output"},
 }
 

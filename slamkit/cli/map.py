@@ -4,10 +4,12 @@ makes one)."""
 from __future__ import annotations
 
 import argparse
+import json
 from pathlib import Path
 from typing import Any
 
-from ..tools.maps import Map, merge_maps
+from ..contract.stages import SurfaceFusion
+from ..tools.maps import Map, merge_maps, saved_surface
 from ._common import EXIT_OK, add_config_options, open_session
 
 
@@ -20,6 +22,8 @@ def register(sub: Any) -> None:
     e = ms.add_parser("export", help="per-session trajectories, the whole map.ply and the floor plan of all sessions")
     e.add_argument("file")
     e.add_argument("--output", "-o", required=True, help="the folder to write into")
+    add_config_options(e, "pipeline YAML whose surface stage fuses mesh.ply (default: the surface of the config "
+                          "that made the map; --set surface.type=tsdf to add one)")
     e.set_defaults(func=export)
     g = ms.add_parser("merge", help="map B placed into map A's frame where place recognition links them, as a new file")
     g.add_argument("a", help="the map whose frame the merged map keeps")
@@ -38,7 +42,10 @@ def info(args: argparse.Namespace) -> int:
 
 def export(args: argparse.Namespace) -> int:
     with Map.open(args.file) as m:
-        for line in m.export(Path(args.output)).lines():
+        saved = [f"surface.{k}={json.dumps(v)}" for k, v in saved_surface(m.file).items()]  # (JSON is YAML)
+        args.set = [*saved, *(args.set or [])]  # the user's settings last: they win
+        surface = open_session(None, args).config.build("surface", SurfaceFusion)
+        for line in m.export(Path(args.output), surface).lines():
             print(line)
     return EXIT_OK
 

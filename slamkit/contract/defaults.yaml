@@ -48,3 +48,4 @@ backend:
 loop_closure:
   type: bow
 bundle_adjustment: null
+surface: null

@@ -21,6 +21,7 @@ from .stages import (
     Registration,
     Sink,
     Source,
+    SurfaceFusion,
 )
 
 __all__ = ["KINDS", "STAGE_KINDS", "StageKind", "call_plugin", "kind_named", "kind_of"]
@@ -50,6 +51,7 @@ STAGE_KINDS: tuple[StageKind, ...] = (
     StageKind("backend", Backend, False, False, "pose-graph optimization"),
     StageKind("loop_closure", PlaceRecognizer, False, True, "loop-closure candidates by appearance"),
     StageKind("bundle_adjustment", BundleAdjuster, False, True, "landmarks refining the keyframe poses (local and global)"),
+    StageKind("surface", SurfaceFusion, False, True, "the surface fused at the graph's poses (a mesh)"),
     StageKind("sinks", Sink, True, True, "receivers of every tracked frame (exporters, viewers)"),
 )
 

@@ -94,6 +94,18 @@ class MappingSettings(BaseModel):
     landmark_min_found: float = Field(
         0.25, ge=0, le=1, description="a new landmark found in fewer of the keyframes it was in view of is culled"
     )
+    surface_every: int = Field(
+        3, ge=0, description="the surface (a surface stage) fuses each keyframe and also every n-th frame tracked "
+        "against one, up to 4 per keyframe (0: keyframes only)"
+    )
+    surface_moved_m: float = Field(
+        0.02, gt=0, description="fuse the surface again from its frames when a loop closure or an adjustment moves a "
+        "fused frame by more than this (translation plus rotation at 1 m)"
+    )
+    surface_depth: Literal["observed", "sensor"] = Field(
+        "observed", description="the depth the surface fuses: observed, as tracking saw it (the camera's depth "
+        "model and the preprocessors applied), or sensor, as the source gave it"
+    )
     local_ba_keyframes: int = Field(
         6, ge=0, description="keyframes adjusted together after each new one: it and those sharing the most "
         "landmarks with it (bundle_adjustment; 0: only the global adjustment at the end)"

@@ -39,6 +39,7 @@ from ..core.types import (
     RegistrationResult,
     RGBDFrame,
     StampedPose,
+    SurfaceMesh,
     UnreadableFrame,
 )
 
@@ -56,6 +57,7 @@ __all__ = [
     "Registration",
     "Sink",
     "Source",
+    "SurfaceFusion",
 ]
 
 F64 = NDArray[np.float64]
@@ -270,6 +272,30 @@ class PlaceRecognizer(Plugin[C]):
     @abstractmethod
     def query(self, frame: RGBDFrame, features: Features | None, exclude_after: int, k: int) -> list[tuple[int, float]]:
         """Up to ``k`` (kf_id, similarity in [0, 1]) among keyframes with id <= ``exclude_after``, best first."""
+
+
+class SurfaceFusion(Plugin[C]):
+    """Fuses RGB-D frames, each at a pose the mapper gives, into a surface (a TSDF volume, a surfel map).
+
+    The mapper calls it from the surface's own thread only: ``integrate`` frames in order, ``mesh`` when a surface
+    is wanted, ``reset`` before fusing again at moved poses (after a loop closure, at the end). The same frames at
+    the same poses in the same order must give the same mesh."""
+
+    @abstractmethod
+    def integrate(self, frame: RGBDFrame, T_world_cam: F64) -> None:
+        """Fuse ``frame`` (its depth in metres, colour, camera) seen from ``T_world_cam``."""
+
+    @abstractmethod
+    def mesh(self) -> SurfaceMesh:
+        """The surface fused so far, as a coloured triangle mesh in the world frame (empty before any frame)."""
+
+    @abstractmethod
+    def reset(self) -> None:
+        """Forget every frame fused."""
+
+    def nbytes(self) -> int:
+        """Memory the fused surface takes (0: not known)."""
+        return 0
 
 
 class Sink(Plugin[C]):

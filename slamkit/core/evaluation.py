@@ -21,6 +21,7 @@ from .geometry import interpolate_poses, quat_xyzw_from_rotation
 from .types import StampedPose
 
 __all__ = ["AteResult", "absolute_trajectory_error", "associate", "ate_in_frame", "evaluate", "map_in_ground_truth",
+           "pose_alignment",
            "scan_time_offset"]
 
 F64 = NDArray[np.float64]
@@ -241,3 +242,19 @@ def map_in_ground_truth(ground_truth: list[StampedPose], stamp: float, max_dt: f
     stamps = np.array([p.timestamp for p in ground_truth])
     i = int(np.argmin(np.abs(stamps - stamp)))
     return ground_truth[i].T_world_cam if abs(stamps[i] - stamp) < max_dt else None
+
+
+def pose_alignment(t_est: F64, T_est: F64, t_gt: F64, T_gt: F64, max_dt: float = 0.02) -> F64:
+    """``T_gt_est`` from whole poses: the chordal mean of ``T_gt @ inv(T_est)`` over the associated frames. The ATE's
+    alignment fits positions only, which leaves its rotation ill-determined where the camera mostly turns on the
+    spot (14 degrees off on the fr1/rpy excerpt); a map or a mesh placed in the ground truth's frame by it would be
+    off for that reason alone."""
+    i, j = associate(np.asarray(t_est, np.float64), np.asarray(t_gt, np.float64), max_dt)
+    if not len(i):
+        raise DataError("no estimated pose is within max_dt of a ground-truth pose")
+    D = np.einsum("nij,njk->nik", np.asarray(T_gt)[j], np.linalg.inv(np.asarray(T_est)[i]))
+    U, _, Vt = np.linalg.svd(D[:, :3, :3].sum(axis=0))
+    out = np.eye(4)
+    out[:3, :3] = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
+    out[:3, 3] = D[:, :3, 3].mean(axis=0)
+    return out

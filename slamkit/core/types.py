@@ -27,6 +27,7 @@ __all__ = [
     "RGBDFrame",
     "RegistrationResult",
     "StampedPose",
+    "SurfaceMesh",
     "UnreadableFrame",
     "readable",
 ]
@@ -192,6 +193,27 @@ class PointCloud:
 
     def __len__(self) -> int:
         return int(self.points.shape[0])
+
+
+@dataclass(frozen=True, eq=False)
+class SurfaceMesh:
+    """A triangle mesh: Nx3 float32 vertices, Mx3 int32 triangles (indices of vertices, counter-clockwise seen from
+    outside), Nx3 uint8 vertex colours (BGR)."""
+
+    vertices: F32
+    triangles: NDArray[np.int32]
+    colors_bgr: NDArray[np.uint8]
+
+    def __len__(self) -> int:
+        return int(self.triangles.shape[0])
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.vertices.nbytes + self.triangles.nbytes + self.colors_bgr.nbytes)
+
+    @staticmethod
+    def empty() -> SurfaceMesh:
+        return SurfaceMesh(np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int32), np.zeros((0, 3), np.uint8))
 
 
 @dataclass(frozen=True, eq=False)

@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 from ..core.errors import OutputError
 from ..mapping.floorplan import map_server_yaml
 
-__all__ = ["replacing", "write_floorplan", "write_ply", "write_text"]
+__all__ = ["replacing", "write_floorplan", "write_mesh_ply", "write_ply", "write_text"]
 
 
 @contextmanager
@@ -35,15 +35,32 @@ def replacing(path: Path) -> Iterator[Path]:
         tmp.unlink(missing_ok=True)
 
 
+def _vertex_rows(points: NDArray[Any], colors_bgr: NDArray[np.uint8]) -> NDArray[Any]:
+    v = np.empty(len(points), dtype=[("x", "f4"), ("y", "f4"), ("z", "f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1")])
+    v["x"], v["y"], v["z"] = points[:, 0], points[:, 1], points[:, 2]
+    v["red"], v["green"], v["blue"] = colors_bgr[:, 2], colors_bgr[:, 1], colors_bgr[:, 0]
+    return v
+
+
 def write_ply(path: Path, points: NDArray[np.float64], colors_bgr: NDArray[np.uint8]) -> None:
     """Binary little-endian PLY of coloured points (float32 xyz, uint8 rgb): MeshLab, CloudCompare, Open3D."""
     from plyfile import PlyData, PlyElement
 
-    v = np.empty(len(points), dtype=[("x", "f4"), ("y", "f4"), ("z", "f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1")])
-    v["x"], v["y"], v["z"] = points[:, 0], points[:, 1], points[:, 2]
-    v["red"], v["green"], v["blue"] = colors_bgr[:, 2], colors_bgr[:, 1], colors_bgr[:, 0]
     with replacing(path) as tmp:
-        PlyData([PlyElement.describe(v, "vertex")], byte_order="<").write(str(tmp))
+        PlyData([PlyElement.describe(_vertex_rows(points, colors_bgr), "vertex")], byte_order="<").write(str(tmp))
+
+
+def write_mesh_ply(path: Path, vertices: NDArray[np.float32], triangles: NDArray[np.int32],
+                   colors_bgr: NDArray[np.uint8]) -> None:
+    """Binary little-endian PLY of a coloured triangle mesh (float32 xyz and uint8 rgb per vertex, int32 faces):
+    MeshLab, Blender, Open3D."""
+    from plyfile import PlyData, PlyElement
+
+    faces = np.empty(len(triangles), dtype=[("vertex_indices", "i4", (3,))])
+    faces["vertex_indices"] = triangles
+    with replacing(path) as tmp:
+        PlyData([PlyElement.describe(_vertex_rows(vertices, colors_bgr), "vertex"),
+                 PlyElement.describe(faces, "face")], byte_order="<").write(str(tmp))
 
 
 def write_floorplan(folder: Path, plan: tuple[NDArray[np.uint8], dict[str, Any], NDArray[np.uint8]]) -> None:

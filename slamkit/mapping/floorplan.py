@@ -1,10 +1,11 @@
 """The thesis's 2D map: the fused map projected on the floor plane, as an occupancy-style image.
 
-The floor is found from the data: "up" is the mean of the cameras' up axes (-y of the optical frame), and
-the floor is the largest plane, among the low points, whose normal is within 20 degrees of it (RANSAC, then
-a least-squares refit). Cells are free where floor was seen, occupied where something stands 10 cm to
-2 m above it, unknown elsewhere. The metadata records the pixel <-> metre mapping for measurements (the run
-writes it as ``floorplan.json`` beside ``floorplan.png``).
+The floor is found from the data: "up" is the normal most level surfaces below the cameras agree on (the points'
+normals, among those within 60 degrees of the cameras' up: a hand-held camera's own up is tilted by its pitch),
+and the floor is the lowest plane facing it that holds enough of the points, lies well below the cameras and has
+next to nothing under it (``find_floor``). Cells are free where floor was seen, occupied where something stands
+10 cm to 2 m above it, unknown elsewhere. The metadata records the pixel <-> metre mapping for measurements (the
+run writes it as ``floorplan.json`` beside ``floorplan.png``).
 """
 
 from __future__ import annotations
@@ -36,10 +37,22 @@ class FloorFrame:
     #: what the plan stands on: "floor", or where no floor was seen the largest level "surface" (a table), or the
     #: "cameras" (their mean up, the plane at the lowest points)
     reference: str = "floor"
+    #: how far the plane lies below the cameras' median height, and how far its own fit is from the level surfaces'
+    #: normal (where that is above 5 degrees, the plane is laid along the level surfaces' normal instead)
+    below_cameras_m: float = 0.0
+    tilt_deg: float = 0.0
 
     def description(self) -> str:
         return {"floor": "the floor", "surface": "no floor seen: the plan stands on the largest level surface",
                 "cameras": "no floor nor level surface seen: up is the cameras' mean up"}[self.reference]
+
+    def line(self) -> str:
+        """What the plan stands on and the evidence for it, for the console."""
+        if self.reference == "cameras":
+            return self.description()
+        what = "the floor" if self.reference == "floor" else "the largest level surface (no floor seen)"
+        return (f"stands on {what}: {self.support:.0%} of the map's points, {self.below_cameras_m:.2f} m below the "
+                f"cameras, {self.tilt_deg:.1f} deg from the level surfaces' normal")
 
     def to_floor(self, points: F64) -> F64:
         """Nx3 world points -> Nx3 (x along e1, y along e2, height above the floor)."""
@@ -48,60 +61,129 @@ class FloorFrame:
         return out
 
 
-def _largest_plane(points: F64, up: F64, max_angle_deg: float, rng: np.random.Generator,
-                   iterations: int) -> tuple[F64, float, int]:
-    """RANSAC: the plane (normal towards ``up``, offset) with the most of ``points`` within 2 cm, among planes whose
-    normal is within ``max_angle_deg`` of ``up``; (up, 0, 0) when there is none."""
-    best_n, best_d, best_count = up, 0.0, 0
-    if len(points) < 3:
-        return best_n, best_d, best_count
-    s = rng.integers(0, len(points), (iterations, 3))
-    a, b, c = points[s[:, 0]], points[s[:, 1]], points[s[:, 2]]
-    n = np.cross(b - a, c - a)
-    norm = np.linalg.norm(n, axis=1)
-    ok = norm > 1e-9
-    n[ok] /= norm[ok, None]
-    n *= np.sign(n @ up)[:, None]
-    ok &= (n @ up) > np.cos(np.radians(max_angle_deg))
-    sub = points[rng.integers(0, len(points), min(len(points), 5000))]
-    for k in np.flatnonzero(ok)[:iterations]:
-        count = int(np.count_nonzero(np.abs((sub - a[k]) @ n[k]) < 0.02))
-        if count > best_count:
-            best_count, best_n, best_d = count, n[k], float(a[k] @ n[k])
-    return best_n, best_d, best_count
+def point_normals(points: F64, k: int = 10) -> tuple[F64, F64]:
+    """Per point, the normal of its ``k`` nearest neighbours' plane and how planar they are (the smallest over the
+    summed eigenvalues of their covariance: 0 on a plane, 1/3 in a blob)."""
+    from scipy.spatial import cKDTree
+
+    k = min(k, len(points))
+    _, idx = cKDTree(points).query(points, k=k)
+    nb = points[idx] - points[idx].mean(axis=1, keepdims=True)
+    w, v = np.linalg.eigh(np.einsum("nki,nkj->nij", nb, nb) / k)
+    curvature: F64 = w[:, 0] / np.maximum(w.sum(axis=1), 1e-12)
+    normals: F64 = v[:, :, 0]
+    return normals, curvature
 
 
-def find_floor(points: F64, cam_T_world: F64, rng: np.random.Generator | None = None, iterations: int = 300) -> FloorFrame:
-    """The floor: the largest plane among the lowest quarter of the points, level within 20 degrees of the cameras'
-    mean up. Where there is none (a desk seen from close by), the plan stands on the largest level surface the
-    data has (within 35 degrees, ``reference`` "surface"), and failing that on the cameras' up ("cameras")."""
+def level_up(points: F64, normals: F64, cam_positions: F64, cams_up: F64, rng: np.random.Generator,
+             max_angle_deg: float = 60.0, within_deg: float = 5.0) -> tuple[F64, int]:
+    """The direction the most planar surfaces below the cameras face, among directions within ``max_angle_deg`` of
+    the cameras' up: the level surfaces' normal (floor and desk tops agree on it; a hand-held camera's own up is
+    tilted by its pitch), and how many normals agree with it within ``within_deg``; (cams_up, 0) where none does.
+
+    A surface votes only for a direction along which it lies below the cameras: a level surface a camera sees lies
+    below it, while a wall facing a camera pitched 40 degrees down has a normal (its sign turned towards the
+    cameras' up) only 50 degrees from their up, along which the wall lies beyond the cameras."""
+    keep = normals @ cams_up
+    n = normals * np.sign(keep)[:, None]
+    near = n @ cams_up > np.cos(np.radians(max_angle_deg))
+    n, p = n[near], points[near]
+    if len(n) < 50:
+        return cams_up, 0
+    cos = np.cos(np.radians(within_deg))
+
+    def votes(u: F64) -> NDArray[np.bool_]:
+        """Per normal (rows of ``u``: directions), whether it agrees with the direction and lies below the cameras."""
+        below = p @ u.T < np.median(cam_positions @ u.T, axis=0)
+        out: NDArray[np.bool_] = ((n @ u.T) > cos) & below
+        return out
+
+    cand = n[rng.choice(len(n), min(300, len(n)), replace=False)]
+    best = cand[int(np.argmax(votes(cand).sum(axis=0)))]
+    for _ in range(3):  # refined: the mean of the normals that vote for it
+        agree = n[votes(best[None])[:, 0]]
+        if not len(agree):
+            break
+        best = agree.mean(axis=0) / np.linalg.norm(agree.mean(axis=0))
+    return best, int(votes(best[None]).sum())
+
+
+def find_floor(points: F64, cam_T_world: F64, rng: np.random.Generator | None = None) -> FloorFrame:
+    """The floor, or what the plan stands on where there is none.
+
+    Up is the level surfaces' normal (``level_up``), not the cameras' up. The floor is the lowest level plane (points
+    facing up within 8 degrees, within 2 cm of one height) that holds at least 3 % of the points, lies at least
+    ``FLOOR_BELOW_CAMERAS_M`` below the cameras' median height (a camera is carried above the floor) and has next to
+    nothing below it (``FLOOR_MAX_BELOW`` of the points more than 10 cm under it: a desk top has its legs, the chairs
+    and the floor seen at a slant under it). Where there is none, the plan stands on the level plane with the most points
+    (``reference`` "surface"), and failing that on the cameras' up ("cameras")."""
     rng = rng or np.random.default_rng(0)
-    up = -np.mean(cam_T_world[:, :3, 1], axis=0)
-    up /= np.linalg.norm(up)
-    h = points @ up
-    def plane(candidates: F64, max_angle_deg: float) -> tuple[F64, float, NDArray[np.bool_]] | None:
-        n, d, count = _largest_plane(candidates, up, max_angle_deg, rng, iterations)
-        on = np.abs(points @ n - d) < 0.02
-        return (n, d, on) if count and on.mean() > 0.03 and on.sum() >= 50 else None
+    cams_up = -np.mean(cam_T_world[:, :3, 1], axis=0)
+    cams_up /= np.linalg.norm(cams_up)
+    sub = points[rng.choice(len(points), MAX_POINTS, replace=False)] if len(points) > MAX_POINTS else points
+    normals, curvature = point_normals(sub) if len(sub) >= 20 else (np.zeros((0, 3)), np.zeros(0))
+    planar = curvature < 0.02
+    up, agreeing = level_up(sub[planar], normals[planar], cam_T_world[:, :3, 3], cams_up, rng)
+    if not agreeing:
+        h = points @ up
+        return _frame(up, float(np.percentile(h, 1)), "cameras", 0.0, 0.0, 0.0)
+    level = planar & (np.abs(normals @ up) > np.cos(np.radians(8.0)))
+    heights = np.sort(sub[level] @ up)
+    cams_h = float(np.median(cam_T_world[:, :3, 3] @ up))
+    h_all = points @ up
+    planes = []  # (height, share of all points within 2 cm of it), lowest first
+    for h0 in _peaks(heights):
+        share = float(np.mean(np.abs(h_all - h0) < 0.02))
+        if share >= 0.03:
+            planes.append((h0, share))
+    floor = next(((h0, share) for h0, share in planes if h0 <= cams_h - FLOOR_BELOW_CAMERAS_M
+                  and np.mean(h_all < h0 - 0.10) < FLOOR_MAX_BELOW), None)
+    if floor is not None:
+        h0, share, reference = *floor, "floor"
+    elif planes:
+        (h0, share), reference = max(planes, key=lambda p: p[1]), "surface"
+    else:
+        return _frame(up, float(np.percentile(h_all, 1)), "cameras", 0.0, 0.0, 0.0)
+    on = np.abs(h_all - h0) < 0.02
+    n, d = _refit(points[on], up)
+    tilt = float(np.degrees(np.arccos(np.clip(n @ up, -1.0, 1.0))))
+    if tilt > 5.0:  # the plane's own fit disagrees with the level surfaces: trust them
+        n, d = up, float(np.median(h_all[on]))
+    return _frame(n, d, reference, share, cams_h - d, tilt)
 
-    found, reference = plane(points[h < np.percentile(h, 25)], 20.0), "floor"
-    if found is None:
-        found, reference = plane(points, 35.0), "surface"
-    if found is None:
-        found, reference = (up, float(np.percentile(h, 1)), np.zeros(len(points), bool)), "cameras"
-    best_n, best_d, on = found
-    seen, support = reference == "floor", float(on.mean())
-    if on.sum() >= 3:  # least-squares refit on the inliers
-        p = points[on]
-        c = p.mean(axis=0)
-        n = np.linalg.svd(p - c, full_matrices=False)[2][2]
-        n = n * np.sign(n @ up)
-        best_n, best_d = n, float(c @ n)
-    e1 = np.cross(best_n, [0.0, 0.0, 1.0]) if abs(best_n[2]) < 0.9 else np.cross(best_n, [1.0, 0.0, 0.0])
+
+#: points the floor's search looks at (evenly chosen): normals of more cost more and tell no more
+MAX_POINTS = 40000
+#: a floor lies at least this far below the cameras' median height
+FLOOR_BELOW_CAMERAS_M = 0.5
+#: at most this share of the points lies more than 10 cm below a floor (noise, a step down)
+FLOOR_MAX_BELOW = 0.02
+
+
+def _peaks(heights: F64, bin_m: float = 0.02) -> list[float]:
+    """Heights where level points gather (local maxima of their histogram, of at least 20 points), lowest first."""
+    if len(heights) < 20:
+        return []
+    edges = np.arange(heights[0], heights[-1] + 2 * bin_m, bin_m)
+    count, _ = np.histogram(heights, edges)
+    padded = np.concatenate([[0], count, [0]])
+    peak = (count >= 20) & (count >= padded[:-2]) & (count > padded[2:])
+    return [float((edges[i] + edges[i + 1]) / 2) for i in np.flatnonzero(peak)]
+
+
+def _refit(p: F64, up: F64) -> tuple[F64, float]:
+    c = p.mean(axis=0)
+    n = np.linalg.svd(p - c, full_matrices=False)[2][2]
+    n = n * np.sign(n @ up)
+    return n, float(c @ n)
+
+
+def _frame(n: F64, d: float, reference: str, support: float, below_m: float, tilt_deg: float) -> FloorFrame:
+    e1 = np.cross(n, [0.0, 0.0, 1.0]) if abs(n[2]) < 0.9 else np.cross(n, [1.0, 0.0, 0.0])
     e1 /= np.linalg.norm(e1)
-    e2 = np.cross(best_n, e1)
-    origin = best_n * best_d
-    return FloorFrame(_vec(origin), _vec(e1), _vec(e2), _vec(best_n), bool(seen), support, reference)
+    e2 = np.cross(n, e1)
+    return FloorFrame(_vec(n * d), _vec(e1), _vec(e2), _vec(n), reference == "floor", support, reference,
+                      round(below_m, 3), round(tilt_deg, 2))
 
 
 def _vec(v: F64) -> tuple[float, float, float]:

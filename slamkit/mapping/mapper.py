@@ -20,10 +20,11 @@ from numpy.typing import NDArray
 
 from ..contract.kinds import call_plugin
 from ..contract.settings import MappingSettings
-from ..contract.stages import Backend, BundleAdjuster, PlaceRecognizer
+from ..contract.stages import Backend, BundleAdjuster, PlaceRecognizer, SurfaceFusion
 from ..core.errors import MappingError, SlamkitError
 from ..core.geometry import se3_inverse, transform_points
 from ..core.logs import in_run_context
+from ..core.types import SurfaceMesh
 from ..frontend.keyframe import Edge, Keyframe
 from ..frontend.registrar import Observation, Registrar
 from ..frontend.timing import StageTimer
@@ -32,6 +33,7 @@ from .adjustment import Adjustment
 from .floorplan import FloorFrame, find_floor, render_floorplan
 from .graph import PoseGraph
 from .keyframe_store import KeyframeStore
+from .surface import SurfaceBuilder
 from .voxel_map import VoxelMap
 
 __all__ = ["MapResult", "Mapper"]
@@ -53,6 +55,8 @@ class MapResult:
     floorplan: tuple[NDArray[np.uint8], dict[str, Any], NDArray[np.uint8]] | None  # image, metadata, grid
     floor: FloorFrame | None
     summary: dict[str, Any] = field(default_factory=dict)
+    #: the surface at the final poses, where the pipeline has a ``surface`` stage (and it did not fail)
+    mesh: SurfaceMesh | None = None
 
 
 class Mapper:
@@ -61,8 +65,10 @@ class Mapper:
     tracker goes on. ``store`` is the ``KeyframeIndex`` the tracker searches."""
 
     def __init__(self, registrar: Registrar, backend: Backend[Any], place: PlaceRecognizer[Any] | None,
-                 settings: MappingSettings, adjuster: BundleAdjuster[Any] | None = None) -> None:
+                 settings: MappingSettings, adjuster: BundleAdjuster[Any] | None = None,
+                 surface: SurfaceFusion[Any] | None = None) -> None:
         self.registrar, self.settings = registrar, settings
+        self.surface = None if surface is None else SurfaceBuilder(surface, settings)
         self.adjustment = None if adjuster is None else Adjustment(adjuster, settings)
         self.graph = PoseGraph(backend)
         self.store = KeyframeStore(registrar.registration, place, settings)
@@ -87,6 +93,12 @@ class Mapper:
         assert result.kf_id is not None and result.T_kf_cur is not None
         self.anchors.append((result.frame.timestamp, result.kf_id, result.T_kf_cur))
         self.store.touch(result.kf_id)
+        if self.surface is not None:
+            self.surface.raise_failed()
+            frame = result.frame
+            if self.settings.surface_depth == "sensor" and result.source_frame is not None:
+                frame = result.source_frame  # (set by the run before the mapper sees the frame)
+            self.surface.add(frame, result.kf_id, result.T_kf_cur, keyframe=result.new_keyframe is not None)
 
     def _submit(self, work: Callable[[Any], None], item: Keyframe | Edge, timings: dict[str, float]) -> None:
         """Run graph work in the worker thread (in order), or here when not in the background. A worker's error
@@ -132,6 +144,8 @@ class Mapper:
                     self._pending = []
         finally:
             self.registrar.close()
+            if self.surface is not None:
+                self.surface.wait()
 
     def close(self) -> None:
         """End the worker without waiting for queued keyframes (a run that stops on an error)."""
@@ -140,6 +154,8 @@ class Mapper:
             self._worker = None
             self._pending = []
         self.registrar.close()
+        if self.surface is not None:
+            self.surface.close()
 
     def preload(self, keyframes: list[Keyframe], edges: list[tuple[int, int, F64, F64, str]],
                 hold: bool = False) -> None:
@@ -193,6 +209,8 @@ class Mapper:
         self._updated()
 
     def _updated(self) -> None:
+        if self.surface is not None:
+            self.surface.update(self.graph.poses())
         for listener in self.listeners:
             listener(self)
 
@@ -286,7 +304,16 @@ class Mapper:
             floor = find_floor(vmap.points, cams)
             plan = render_floorplan(vmap.points, cams[:, :3, 3], floor, self.settings.floorplan_cell_m)
         apart = {g: m for g, m in maps.items() if len(m)}
-        return MapResult(poses, frames, vmap, apart, plan, floor, self._summary(main, vmap, floor))
+        summary = self._summary(main, vmap, floor)
+        mesh = None
+        if self.surface is not None:
+            try:  # (as map.ply: a segment apart is placed by a guess only)
+                mesh = self.surface.finish({k: T for k, T in poses.items() if self.graph.group_of(k) == main})
+            except SlamkitError as exc:  # the map and the trajectory stand without it
+                summary["surface"] = {"error": str(exc) if isinstance(exc, MappingError) else f"surface: {exc}"}
+            else:
+                summary["surface"] = self.surface.summary(mesh)
+        return MapResult(poses, frames, vmap, apart, plan, floor, summary, mesh)
 
     def _summary(self, main: int, vmap: VoxelMap, floor: FloorFrame | None) -> dict[str, Any]:
         return {
@@ -302,7 +329,8 @@ class Mapper:
             "map_points": len(vmap),
             "map_bytes": vmap.nbytes,
             "floor": None if floor is None else {"seen": floor.floor_seen, "support": round(floor.support, 3),
-                                                 "reference": floor.reference},
+                                                 "reference": floor.reference, "below_cameras_m": floor.below_cameras_m,
+                                                 "tilt_deg": floor.tilt_deg},
             "edges": self.graph.edge_residuals(),
             "keyframe_ms": {"median": float(np.median(self.keyframe_ms)), "max": float(np.max(self.keyframe_ms)),
                             "background": self.background} if self.keyframe_ms else None,

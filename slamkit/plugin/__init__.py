@@ -30,6 +30,7 @@ from ..contract.stages import (
     Registration,
     Sink,
     Source,
+    SurfaceFusion,
 )
 from ..core.errors import ConfigError, PluginError, RegistrationError, SlamkitError, SourceError
 from ..core.geometry import se3, se3_from_vector, se3_inverse, transform_points, umeyama, voxel_downsample
@@ -47,6 +48,7 @@ from ..core.types import (
     RegistrationResult,
     RGBDFrame,
     StampedPose,
+    SurfaceMesh,
     UnreadableFrame,
 )
 
@@ -82,6 +84,8 @@ __all__ = [
     "SourceError",
     "SourceSettings",
     "StampedPose",
+    "SurfaceFusion",
+    "SurfaceMesh",
     "UnreadableFrame",
     "frame_points",
     "hookimpl",

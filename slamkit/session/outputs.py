@@ -5,8 +5,8 @@
 - ``run.log``: the run's log, as it goes (``slamkit.core.logs.RunLog``);
 - ``trajectory.txt``, ``trajectory_odometry.txt``: line by line as frames are tracked (``trajectory.txt`` is
   rewritten optimized at the end);
-- ``keyframes.g2o``, ``map.ply``, ``map_segmentN.ply``, ``floorplan.png`` and ``.json``, ``floorplan.pgm`` and
-  ``.yaml`` (a ROS map_server map): at the end, from the mapper's result;
+- ``keyframes.g2o``, ``map.ply``, ``map_segmentN.ply``, ``mesh.ply`` (with a ``surface`` stage), ``floorplan.png``
+  and ``.json``, ``floorplan.pgm`` and ``.yaml`` (a ROS map_server map): at the end, from the mapper's result;
 - ``stats.json``: at the end, however the run ends.
 
 Every file written whole is written by ``slamkit.io.files`` (a temporary name, then renamed).
@@ -28,7 +28,7 @@ from numpy.typing import NDArray
 
 from ..contract.config import ResolvedConfig
 from ..core.errors import OutputError
-from ..io.files import replacing, write_floorplan, write_ply, write_text
+from ..io.files import replacing, write_floorplan, write_mesh_ply, write_ply, write_text
 from ..io.trajectory import TrajectoryWriter
 from ..mapping.graph import PoseGraph
 from ..mapping.mapper import MapResult
@@ -42,7 +42,7 @@ LOCK_NAME = ".slamkit.lock"
 #: what a run writes (a folder holding any of them holds a run); ``map_segment*.ply`` too, and run.mcap is the
 #: mcap_output sink's default
 RUN_FILES = ("config.yaml", "stats.json", "trajectory.txt", "trajectory_odometry.txt", "keyframes.g2o", "map.ply",
-             "floorplan.png", "floorplan.json", "floorplan.pgm", "floorplan.yaml", "run.mcap", "run.log")
+             "mesh.ply", "floorplan.png", "floorplan.json", "floorplan.pgm", "floorplan.yaml", "run.mcap", "run.log")
 
 
 def _write_map(path: Path, vmap: VoxelMap) -> None:
@@ -158,6 +158,9 @@ class RunOutputs:
             _write_map(self.folder / f"map_segment{g}.ply", part)
         if len(result.map):
             _write_map(self.folder / "map.ply", result.map)
+        if result.mesh is not None and len(result.mesh):
+            m = result.mesh
+            write_mesh_ply(self.folder / "mesh.ply", m.vertices, m.triangles, m.colors_bgr)
         if result.floorplan is not None:
             write_floorplan(self.folder, result.floorplan)
 

@@ -22,7 +22,7 @@ from numpy.typing import NDArray
 from .._version import __version__
 from ..contract.config import ResolvedConfig
 from ..contract.kinds import call_plugin
-from ..contract.stages import Backend, BundleAdjuster, PlaceRecognizer, Sink
+from ..contract.stages import Backend, BundleAdjuster, PlaceRecognizer, Sink, SurfaceFusion
 from ..core.camera import CameraChoice
 from ..core.errors import PluginError, SlamkitError
 from ..core.evaluation import absolute_trajectory_error, ate_in_frame, evaluate, map_in_ground_truth
@@ -205,7 +205,7 @@ class Run:
         backend = c.build("backend", Backend)
         assert backend is not None  # a required kind
         self.mapper = Mapper(Registrar.from_config(c), backend, c.build("loop_closure", PlaceRecognizer), c.mapping,
-                             c.build("bundle_adjustment", BundleAdjuster))
+                             c.build("bundle_adjustment", BundleAdjuster), c.build("surface", SurfaceFusion))
         first = (0, 0)
         if self.map is not None:
             self.map.attach(self.mapper, self.mapper.registrar, c)
@@ -320,8 +320,12 @@ class Run:
                 mapped = self.mapper.finalize()
                 self.outputs.write_map(mapped, self.mapper.graph)
                 summary.mapping, optimized = mapped.summary, mapped.frames
-                if mapped.floor is not None and not mapped.floor.floor_seen:
-                    self.warn(f"floorplan.png: {mapped.floor.description()}")
+                if mapped.floor is not None:
+                    self.log(f"floor plan: {mapped.floor.line()}")
+                    if not mapped.floor.floor_seen:
+                        self.warn(f"floorplan.png: {mapped.floor.description()}")
+                if "error" in (mapped.summary.get("surface") or {}):
+                    self.warn(f"mesh.ply not written: {mapped.summary['surface']['error']}")
             except Exception as exc:  # the odometry trajectory is on disk already; say what failed
                 logger.error("mapping failed; trajectory.txt is the odometry", exc_info=True)
                 summary.mapping = {"error": str(exc) if isinstance(exc, SlamkitError) else f"{type(exc).__name__}: {exc}"}

@@ -12,7 +12,8 @@ import yaml
 from numpy.typing import NDArray
 
 from ..contract.config import ResolvedConfig
-from ..contract.stages import Backend, PlaceRecognizer
+from ..contract.kinds import call_plugin
+from ..contract.stages import Backend, PlaceRecognizer, SurfaceFusion
 from ..core.errors import ConfigError, MapError, OutputError
 from ..core.geometry import se3_inverse, transform_points, voxel_keys
 from ..core.projection import frame_points
@@ -20,15 +21,16 @@ from ..core.sensor import apply_depth_model
 from ..core.text import load_yaml
 from ..core.types import StampedPose
 from ..frontend.registrar import Registrar
-from ..io.files import replacing, write_floorplan, write_ply
+from ..io.files import replacing, write_floorplan, write_mesh_ply, write_ply
 from ..io.mapfile import MapFile, MapInfo, SavedEdge
 from ..io.trajectory import TrajectoryWriter
 from ..mapping.floorplan import find_floor, render_floorplan
 from ..mapping.mapper import Mapper
+from ..mapping.surface import canonical
 from ..mapping.voxel_map import VoxelMap
 from ..session.maps import load_keyframes
 
-__all__ = ["Map", "MapExport", "MergeResult", "export_map", "merge_maps"]
+__all__ = ["Map", "MapExport", "MergeResult", "export_map", "merge_maps", "saved_surface"]
 
 F64 = NDArray[np.float64]
 logger = logging.getLogger(__name__)
@@ -36,16 +38,21 @@ logger = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class MapExport:
-    """What ``export`` wrote: one trajectory per session, the whole map, the floor plan (None: no points)."""
+    """What ``export`` wrote: one trajectory per session, the whole map, the floor plan (None: no points), the mesh
+    (None: no surface stage, or an empty mesh)."""
 
     trajectories: dict[int, Path]
     map_ply: Path | None
     floorplan: Path | None
     points: int
+    mesh_ply: Path | None = None
+    triangles: int = 0
 
     def lines(self) -> list[str]:
         out = [f"session {s}: {p}" for s, p in self.trajectories.items()]
         out.append(f"map: {self.map_ply} ({self.points} points)" if self.map_ply else "map: no points")
+        if self.mesh_ply is not None:
+            out.append(f"mesh: {self.mesh_ply} ({self.triangles} triangles)")
         if self.floorplan is not None:
             out.append(f"floor plan: {self.floorplan} (+ .json, and .pgm/.yaml for ROS map_server)")
         return out
@@ -68,8 +75,8 @@ class Map:
         """Every tracked frame of ``session`` in the map's frame, at its keyframe's saved pose."""
         return [StampedPose(t, T) for t, T in self.file.trajectory(session)]
 
-    def export(self, out: str | Path) -> MapExport:
-        return export_map(self.file, Path(out))
+    def export(self, out: str | Path, surface: SurfaceFusion[Any] | None = None) -> MapExport:
+        return export_map(self.file, Path(out), surface)
 
     def close(self) -> None:
         self.file.close()
@@ -81,24 +88,32 @@ class Map:
         self.close()
 
 
-def _mapping_settings(config_yaml: str) -> dict[str, Any]:
+def _section(config_yaml: str, name: str) -> dict[str, Any]:
+    """A section of a session's stored config ({} where it has none or cannot be read)."""
     try:
         data = load_yaml(config_yaml) or {}  # (a map file is input: bounded as every YAML slamkit reads)
     except yaml.YAMLError:
         data = {}
-    mapping = data.get("mapping") if isinstance(data, dict) else None
-    return mapping if isinstance(mapping, dict) else {}
+    section = data.get(name) if isinstance(data, dict) else None
+    return section if isinstance(section, dict) else {}
 
 
-def export_map(file: MapFile, out: Path) -> MapExport:
+def saved_surface(file: MapFile) -> dict[str, Any]:
+    """The ``surface`` section of the config that made the map's first session ({} where it had none)."""
+    sessions = file.sessions()
+    return _section(sessions[0].config, "surface") if sessions else {}
+
+
+def export_map(file: MapFile, out: Path, surface: SurfaceFusion[Any] | None = None) -> MapExport:
     """``trajectory_session{N}.txt`` (TUM, the map's frame) per session, ``map.ply`` of every keyframe fused at its
-    saved pose, and the floor plan of all sessions, into ``out``; the voxel and cell sizes are the first session's."""
+    saved pose, and the floor plan of all sessions, into ``out``; the voxel and cell sizes are the first session's.
+    With a ``surface`` stage, ``mesh.ply``: every session's keyframes fused by it at their saved poses."""
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise OutputError(f"{out} cannot be made ({exc.strerror or exc}); choose another -o") from None
     sessions = file.sessions()
-    settings = _mapping_settings(sessions[0].config) if sessions else {}
+    settings = _section(sessions[0].config, "mapping") if sessions else {}
     voxel = float(settings.get("map_voxel_m", 0.01))
     max_depth = float(settings.get("map_max_depth_m", 4.0))
     cell = float(settings.get("floorplan_cell_m", 0.05))
@@ -119,6 +134,14 @@ def export_map(file: MapFile, out: Path) -> MapExport:
         pts, idx = frame_points(frame, 2, 0.0, max_depth)
         keep = np.unique(voxel_keys(pts, voxel), return_index=True)[1]
         vmap.add(transform_points(kf.T_map_kf, pts[keep]), frame.color.reshape(-1, 3)[idx[keep]])
+        if surface is not None:
+            call_plugin(surface, "integrate", frame, kf.T_map_kf)
+    mesh_ply, triangles = None, 0
+    if surface is not None:
+        mesh = canonical(call_plugin(surface, "mesh"))
+        if len(mesh):
+            mesh_ply, triangles = out / "mesh.ply", len(mesh)
+            write_mesh_ply(mesh_ply, mesh.vertices, mesh.triangles, mesh.colors_bgr)
     map_ply = plan_png = None
     if len(vmap):
         map_ply = out / "map.ply"
@@ -129,7 +152,7 @@ def export_map(file: MapFile, out: Path) -> MapExport:
         floor = find_floor(vmap.points, cam_T)
         write_floorplan(out, render_floorplan(vmap.points, cam_T[:, :3, 3], floor, cell))
         plan_png = out / "floorplan.png"
-    return MapExport(trajectories, map_ply, plan_png, len(vmap))
+    return MapExport(trajectories, map_ply, plan_png, len(vmap), mesh_ply, triangles)
 
 
 @dataclass(frozen=True)

@@ -18,7 +18,7 @@ from ..core.types import StampedPose
 from ..io.trajectory import read_tum
 from ..session.session import Session
 from .live import ViewBackend
-from .scene import FinalUpdate, FrameUpdate, GraphUpdate, StartUpdate
+from .scene import FinalUpdate, FrameUpdate, GraphUpdate, MeshUpdate, StartUpdate
 
 __all__ = ["browse"]
 
@@ -57,6 +57,27 @@ def _map(path: Path) -> tuple[Any, Any]:
     cols = (np.column_stack([v["red"], v["green"], v["blue"]]).astype(np.uint8) if "red" in names
             else np.full((len(pts), 3), 200, np.uint8))
     return pts, cols
+
+
+def _mesh(path: Path, say: Callable[[str], None]) -> MeshUpdate | None:
+    """The run's mesh.ply (triangles, as slamkit writes it); None, said, where it cannot be read."""
+    if not path.is_file():
+        return None
+    from plyfile import PlyData
+
+    try:  # (a known list length reads the faces as one array, not one list per face)
+        ply = PlyData.read(str(path), known_list_len={"face": {"vertex_indices": 3}})
+        v, faces = ply["vertex"], ply["face"]["vertex_indices"]
+        pts = np.column_stack([v["x"], v["y"], v["z"]]).astype(np.float32)
+        rgb = np.column_stack([v["red"], v["green"], v["blue"]]).astype(np.uint8)
+        tri = np.asarray(faces, np.int32).reshape(-1, 3)
+    except Exception as exc:  # a damaged or foreign file: the run is shown without it
+        say(f"view: {path} cannot be read as a triangle mesh ({type(exc).__name__}: {exc}); shown without it")
+        return None
+    if len(tri) and (tri.min() < 0 or tri.max() >= len(pts)):
+        say(f"view: {path} has triangles of vertices it does not hold; shown without it")
+        return None
+    return MeshUpdate(pts, tri, rgb)
 
 
 def _ground_truth(run: Path, say: Callable[[str], None]) -> list[StampedPose] | None:
@@ -110,4 +131,4 @@ def browse(run: Path, backend: ViewBackend, say: Callable[[str], None] = print) 
     ate = ((stats.get("evaluation") or {}).get("ate") or {})
     backend.final(FinalUpdate(_poses(run / "trajectory.txt"), pts, cols,
                               {"frames": stats.get("frames"), "tracked": stats.get("tracked"), "lost": stats.get("lost"),
-                               "evaluation": ate, "finished": True}, plan))
+                               "evaluation": ate, "finished": True}, plan, _mesh(run / "mesh.ply", say)))

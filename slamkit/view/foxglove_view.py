@@ -5,7 +5,8 @@ import ``docs/assets/foxglove_layout.json``.
 Topics: ``/camera/color`` (CompressedImage), ``/camera/annotations`` (ImageAnnotations: keypoints, RANSAC
 inliers), ``/camera/depth`` (RawImage, 16UC1 millimetres, half resolution), ``/tf`` (FrameTransforms), ``/trajectory`` (SceneUpdate:
 the optimized trajectory and the raw odometry), ``/graph`` (SceneUpdate: the keyframe graph, an edge colour per
-kind), ``/map`` (PointCloud), ``/ground_truth`` (SceneUpdate, in ``world``), ``/floorplan`` (CompressedImage, at
+kind), ``/map`` (PointCloud), ``/surface`` (SceneUpdate: the mesh as a binary glTF model, where the run has a surface),
+``/ground_truth`` (SceneUpdate, in ``world``), ``/floorplan`` (CompressedImage, at
 the end), ``/status`` (JSON), ``/log`` (Log)."""
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ import numpy as np
 from ..core.errors import ConfigError
 from ..core.evaluation import map_in_ground_truth
 from ..core.geometry import quat_xyzw_from_rotation
+from .gltf import MEDIA_TYPE, glb
 from .scene import (
     CAMERA_FRAME,
     EDGE_COLORS,
@@ -28,6 +30,7 @@ from .scene import (
     FrameUpdate,
     GraphUpdate,
     KeyframeUpdate,
+    MeshUpdate,
     StartUpdate,
     fused_map,
 )
@@ -99,6 +102,7 @@ class FoxgloveBackend:
         self.trajectory = ch.SceneUpdateChannel("/trajectory", context=c)
         self.graph_ch = ch.SceneUpdateChannel("/graph", context=c)
         self.map = ch.PointCloudChannel("/map", context=c)
+        self.surface = ch.SceneUpdateChannel("/surface", context=c)
         self.gt = ch.SceneUpdateChannel("/ground_truth", context=c)
         self.plan = ch.CompressedImageChannel("/floorplan", context=c)
         self.status = fox.Channel("/status", message_encoding="json", context=c)
@@ -228,6 +232,14 @@ class FoxgloveBackend:
         self._keep("map", self.map, PointCloud(timestamp=_ts(self._stamp), frame_id=MAP_FRAME, pose=_pose(np.eye(4)),
                                                point_stride=16, fields=fields, data=packed.tobytes()))
 
+    def mesh(self, u: MeshUpdate) -> None:
+        from foxglove.messages import ModelPrimitive, SceneEntity, SceneUpdate, Vector3
+
+        model = ModelPrimitive(pose=_pose(np.eye(4)), scale=Vector3(x=1.0, y=1.0, z=1.0), media_type=MEDIA_TYPE,
+                               data=glb(u.vertices, u.triangles, u.colors))
+        self._keep("surface", self.surface, SceneUpdate(entities=[SceneEntity(
+            timestamp=_ts(self._stamp), frame_id=MAP_FRAME, id="surface", models=[model])]))
+
     def _ground_truth(self) -> None:
         from foxglove.messages import SceneEntity, SceneUpdate
 
@@ -245,6 +257,8 @@ class FoxgloveBackend:
             self._tf([(MAP_FRAME, CAMERA_FRAME, u.trajectory[-1][1])], self._stamp)
         if len(u.map_points):
             self._publish_map(points=u.map_points, colors=u.map_colors)
+        if u.mesh is not None:
+            self.mesh(u.mesh)
         if u.floorplan is not None:
             _, buf = cv2.imencode(".png", u.floorplan)
             self._keep("floorplan", self.plan, CompressedImage(timestamp=_ts(self._stamp), frame_id="floorplan",
@@ -268,7 +282,7 @@ def layout_json() -> str:
     import foxglove.layouts as fl
 
     topics: dict[str, Any] = {t: fl.BaseRendererSceneUpdateTopicSettings(visible=True)
-                              for t in ("/trajectory", "/graph", "/ground_truth")}
+                              for t in ("/trajectory", "/graph", "/ground_truth", "/surface")}
     topics["/map"] = fl.BaseRendererPointCloudTopicSettings(visible=True, point_size=3.0)
     scene = fl.ThreeDeePanel(title="map", config=fl.ThreeDeeConfig(follow_tf=MAP_FRAME, topics=topics))
     color = fl.ImagePanel(title="colour, keypoints (green) and inliers (red)", config=fl.ImageConfig(

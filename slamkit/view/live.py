@@ -1,7 +1,7 @@
 """A live view of a run: a ``RunObserver`` that copies what it needs off the frame path into a bounded queue, and a
 thread that hands it to a backend (Foxglove, Rerun). The tracker never waits for a viewer: when the queue is full
 the oldest frame update is dropped (counted in stats.json, ``view``); keyframes, graph updates and the end are
-never dropped (a graph update replaces the one still waiting)."""
+never dropped (a graph update replaces the one still waiting, and so does the surface's mesh)."""
 
 from __future__ import annotations
 
@@ -12,12 +12,12 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from ..core.types import StampedPose
+from ..core.types import StampedPose, SurfaceMesh
 from ..frontend.record import FrameRecord
 from ..frontend.tracker import FrameResult
 from ..mapping.mapper import MapResult
 from ..session.run import Run
-from .scene import FinalUpdate, FrameUpdate, GraphUpdate, KeyframeUpdate, StartUpdate, keyframe_cloud
+from .scene import FinalUpdate, FrameUpdate, GraphUpdate, KeyframeUpdate, MeshUpdate, StartUpdate, keyframe_cloud
 
 __all__ = ["LiveView", "ViewBackend"]
 
@@ -32,6 +32,7 @@ class ViewBackend(Protocol):
     def frame(self, u: FrameUpdate) -> None: ...
     def keyframe(self, u: KeyframeUpdate) -> None: ...
     def graph(self, u: GraphUpdate) -> None: ...
+    def mesh(self, u: MeshUpdate) -> None: ...
     def final(self, u: FinalUpdate) -> None: ...
     def log(self, level: str, text: str, stamp: float) -> None: ...
     def where(self) -> str: ...
@@ -47,6 +48,7 @@ class LiveView:
         self.backend, self.max_frames, self.cloud_step = backend, queue, cloud_step
         self._items: deque[tuple[str, Any]] = deque()
         self._graph: GraphUpdate | None = None
+        self._mesh: MeshUpdate | None = None
         self._cond = threading.Condition()
         self._closed = False
         self.dropped = 0
@@ -68,6 +70,8 @@ class LiveView:
         self._put("start", StartUpdate(camera, ground_truth))
         gt = f", ground truth of {len(ground_truth)} poses" if ground_truth else ", no ground truth"
         self._put("log", ("info", f"run started into {run.outputs.folder}{gt}", time.time()))
+        if run.mapper is not None and run.mapper.surface is not None:  # the mesh as it grows
+            run.mapper.surface.listeners.append(self._on_mesh)
         if run.map is not None and run.map.saved and run.mapper is not None:
             self._saved_map(run)
 
@@ -111,6 +115,12 @@ class LiveView:
             self._graph = GraphUpdate(dict(poses), edges)
             self._cond.notify_all()
 
+    def _on_mesh(self, mesh: SurfaceMesh) -> None:
+        """In the surface's thread, after a fusion: the mesh so far (replacing one still waiting)."""
+        with self._cond:
+            self._mesh = MeshUpdate.of(mesh)
+            self._cond.notify_all()
+
     def on_finish(self, run: Run, mapped: MapResult | None) -> None:
         s = run.result
         pts = np.zeros((0, 3), np.float32)
@@ -124,7 +134,8 @@ class LiveView:
         ate = ((s.evaluation or {}).get("ate") or {}).get("rmse_m")
         self._put("log", ("info", f"run finished: {s.frames} frames, {s.tracked} tracked, {s.lost} lost"
                           + (f", ATE {ate * 100:.2f} cm" if ate is not None else ""), s.poses[-1].timestamp if s.poses else 0.0))
-        self._put("final", FinalUpdate([(p.timestamp, p.T_world_cam) for p in s.poses], pts, cols, status, plan))
+        mesh = MeshUpdate.of(mapped.mesh) if mapped is not None and mapped.mesh is not None and len(mapped.mesh) else None
+        self._put("final", FinalUpdate([(p.timestamp, p.T_world_cam) for p in s.poses], pts, cols, status, plan, mesh))
 
     def _events(self, status: dict[str, Any], loops: int, rec: FrameRecord) -> None:
         lost = status["status"] != "ok"
@@ -155,13 +166,17 @@ class LiveView:
 
     def _next(self) -> tuple[str, Any] | None:
         with self._cond:
-            while not self._items and self._graph is None:
+            while not self._items and self._graph is None and self._mesh is None:
                 if self._closed:
                     return None
                 self._cond.wait(0.1)
-            if self._graph is not None and (not self._items or self._items[0][0] != "keyframe"):
+            ahead = not self._items or self._items[0][0] != "keyframe"  # (a keyframe first: the graph names it)
+            if self._graph is not None and ahead:
                 g, self._graph = self._graph, None
                 return "graph", g
+            if self._mesh is not None and ahead:
+                m, self._mesh = self._mesh, None
+                return "mesh", m
             kind, item = self._items.popleft()
             if kind == "frame":
                 self._frames_waiting -= 1
@@ -193,6 +208,8 @@ class LiveView:
             b.keyframe(item)
         elif kind == "graph":
             b.graph(item)
+        elif kind == "mesh":
+            b.mesh(item)
         elif kind == "final":
             b.final(item)
         elif kind == "log":
@@ -201,7 +218,7 @@ class LiveView:
     def drain(self, timeout_s: float = 60.0) -> None:
         """Wait until everything queued has been published."""
         deadline = time.monotonic() + timeout_s
-        while (self._items or self._graph is not None) and time.monotonic() < deadline:
+        while (self._items or self._graph is not None or self._mesh is not None) and time.monotonic() < deadline:
             time.sleep(0.02)
 
     def counts(self) -> dict[str, Any]:

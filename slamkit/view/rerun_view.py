@@ -23,7 +23,7 @@ import numpy as np
 from ..core.errors import ConfigError
 from ..core.evaluation import map_in_ground_truth
 from ..core.geometry import se3_inverse
-from .scene import EDGE_COLORS, FinalUpdate, FrameUpdate, GraphUpdate, KeyframeUpdate, StartUpdate, fused_map
+from .scene import EDGE_COLORS, FinalUpdate, FrameUpdate, GraphUpdate, KeyframeUpdate, MeshUpdate, StartUpdate, fused_map
 
 __all__ = ["RerunBackend", "blueprint"]
 
@@ -172,6 +172,10 @@ class RerunBackend:
             points, colors = fused_map(self._clouds, self._poses, MAP_VOXEL_M)
         self.rec.log("world/map", self.rr.Points3D(points, colors=colors, radii=0.005))
 
+    def mesh(self, u: MeshUpdate) -> None:
+        self.rec.log("world/surface", self.rr.Mesh3D(vertex_positions=u.vertices, triangle_indices=u.triangles,
+                                                     vertex_colors=u.colors))
+
     def _ground_truth(self, stamp: float) -> None:
         T_world_map = map_in_ground_truth(self._gt, stamp)
         if T_world_map is None:
@@ -189,6 +193,8 @@ class RerunBackend:
                                                              colors=(30, 200, 80)))
         if len(u.map_points):
             self._map(u.map_points, u.map_colors)
+        if u.mesh is not None:
+            self.mesh(u.mesh)
         if u.floorplan is not None:
             self.rec.log("floorplan", rr.Image(u.floorplan[..., ::-1] if u.floorplan.ndim == 3 else u.floorplan))
 

@@ -15,7 +15,7 @@ from numpy.typing import NDArray
 
 from ..core.geometry import transform_points
 from ..core.projection import pixel_rays
-from ..core.types import CameraModel, RGBDFrame, StampedPose
+from ..core.types import CameraModel, RGBDFrame, StampedPose, SurfaceMesh
 from ..mapping.voxel_map import VoxelMap
 
 __all__ = [
@@ -26,6 +26,7 @@ __all__ = [
     "FrameUpdate",
     "GraphUpdate",
     "KeyframeUpdate",
+    "MeshUpdate",
     "StartUpdate",
     "fused_map",
     "keyframe_cloud",
@@ -78,12 +79,26 @@ class GraphUpdate:
 
 
 @dataclass(frozen=True)
+class MeshUpdate:
+    """The surface (in slamkit_map): vertices, triangles, RGB vertex colours."""
+
+    vertices: F32
+    triangles: NDArray[np.int32]
+    colors: NDArray[np.uint8]
+
+    @staticmethod
+    def of(mesh: SurfaceMesh) -> MeshUpdate:
+        return MeshUpdate(mesh.vertices, mesh.triangles, np.ascontiguousarray(mesh.colors_bgr[:, ::-1]))
+
+
+@dataclass(frozen=True)
 class FinalUpdate:
     trajectory: list[tuple[float, F64]]  # optimized, one per tracked frame
     map_points: F32
     map_colors: NDArray[np.uint8]  # RGB
     status: dict[str, Any] = field(default_factory=dict)
     floorplan: NDArray[np.uint8] | None = None
+    mesh: MeshUpdate | None = None  # the surface at the final poses, where the run has one
 
 
 def keyframe_cloud(frame: RGBDFrame, step: int = 4) -> tuple[F32, NDArray[np.uint8]]:
