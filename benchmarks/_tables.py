@@ -11,7 +11,7 @@ from datetime import datetime
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
-LIBRARIES = ("slamkit", "numpy", "opencv-python-headless", "small-gicp", "gtsam", "kiss-icp")
+LIBRARIES = ("slamkit", "numpy", "opencv-python-headless", "small-gicp", "gtsam", "kiss-icp", "open3d-cpu")
 
 
 def machine() -> str:

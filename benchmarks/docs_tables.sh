@@ -26,6 +26,7 @@ python benchmarks/view.py --write docs/benchmarks/view.md
 python docs/assets/make_view_assets.py
 python benchmarks/place_recognition.py --write docs/benchmarks/place_recognition.md
 python benchmarks/map_sessions.py --write docs/benchmarks/maps.md
+python benchmarks/surface.py --write docs/benchmarks/surface.md
 DESK=${TMPDIR:-/tmp}/slamkit_bench
 python benchmarks/synthetic_desk.py "$DESK/synthetic_desk"
 python benchmarks/synthetic_desk.py --sharp "$DESK/synthetic_desk_sharp"
