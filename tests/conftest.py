@@ -1,8 +1,15 @@
 from __future__ import annotations
 
+import signal
 from pathlib import Path
 
 import pytest
+
+# A test run started in the background by a non-interactive shell (`cmd &`, nohup) inherits SIGINT ignored, and
+# Python then leaves it ignored, in this process and in every slamkit it starts: the tests that stop a run or a
+# server with Ctrl-C would wait for ever. The tests are of slamkit's handling, so the run starts from Python's own.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 
