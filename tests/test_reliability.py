@@ -567,3 +567,19 @@ def test_ground_truth_beyond_any_room_is_said_and_the_run_kept(small_tum, tmp_pa
     stats = json.loads((out / "stats.json").read_text())
     assert stats["tracked"] == 12 and "ate" not in (stats["evaluation"] or {})
     assert main(["eval", str(out / "trajectory.txt"), str(rec / "groundtruth.txt"), "--json"]) == 2
+
+
+@pytest.mark.parametrize("name", ["/etc/passwd", "../outside.png", "rgb/../../outside.png"])
+def test_a_tum_list_cannot_name_a_file_outside_its_folder(small_tum, tmp_path, name):
+    from slamkit.session.session import Session
+
+    folder = tmp_path / "rec"
+    shutil.copytree(small_tum, folder)
+    (tmp_path / "outside.png").write_bytes((folder / "rgb" / sorted(p.name for p in (folder / "rgb").iterdir())[0]).read_bytes())
+    lines = (folder / "rgb.txt").read_text().splitlines()
+    first = next(i for i, line in enumerate(lines) if line and not line.startswith("#"))
+    lines[first] = f"{lines[first].split()[0]} {name}"
+    (folder / "rgb.txt").write_text("\n".join(lines) + "\n")
+    with pytest.raises(SlamkitError, match=r"rgb.txt:\d+: .* is not a file inside the recording's folder") as exc:
+        Session.open(folder).source()
+    _one_line(exc.value)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Iterator
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 from typing import Literal
 
 import cv2
@@ -26,7 +26,9 @@ from slamkit.plugin.sources import (
 
 
 def read_file_list(path: Path) -> tuple[np.ndarray, list[str]]:
-    """``timestamp filename`` lines (comments and blanks skipped), sorted by time."""
+    """``timestamp filename`` lines (comments and blanks skipped), sorted by time. A filename must name a file inside
+    the folder: an absolute path or one with ``..`` in it is refused (a list handed over with a recording must not
+    make slamkit read, and then write into its run's MCAP, a file elsewhere on the machine)."""
     if not path.exists():
         raise SourceError(f"{path} is missing (a TUM folder needs rgb.txt and depth.txt)")
     stamps: list[float] = []
@@ -37,10 +39,14 @@ def read_file_list(path: Path) -> tuple[np.ndarray, list[str]]:
             continue
         parts = s.split()
         try:
-            stamps.append(float(parts[0]))
-            names.append(parts[1])
+            stamp, name = float(parts[0]), parts[1]
         except (ValueError, IndexError):
             raise SourceError(f"{path}:{no}: expected 'timestamp filename', got {s!r}") from None
+        if PurePosixPath(name).is_absolute() or ".." in PurePosixPath(name).parts:
+            raise SourceError(f"{path}:{no}: {name!r} is not a file inside the recording's folder (an absolute path "
+                              "or '..'); list the images by their paths relative to the folder")
+        stamps.append(stamp)
+        names.append(name)
     order = np.argsort(stamps, kind="stable")
     return np.asarray(stamps)[order], [names[i] for i in order]
 
