@@ -21,8 +21,7 @@ from .geometry import interpolate_poses, quat_xyzw_from_rotation
 from .types import StampedPose
 
 __all__ = ["AteResult", "absolute_trajectory_error", "associate", "ate_in_frame", "evaluate", "map_in_ground_truth",
-           "pose_alignment",
-           "scan_time_offset"]
+           "pose_alignment", "scan_time_offset"]
 
 F64 = NDArray[np.float64]
 #: the widest stamp-offset scan (s)

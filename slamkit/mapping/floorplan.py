@@ -84,8 +84,7 @@ def level_up(points: F64, normals: F64, cam_positions: F64, cams_up: F64, rng: n
     A surface votes only for a direction along which it lies below the cameras: a level surface a camera sees lies
     below it, while a wall facing a camera pitched 40 degrees down has a normal (its sign turned towards the
     cameras' up) only 50 degrees from their up, along which the wall lies beyond the cameras."""
-    keep = normals @ cams_up
-    n = normals * np.sign(keep)[:, None]
+    n = normals * np.sign(normals @ cams_up)[:, None]  # (a PCA normal's sign is arbitrary)
     near = n @ cams_up > np.cos(np.radians(max_angle_deg))
     n, p = n[near], points[near]
     if len(n) < 50:
@@ -124,18 +123,12 @@ def find_floor(points: F64, cam_T_world: F64, rng: np.random.Generator | None = 
     normals, curvature = point_normals(sub) if len(sub) >= 20 else (np.zeros((0, 3)), np.zeros(0))
     planar = curvature < 0.02
     up, agreeing = level_up(sub[planar], normals[planar], cam_T_world[:, :3, 3], cams_up, rng)
-    if not agreeing:
-        h = points @ up
-        return _frame(up, float(np.percentile(h, 1)), "cameras", 0.0, 0.0, 0.0)
-    level = planar & (np.abs(normals @ up) > np.cos(np.radians(8.0)))
-    heights = np.sort(sub[level] @ up)
-    cams_h = float(np.median(cam_T_world[:, :3, 3] @ up))
     h_all = points @ up
-    planes = []  # (height, share of all points within 2 cm of it), lowest first
-    for h0 in _peaks(heights):
-        share = float(np.mean(np.abs(h_all - h0) < 0.02))
-        if share >= 0.03:
-            planes.append((h0, share))
+    level = planar & (np.abs(normals @ up) > np.cos(np.radians(8.0)))
+    # (height, share of all points within 2 cm of it), lowest first; none where no level surface agreed on up
+    shares = [(h0, float(np.mean(np.abs(h_all - h0) < 0.02))) for h0 in _peaks(np.sort(sub[level] @ up))] if agreeing else []
+    planes = [(h0, share) for h0, share in shares if share >= 0.03]
+    cams_h = float(np.median(cam_T_world[:, :3, 3] @ up))
     floor = next(((h0, share) for h0, share in planes if h0 <= cams_h - FLOOR_BELOW_CAMERAS_M
                   and np.mean(h_all < h0 - 0.10) < FLOOR_MAX_BELOW), None)
     if floor is not None:

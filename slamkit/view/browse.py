@@ -46,17 +46,21 @@ def _graph(path: Path, edges: list[dict[str, Any]]) -> GraphUpdate | None:
     return GraphUpdate(poses, [(int(e["a"]), int(e["b"]), str(e.get("kind", "odometry"))) for e in edges])
 
 
-def _map(path: Path) -> tuple[Any, Any]:
-    if not path.is_file():
-        return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint8)
-    from plyfile import PlyData
-
-    v = PlyData.read(str(path))["vertex"]
+def _vertices(v: Any) -> tuple[Any, Any]:
+    """A PLY vertex element's positions (float32) and RGB colours (grey where it has none)."""
     pts = np.column_stack([v["x"], v["y"], v["z"]]).astype(np.float32)
     names = v.data.dtype.names or ()
     cols = (np.column_stack([v["red"], v["green"], v["blue"]]).astype(np.uint8) if "red" in names
             else np.full((len(pts), 3), 200, np.uint8))
     return pts, cols
+
+
+def _map(path: Path) -> tuple[Any, Any]:
+    if not path.is_file():
+        return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint8)
+    from plyfile import PlyData
+
+    return _vertices(PlyData.read(str(path))["vertex"])
 
 
 def _mesh(path: Path, say: Callable[[str], None]) -> MeshUpdate | None:
@@ -67,10 +71,8 @@ def _mesh(path: Path, say: Callable[[str], None]) -> MeshUpdate | None:
 
     try:  # (a known list length reads the faces as one array, not one list per face)
         ply = PlyData.read(str(path), known_list_len={"face": {"vertex_indices": 3}})
-        v, faces = ply["vertex"], ply["face"]["vertex_indices"]
-        pts = np.column_stack([v["x"], v["y"], v["z"]]).astype(np.float32)
-        rgb = np.column_stack([v["red"], v["green"], v["blue"]]).astype(np.uint8)
-        tri = np.asarray(faces, np.int32).reshape(-1, 3)
+        pts, rgb = _vertices(ply["vertex"])
+        tri = np.asarray(ply["face"]["vertex_indices"], np.int32).reshape(-1, 3)
     except Exception as exc:  # a damaged or foreign file: the run is shown without it
         say(f"view: {path} cannot be read as a triangle mesh ({type(exc).__name__}: {exc}); shown without it")
         return None

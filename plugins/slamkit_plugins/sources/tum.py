@@ -42,7 +42,8 @@ def read_file_list(path: Path) -> tuple[np.ndarray, list[str]]:
             stamp, name = float(parts[0]), parts[1]
         except (ValueError, IndexError):
             raise SourceError(f"{path}:{no}: expected 'timestamp filename', got {s!r}") from None
-        if PurePosixPath(name).is_absolute() or ".." in PurePosixPath(name).parts:
+        listed = PurePosixPath(name)
+        if listed.is_absolute() or ".." in listed.parts:
             raise SourceError(f"{path}:{no}: {name!r} is not a file inside the recording's folder (an absolute path "
                               "or '..'); list the images by their paths relative to the folder")
         stamps.append(stamp)
