@@ -7,21 +7,33 @@ tracked on its own (aligned on its own), the map file's size per keyframe, the t
 time the first frame took to be placed in it (relocalization, where it was relocalized at once), and the
 processing milliseconds per frame (after decoding, median) localized against tracked alone.
 
+Then the two recordings streamed at once by two robots (``slamkit stream --reliable --rate 0``) to one server
+with one map (``slamkit serve --map FILE``), on loopback: per robot, its frames localized in the map (joined to the
+map's first keyframe), its ATE in the map's frame (the first robot's alignment to its ground truth applied to both,
+from the trajectories at the final poses), and its pose latency (robot send to pose back).
+
     python benchmarks/map_sessions.py --write docs/benchmarks/maps.md
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import shutil
+import signal
+import socket
+import subprocess
 import sys
 import tempfile
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from _tables import Tables
 
 import slamkit
+from slamkit.core.evaluation import ate_in_frame, evaluate
+from slamkit.io.trajectory import read_tum
 from slamkit.testing import make_tum_folder
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -54,6 +66,46 @@ def pair(echo: Tables, name: str, first: Path, second: Path, tmp: Path) -> None:
              f"{alone.stats['stage_ms']['total']['median']:.1f} |")
 
 
+def _ground_truth(folder: Path) -> tuple[Any, Any]:
+    gt = slamkit.Session.open(folder).source().ground_truth() or []
+    return np.array([p.timestamp for p in gt]), np.array([p.T_world_cam for p in gt])
+
+
+def served(echo: Tables, name: str, first: Path, second: Path, tmp: Path) -> None:
+    """Two robots streaming ``first`` and ``second`` at once into one served map."""
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    cli = [sys.executable, "-m", "slamkit.cli"]
+    out = tmp / f"{name}-served"
+    server = subprocess.Popen([*cli, "serve", "--listen", f"tcp/127.0.0.1:{port}", "-o", str(out), "--map",
+                               str(tmp / f"{name}-served.map")], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                              text=True)
+    assert server.stdout is not None
+    while "listening" not in (line := server.stdout.readline()):
+        assert line, "the server did not start"
+    robots = [subprocess.Popen([*cli, "stream", str(rec), "--to", f"tcp/127.0.0.1:{port}", "--robot", robot,
+                                "--reliable", "--rate", "0", "-q", "--report", str(tmp / f"{robot}.json")])
+              for robot, rec in (("r1", first), ("r2", second))]
+    for p in robots:
+        p.wait(timeout=900)
+    server.send_signal(signal.SIGINT)
+    server.communicate(timeout=300)
+    T_gt_map = None
+    for robot, rec in (("r1", first), ("r2", second)):
+        t, T = read_tum(out / "map" / f"trajectory_{robot}.txt")
+        t_gt, T_gt = _ground_truth(rec)
+        if T_gt_map is None:  # the map's frame is the first robot's: its alignment places both
+            T_gt_map = np.array(evaluate(t, T, t_gt, T_gt)["T_gt_est"])
+        ate = ate_in_frame(t, T, t_gt, T_gt, T_gt_map)
+        stats = json.loads((out / robot / "stats.json").read_text())
+        report = json.loads((tmp / f"{robot}.json").read_text())
+        m = stats["map"]
+        echo(f"| {name} | {robot}: {rec.name} | {m['localized']} / {stats['frames']} "
+             f"({m['localized'] / stats['frames']:.1%}) | {ate.rmse_m * 100:.2f} | "
+             f"{stats['stage_ms']['total']['median']:.1f} | {report['latency_p50_ms']:.0f} |")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--write", type=Path, help="also write the table as a dated Markdown page")
@@ -72,6 +124,13 @@ def main() -> int:
         loop = make_tum_folder(tmp / "loop", ["source.path=loop", "source.n_frames=90"])
         sweep = make_tum_folder(tmp / "sweep", ["source.path=sweep", "source.n_frames=40"])
         pair(echo, "synthetic loop, then a sweep", loop, sweep, tmp)
+        for line in ("", "## Two robots, one served map", "", __doc__.split("\n\n")[2].replace("\n", " "), "",
+                     "| recordings | robot | frames localized | ATE in the map's frame cm | ms/frame | "
+                     "pose latency p50 ms |", "|---|---|---|---|---|---|"):
+            echo(line)
+        if xyz.exists() and rpy.exists():
+            served(echo, "fr1_xyz and fr1_rpy at once", xyz, rpy, tmp)
+        served(echo, "synthetic loop and a sweep at once", loop, sweep, tmp)
     echo.close()
     return 0
 

@@ -110,6 +110,9 @@ class FakeIndex:
     def touch(self, kf_id: int) -> None:
         self.touched.append(kf_id)
 
+    def __len__(self) -> int:
+        return len(self.keyframes)
+
     def pose(self, kf_id: int) -> np.ndarray:
         return self.keyframes[kf_id].T_world_kf
 

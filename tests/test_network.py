@@ -181,8 +181,10 @@ def _serve(port: int, out: Path, *extra: str) -> subprocess.Popen[str]:
     proc = subprocess.Popen([*SLAMKIT, "serve", "--listen", f"tcp/127.0.0.1:{port}", "-o", str(out), *extra],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     assert proc.stdout is not None
-    line = proc.stdout.readline()
-    assert "listening" in line, line
+    said = [proc.stdout.readline()]
+    while "--map" in extra and len(said) < 4 and "listening" not in said[-1]:  # (a map is said first)
+        said.append(proc.stdout.readline())
+    assert "listening" in said[-1], said
     return proc
 
 
@@ -221,6 +223,32 @@ def test_two_reliable_robots_get_the_offline_run(tmp_path: Path) -> None:
     assert "20 poses back (20 tracked" in outputs[0]
     if views:  # each robot's run watched: a recording per robot
         assert (tmp_path / "views" / "r1.rrd").stat().st_size > 0 and (tmp_path / "views" / "r2.rrd").stat().st_size > 0
+
+
+@pytest.mark.slow
+def test_a_map_served_to_one_robot_then_localized_in_by_another(tmp_path: Path) -> None:
+    port = free_port()
+    path = tmp_path / "desk.map"
+    server = _serve(port, tmp_path / "a", "--map", str(path))
+    try:
+        r1 = _stream(port, "r1", "--reliable", "--rate", "0")
+        assert r1.returncode == 0, r1.stdout + r1.stderr
+    finally:
+        log = _stop(server)
+    assert f"-> {path}" in log, log
+    made = slamkit.Map.open(path).info()
+    assert len(made.sessions) == 1 and made.keyframes > 1 and (tmp_path / "a" / "map" / "map.ply").exists()
+    before = path.read_bytes()
+    server = _serve(port, tmp_path / "b", "--map", str(path), "--localize")
+    try:
+        r2 = _stream(port, "r2", "--reliable", "--rate", "0")
+        assert r2.returncode == 0, r2.stdout + r2.stderr
+    finally:
+        log = _stop(server)
+    assert path.read_bytes() == before, log  # read only
+    stats = json.loads((tmp_path / "b" / "r2" / "stats.json").read_text())
+    assert stats["map"]["saved_keyframes"] == made.keyframes and stats["map"]["localize"]
+    assert stats["map"]["localized"] == stats["frames"] == 20 and stats["map"]["new_keyframes"] == 0
 
 
 @pytest.mark.slow

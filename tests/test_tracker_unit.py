@@ -8,6 +8,7 @@ import pytest
 from fakes import FakeIndex, FakeRegistrar, OverlapPolicy, frame, keyframe, mapping, moving, pipeline
 
 from slamkit.core.errors import PluginError
+from slamkit.frontend.keyframe import KeyframeIds
 from slamkit.frontend.tracker import Tracker
 
 
@@ -126,8 +127,7 @@ def test_a_session_in_a_saved_map_starts_where_the_map_recognizes_it():
     saved = [keyframe(0, 100, truth[0]), keyframe(1, 101, truth[4])]
     reg_truth = {**truth, 100: truth[0], 101: truth[4]}
     index = FakeIndex(saved, alike=[(1, 0.8)])
-    t = Tracker(FakeRegistrar(reg_truth), OverlapPolicy(), pipeline(), mapping(), index, first_keyframe=2,
-                first_segment=1)
+    t = Tracker(FakeRegistrar(reg_truth), OverlapPolicy(), pipeline(), mapping(), index, KeyframeIds(2, 1))
     r = t.process(frame(3))  # the camera starts near saved keyframe 1
     assert r.tracked and r.record.relocalized_to == 1 and np.allclose(r.T_world_cam, truth[3])
     # tracked from the saved keyframe: a keyframe it makes is the map's (its segment), tied to saved keyframe 1
@@ -139,7 +139,7 @@ def test_a_session_the_map_does_not_recognize_begins_a_segment_of_its_own():
     saved = [keyframe(0, 100, np.eye(4))]
     index = FakeIndex(saved, alike=[(0, 0.8)])
     t = Tracker(FakeRegistrar({0: np.eye(4), 100: np.eye(4)}, sees=lambda a, b: False), OverlapPolicy(), pipeline(),
-                mapping(), index, first_keyframe=1, first_segment=3)
+                mapping(), index, KeyframeIds(1, 3))
     r = t.process(frame(0))
     kf = r.new_keyframe
     assert kf is not None and kf.kf_id == 1 and kf.segment == 3 and kf.ref_id == 0 and kf.information is None

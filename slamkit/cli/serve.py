@@ -12,6 +12,7 @@ from ..core.errors import ConfigError
 from ..network.server import Server
 from ..network.transport import DEFAULT_ENDPOINT, Credentials, open_zenoh
 from ..session.session import Session, finishing, single_threaded_blas
+from ..session.shared import SharedMap
 from ..view import LiveView, open_backend
 from ._common import EXIT_OK, add_config_options, say
 
@@ -30,6 +31,10 @@ def register(sub: Any) -> None:
     s.add_argument("--max-robots", type=int, default=32, metavar="N",
                    help="robots served at once (default 32): a new robot beyond them is refused until one has been "
                         "quiet 30 s after its run ended")
+    s.add_argument("--map", metavar="FILE", help="one map for every robot: each relocalizes in FILE (made where it does "
+                   "not exist) and extends it; their poses come back in its frame (docs/guide/maps.md)")
+    s.add_argument("--localize", action="store_true", help="with --map: the robots only localize in FILE, which is "
+                   "left as it was")
     s.add_argument("--duration", type=float, default=None, metavar="SECONDS", help="stop after this long (default: Ctrl-C)")
     s.add_argument("--view", choices=["foxglove", "rerun"], help="watch each robot's run: Foxglove on --view-port + "
                    "k for the k-th robot, or Rerun (--save DIR: a NAME.rrd per robot)")
@@ -63,14 +68,28 @@ def _views(args: argparse.Namespace) -> Callable[[str], LiveView] | None:
 def main(args: argparse.Namespace) -> int:
     if args.idle_timeout <= 0 or (args.duration is not None and args.duration <= 0) or args.max_robots < 1:
         raise ConfigError("--idle-timeout, --duration and --max-robots must be positive")
+    if args.localize and args.map is None:
+        raise ConfigError("--localize needs a map file to localize in (--map FILE)")
     config = Session.open(None, config=args.config, overrides=args.set).config  # errors now, not per robot
     views = _views(args)
+    shared = None
+    if args.map is not None:  # opened (and loaded) before the network, so that a bad file is one line, now
+        shared = SharedMap(config, args.map, Path(args.output) / "map", localize=args.localize)
+        if not shared.map.saved:  # (a saved map's keyframes are said as they are loaded)
+            say(f"map {args.map}: a new map")
+        if args.localize:
+            say(f"map {args.map}: the robots only localize in it; the file is not written")
     # a Zenoh file that says where to listen (TLS) is kept as it is unless --listen is given
     listen = [args.listen or DEFAULT_ENDPOINT] if args.listen or not args.zenoh_config else None
-    z = open_zenoh("peer", listen=listen,
-                   credentials=Credentials.for_server(args.users), config_file=args.zenoh_config)
+    try:
+        z = open_zenoh("peer", listen=listen,
+                       credentials=Credentials.for_server(args.users), config_file=args.zenoh_config)
+    except BaseException:
+        if shared is not None:
+            shared.close()
+        raise
     server = Server(z, config, Path(args.output), log=say, idle_timeout_s=args.idle_timeout, make_view=views,
-                    max_robots=args.max_robots)
+                    max_robots=args.max_robots, map=shared)
     where = listen[0] if listen else f"the endpoints of {args.zenoh_config}"
     say(f"slamkit serve: listening on {where}, runs into {args.output}/ROBOT "
         f"(Ctrl-C to stop){'; robots need a user and password' if args.users else ''}")

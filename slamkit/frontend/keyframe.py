@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -10,7 +11,7 @@ from numpy.typing import NDArray
 
 from ..core.types import Features, RGBDFrame
 
-__all__ = ["Edge", "Keyframe", "KeyframeIndex"]
+__all__ = ["Edge", "Keyframe", "KeyframeIds", "KeyframeIndex"]
 
 F64 = NDArray[np.float64]
 
@@ -46,11 +47,34 @@ class Edge:
     kind: str
 
 
+class KeyframeIds:
+    """The ids new keyframes and segments take: one sequence per map (after a saved map's, where a run goes on from
+    one), shared by every tracker that tracks in it (the robots of ``slamkit serve --map``)."""
+
+    def __init__(self, first_keyframe: int = 0, first_segment: int = 0) -> None:
+        self._keyframe, self._segment = first_keyframe, first_segment
+        self._lock = threading.Lock()
+
+    def keyframe(self) -> int:
+        with self._lock:
+            self._keyframe += 1
+            return self._keyframe - 1
+
+    def segment(self) -> int:
+        with self._lock:
+            self._segment += 1
+            return self._segment - 1
+
+
 class KeyframeIndex(Protocol):
     """The earlier keyframes, as the tracker searches them (the mapper's keyframe store implements it)."""
 
     def nearest(self, T_world_cam: F64, segment: int, n: int = 3) -> list[Keyframe]:
         """The ``n`` keyframes of ``segment`` whose tracked poses are nearest to ``T_world_cam``, nearest first."""
+        ...
+
+    def __len__(self) -> int:
+        """How many keyframes it holds (a saved map's, other trackers')."""
         ...
 
     def pose(self, kf_id: int) -> F64:

@@ -26,7 +26,7 @@ from ..core.geometry import se3_inverse
 from ..core.information import chained_information
 from ..core.types import RGBDFrame, UnreadableFrame
 from .flow import FlowTracker
-from .keyframe import Edge, Keyframe, KeyframeIndex
+from .keyframe import Edge, Keyframe, KeyframeIds, KeyframeIndex
 from .record import FrameRecord
 from .registrar import Observation, Registrar, RegistrationOutcome
 from .timing import StageTimer
@@ -88,18 +88,19 @@ class Tracker:
     space, not with time. A lost frame is registered to the keyframes of ``index`` that look most alike
     (relocalization). Without an index, neither happens.
 
-    In a saved map (``first_keyframe`` > 0: the index holds its keyframes), the first frame is relocalized in it;
-    where it cannot be, the session is a segment of its own (``first_segment``) until a loop closure joins it.
+    New keyframes and segments take their ids from ``ids`` (a saved map's continued, or a map other trackers
+    share). Where the index holds keyframes at the first frame (a saved map, another robot's), the first frame is
+    relocalized in them; where it cannot be, the session is a segment of its own until a loop closure joins it.
     """
 
     def __init__(self, registrar: Registrar, policy: KeyframePolicy[Any], pipeline: PipelineSettings,
-                 mapping: MappingSettings, index: KeyframeIndex | None = None, first_keyframe: int = 0,
-                 first_segment: int = 0) -> None:
+                 mapping: MappingSettings, index: KeyframeIndex | None = None, ids: KeyframeIds | None = None) -> None:
         self.registrar, self.policy, self.settings, self.mapping, self.index = registrar, policy, pipeline, mapping, index
         self.keyframe: Keyframe | None = None
-        self.in_map = first_keyframe > 0 and index is not None
-        self._n_keyframes = first_keyframe
-        self._first_segment = first_segment
+        #: the first frame found keyframes in the index to relocalize in
+        self.in_map = False
+        self.ids = ids if ids is not None else KeyframeIds()
+        self._first_segment = self.ids.segment()
         self._T_kf_last = np.eye(4)  # pose of the last tracked frame in the keyframe
         self._velocity = np.eye(4)  # last relative motion between consecutive tracked frames
         self._velocity_dt: float | None = None  # the seconds it took (None: no motion model)
@@ -107,19 +108,17 @@ class Tracker:
         self._kf_since = 0.0  # when tracking started on the current keyframe
         self._T_odom_map = np.eye(4)  # raw odometry chain <- keyframe world (they part when tracking returns)
         self._lost_in_row = 0
-        self._n_segments = first_segment + 1
         #: follows the keyframe's keypoints between keyframes (pipeline.flow_tracking) instead of matching
         use_flow = pipeline.flow_tracking and registrar.features is not None
         self.flow = FlowTracker(pipeline.flow_min_tracks) if use_flow else None
 
     @classmethod
-    def from_config(cls, config: ResolvedConfig, index: KeyframeIndex | None = None, first_keyframe: int = 0,
-                    first_segment: int = 0) -> Tracker:
+    def from_config(cls, config: ResolvedConfig, index: KeyframeIndex | None = None,
+                    ids: KeyframeIds | None = None) -> Tracker:
         """A tracker with its own stages (a registrar and the keyframe policy) from a resolved config."""
         policy = config.build("keyframes", KeyframePolicy)
         assert policy is not None  # a required kind
-        return cls(Registrar.from_config(config), policy, config.pipeline, config.mapping, index, first_keyframe,
-                   first_segment)
+        return cls(Registrar.from_config(config), policy, config.pipeline, config.mapping, index, ids)
 
     def close(self) -> None:
         """End the threads the tracker's registrar started."""
@@ -162,6 +161,7 @@ class Tracker:
         if not obs.valid_depth:
             return self._fail(obs.frame, rec, "no valid depth in the first frame")
         self._t_last = obs.frame.timestamp
+        self.in_map = self.index is not None and len(self.index) > 0
         if self.in_map:
             found = self._relocalize(obs, rec, timed)
             if found is not None:  # in the map's frame from here on
@@ -256,8 +256,7 @@ class Tracker:
         relation to the map is unknown until the mapper joins the segments by a verified edge)."""
         lost = self._lost_in_row
         T_map = kf.T_world_kf @ self._T_kf_last  # the last tracked pose
-        new = self._make_keyframe(obs, T_map, segment=self._n_segments)
-        self._n_segments += 1
+        new = self._make_keyframe(obs, T_map, segment=self.ids.segment())
         new.T_prev_kf, new.ref_id = self._T_kf_last, kf.kf_id
         self._velocity, self._velocity_dt = np.eye(4), None
         self._t_last = obs.frame.timestamp
@@ -357,8 +356,7 @@ class Tracker:
         if segment is None:
             segment = self.keyframe.segment if self.keyframe is not None else 0
         feats = obs.features
-        kf = Keyframe(self._n_keyframes, obs.frame, feats, obs.prepared, T_world, segment=segment)
-        self._n_keyframes += 1
+        kf = Keyframe(self.ids.keyframe(), obs.frame, feats, obs.prepared, T_world, segment=segment)
         if self.flow is not None and feats is not None:
             ok = np.flatnonzero(feats.has_depth)
             self.flow.seed(kf.kf_id, obs.frame, feats.keypoints_px[ok], ok)

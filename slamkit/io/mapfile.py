@@ -362,13 +362,14 @@ class MapFile:
             assert cur.lastrowid is not None
             return int(cur.lastrowid)
 
-    def add(self, session: int, keyframes: Iterable[tuple[int, RGBDFrame, int, F64, F64 | None, Features | None]],
-            edges: Iterable[SavedEdge], poses: dict[int, F64], frames: Iterable[tuple[float, int, F64]] = ()) -> None:
-        """One transaction: new keyframes (id, the frame as the source gave it, segment, pose, velocity, features),
-        new edges, the current pose of every keyframe in ``poses``, and tracked frames (stamp, their keyframe, their
-        pose in it) whose keyframes are in the file."""
+    def add(self, keyframes: Iterable[tuple[int, int, RGBDFrame, int, F64, F64 | None, Features | None]],
+            edges: Iterable[tuple[int, SavedEdge]], poses: dict[int, F64],
+            frames: Iterable[tuple[int, float, int, F64]] = ()) -> None:
+        """One transaction: new keyframes (session, id, the frame as the source gave it, segment, pose, velocity,
+        features), new edges (session, edge), the current pose of every keyframe in ``poses``, and tracked frames
+        (session, stamp, their keyframe, their pose in it) whose keyframes are in the file."""
         rows = []
-        for kf_id, frame, segment, T, velocity, feats in keyframes:
+        for session, kf_id, frame, segment, T, velocity, feats in keyframes:
             png, jpg = encode_images(frame)
             rows.append((kf_id, session, frame.index, frame.timestamp, segment, _blob(T),
                          None if velocity is None else _blob(velocity), png, jpg,
@@ -376,9 +377,9 @@ class MapFile:
         with self._transaction() as c:
             c.executemany("INSERT INTO keyframes VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)", rows)
             c.executemany("INSERT INTO edges (session, a, b, kind, transform, information) VALUES (?, ?, ?, ?, ?, ?)",
-                          [(session, e.a, e.b, e.kind, _blob(e.T_a_b), _blob(e.information)) for e in edges])
+                          [(session, e.a, e.b, e.kind, _blob(e.T_a_b), _blob(e.information)) for session, e in edges])
             c.executemany("UPDATE keyframes SET pose = ? WHERE id = ?", [(_blob(T), k) for k, T in poses.items()])
-            c.executemany("INSERT INTO frames VALUES (?, ?, ?, ?)", [(session, t, k, _blob(T)) for t, k, T in frames])
+            c.executemany("INSERT INTO frames VALUES (?, ?, ?, ?)", [(s, t, k, _blob(T)) for s, t, k, T in frames])
 
     def finish_session(self, session: int, summary: dict[str, Any], poses: dict[int, F64], segments: dict[int, int],
                        frames: Iterable[tuple[float, int, F64]] = ()) -> None:
@@ -386,11 +387,14 @@ class MapFile:
         tracked since the last keyframe, its summary."""
         with self._transaction() as c:
             c.executemany("INSERT INTO frames VALUES (?, ?, ?, ?)", [(session, t, k, _blob(T)) for t, k, T in frames])
-            c.executemany("UPDATE keyframes SET pose = ?, segment = ? WHERE id = ?",
-                          [(_blob(T), segments[k], k) for k, T in poses.items()])
+            _settle(c, poses, segments)
             c.execute("UPDATE sessions SET finished = ?, summary = ? WHERE id = ?",
                       (_now(), json.dumps(summary, default=str), session))
 
+    def settle(self, poses: dict[int, F64], segments: dict[int, int]) -> None:
+        """Every keyframe's final pose and segment, once the sessions that share the map have ended."""
+        with self._transaction() as c:
+            _settle(c, poses, segments)
 
     def append(self, other: MapFile, placed: dict[int, F64], segments: dict[int, int], links: Iterable[SavedEdge],
                note: dict[str, Any]) -> None:
@@ -416,8 +420,7 @@ class MapFile:
                           "b + ?, kind, transform, information FROM other.edges ORDER BY id", (s0, kf0, kf0))
                 c.execute("INSERT INTO frames SELECT session + ?, stamp, keyframe + ?, pose_in_keyframe FROM "
                           "other.frames ORDER BY rowid", (s0, kf0))
-                c.executemany("UPDATE keyframes SET pose = ?, segment = ? WHERE id = ?",
-                              [(_blob(T), segments[k], k) for k, T in placed.items()])
+                _settle(c, placed, segments)
                 c.executemany("INSERT INTO edges (session, a, b, kind, transform, information) VALUES "
                               "((SELECT session FROM keyframes WHERE id = ?), ?, ?, ?, ?, ?)",
                               [(e.b, e.a, e.b, e.kind, _blob(e.T_a_b), _blob(e.information)) for e in links])
@@ -455,6 +458,11 @@ class _Transaction:
             self.f._lock.release()
         if isinstance(exc, sqlite3.Error):
             raise MapError(f"{self.f.path} cannot be written ({exc}); it holds what was committed before") from exc
+
+
+def _settle(c: sqlite3.Connection, poses: dict[int, F64], segments: dict[int, int]) -> None:
+    c.executemany("UPDATE keyframes SET pose = ?, segment = ? WHERE id = ?",
+                  [(_blob(T), segments[k], k) for k, T in poses.items()])
 
 
 def _decode(blob: bytes, flags: int, dtype: Any) -> NDArray[Any]:

@@ -13,7 +13,7 @@ import time
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -36,9 +36,12 @@ from .keyframe_store import KeyframeStore
 from .surface import SurfaceBuilder
 from .voxel_map import VoxelMap
 
-__all__ = ["MapResult", "Mapper"]
+__all__ = ["Anchor", "MapResult", "Mapper"]
 
 F64 = NDArray[np.float64]
+T = TypeVar("T")
+#: a tracked frame's place in the map: (stamp, keyframe id, T_kf_frame)
+Anchor = tuple[float, int, F64]
 logger = logging.getLogger(__name__)
 
 
@@ -73,7 +76,9 @@ class Mapper:
         self.graph = PoseGraph(backend)
         self.store = KeyframeStore(registrar.registration, place, settings)
         self.background = settings.background
-        self.anchors: list[tuple[float, int, F64]] = []  # (stamp, keyframe, T_kf_frame) per tracked frame
+        self.anchors: list[Anchor] = []  # (stamp, keyframe, T_kf_frame) per tracked frame, every track's
+        #: the anchors of each track (a run; several where robots share the map), in its order
+        self.tracks: dict[int, list[Anchor]] = {}
         self.loops: list[dict[str, Any]] = []
         self.loops_accepted = 0
         self.keyframe_ms: list[float] = []
@@ -82,7 +87,8 @@ class Mapper:
         self._worker: ThreadPoolExecutor | None = None
         self._pending: list[Future[None]] = []
 
-    def on_frame(self, result: FrameResult, timings: dict[str, float]) -> None:
+    def on_frame(self, result: FrameResult, timings: dict[str, float], track: int = 0) -> None:
+        """A frame the tracker of ``track`` decided on (tracks share the mapper one frame at a time)."""
         self._raise_failed()
         if result.T_world_cam is None:
             return
@@ -91,7 +97,9 @@ class Mapper:
         if result.revisit is not None:
             self._submit(self._add_revisit, result.revisit, timings)  # the graph is the worker's alone
         assert result.kf_id is not None and result.T_kf_cur is not None
-        self.anchors.append((result.frame.timestamp, result.kf_id, result.T_kf_cur))
+        anchor = (result.frame.timestamp, result.kf_id, result.T_kf_cur)
+        self.anchors.append(anchor)
+        self.tracks.setdefault(track, []).append(anchor)
         self.store.touch(result.kf_id)
         if self.surface is not None:
             self.surface.raise_failed()
@@ -146,6 +154,14 @@ class Mapper:
             self.registrar.close()
             if self.surface is not None:
                 self.surface.wait()
+
+    def settled(self, read: Callable[[], T]) -> T:
+        """``read()`` of the graph once the work queued so far is done: in the worker, the graph's only user while
+        it runs (a run that shares the mapper ends while others go on); a worker's error is raised."""
+        self._raise_failed()
+        if self._worker is None:
+            return read()
+        return self._worker.submit(read).result()
 
     def close(self) -> None:
         """End the worker without waiting for queued keyframes (a run that stops on an error)."""
@@ -211,7 +227,7 @@ class Mapper:
     def _updated(self) -> None:
         if self.surface is not None:
             self.surface.update(self.graph.poses())
-        for listener in self.listeners:
+        for listener in list(self.listeners):  # (runs that share the mapper join and leave from their threads)
             listener(self)
 
     def _local_edges(self, kf: Keyframe, estimate: dict[int, F64]) -> None:

@@ -5,6 +5,10 @@ callbacks only queue bytes (decoding and tracking happen in the worker). A robot
 ``OUTPUT/NAME/`` (a later stream of the same robot, after that one ended: ``OUTPUT/NAME.2/`` and so on, so nothing is
 overwritten). A robot that disconnects and comes back continues its run: the frames it could not send are a gap,
 counted, and tracking relocalizes. A message that cannot be read is logged with the robot's name and skipped.
+
+With a shared map (``slamkit serve --map FILE``, ``slamkit.session.shared``) every robot's run tracks in the one map:
+each relocalizes in it (the saved keyframes and the ones the other robots make), extends it (unless the map is only
+read), and gets its poses back in the map's frame; the map's own outputs go to ``OUTPUT/map/`` when the server stops.
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ from ..core.errors import SlamkitError
 from ..core.logs import SAID
 from ..core.types import CameraModel
 from ..session.run import Run
+from ..session.shared import SharedMap
 from .transport import SERVER_KEY, key
 from .wire import WireError, check_robot_name, decode_frame, pose_reply, read_camera, read_header, read_json
 
@@ -84,6 +89,7 @@ class _Robot:
         self.queue: queue.Queue[tuple[str, bytes]] = queue.Queue(maxsize=QUEUE)
         self.current: RobotRun | None = None
         self.cameras: dict[str, CameraModel] = {}
+        self.guessed: dict[str, str] = {}  # camera id -> where the robot's source guessed it from
         self.source = ""
         self.streams = 0
         self.alive = False
@@ -136,6 +142,8 @@ class _Robot:
         cam_id, cam, data = read_camera(payload)
         self.cameras[cam_id] = cam
         self.source = str(data.get("source", ""))
+        if data.get("guessed"):
+            self.guessed[cam_id] = str(data["guessed"])[:200]
 
     def _frame(self, payload: bytes) -> None:
         header = read_header(payload)
@@ -155,7 +163,9 @@ class _Robot:
         cam = self._camera_of(header.camera)
         frame = decode_frame(payload, header, cam)
         run = current.run
-        run.note_camera(CameraChoice(cam, f"sent by robot {self.name}: {self.source or 'its source'}"))
+        guess = self.guessed.get(header.camera)
+        run.note_camera(CameraChoice(cam, f"sent by robot {self.name}: {self.source or 'its source'}"
+                                     + (f", which guessed it: {guess}" if guess else ""), guessed=guess is not None))
         result = run.process(frame)
         c = current.counts
         c.frames += 1
@@ -187,7 +197,8 @@ class _Robot:
             except SlamkitError as exc:  # (a port taken): the robot is mapped all the same
                 self.server.log(f"{self.name}: no live view ({exc}); its run goes on without one")
         folder = self.server.folder_for(self.name)
-        run = Run(self.server.config, folder, log=lambda line: self.server.log(f"{self.name}: {line}"))
+        run = Run(self.server.config, folder, log=lambda line: self.server.log(f"{self.name}: {line}"),
+                  shared=self.server.map, label=f"robot {self.name}: {self.source or 'its source'}, stream {stream}")
         run.open()
         if self.view is not None:
             run.observers.append(self.view)
@@ -251,12 +262,14 @@ class _Robot:
 
 class Server:
     """Serves robots over an open Zenoh ``session``: runs of ``config`` into ``output``; ``log`` gets the lines a
-    server operator reads (a robot's stream starts or ends, a message skipped)."""
+    server operator reads (a robot's stream starts or ends, a message skipped). With ``map`` every run tracks in
+    that one map, which ``close`` finishes (the server owns it from here on)."""
 
     def __init__(self, session: Any, config: ResolvedConfig, output: Path, log: Callable[[str], None] = print,
                  idle_timeout_s: float = 300.0, make_view: Callable[[str], Any] | None = None,
-                 max_robots: int = 32) -> None:
+                 max_robots: int = 32, map: SharedMap | None = None) -> None:
         self.z, self.config, self.output = session, config, Path(output)
+        self.map = map
         #: a live view for a robot's run (its name given): a RunObserver with a close()
         self.make_view = make_view
         self._log_lock = threading.Lock()
@@ -348,3 +361,16 @@ class Server:
         for robot in robots:
             robot.thread.join()
             robot.close()
+        if self.map is not None:
+            self._close_map(self.map)
+
+    def _close_map(self, shared: SharedMap) -> None:
+        """The shared map finished once every robot's run has: its outputs, the file's final poses."""
+        try:
+            mapped = shared.close()
+        except SlamkitError as exc:
+            self.log(f"map: error: {exc}; {shared.map.path} keeps what was committed")
+            return
+        if mapped is not None:
+            self.log(f"map: {len(mapped.keyframe_poses)} keyframes -> {shared.map.path}; the map's outputs in "
+                     f"{shared.outputs.folder}")

@@ -145,12 +145,17 @@ class RunOutputs:
             if writer is not None:
                 writer.close()
 
-    def write_map(self, result: MapResult, graph: PoseGraph) -> None:
-        """The optimized trajectory, the pose graph, the maps and the floor plan; ``result.summary`` learns the
-        graph file's name."""
-        with replacing(self.folder / "trajectory.txt") as tmp, TrajectoryWriter(tmp) as traj:
-            for stamp, T in result.frames:
+    def write_trajectory(self, name: str, frames: list[tuple[float, NDArray[np.float64]]]) -> None:
+        """A trajectory file (stamp, T_world_cam per frame), whole or the previous one."""
+        with replacing(self.folder / name) as tmp, TrajectoryWriter(tmp) as traj:
+            for stamp, T in frames:
                 traj.write(stamp, T)
+
+    def write_map(self, result: MapResult, graph: PoseGraph, trajectory: bool = True) -> None:
+        """The optimized trajectory (unless not ``trajectory``: a map several runs shared), the pose graph, the maps
+        and the floor plan; ``result.summary`` learns the graph file's name."""
+        if trajectory:
+            self.write_trajectory("trajectory.txt", result.frames)
         with replacing(self.folder / "keyframes.g2o") as tmp:
             saved = graph.save(tmp)  # None: the backend writes no graph file
         result.summary["graph_file"] = "keyframes.g2o" if saved else None

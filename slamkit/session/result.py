@@ -84,12 +84,13 @@ class RunResult:
 def _map_lines(m: dict[str, Any] | None) -> list[str]:
     if not m:
         return []
-    if not m["saved_keyframes"]:
+    if "localized" not in m:
         return [f"map {m['file']}: a new map, {m['new_keyframes']} keyframes saved"]
     n_out = len(m["not_localized"])
-    return [f"map {m['file']}: {m['saved_keyframes']} saved keyframes (opened in {m['open_s'] + m['load_s']:.2f} s); "
-            f"{m['localized']} frames localized in it, {n_out} not (stats.json map.not_localized)"
-            + ("" if m["localize"] else f"; {m['new_keyframes']} keyframes added")]
+    opened = (f"{m['saved_keyframes']} saved keyframes (opened in {m['open_s'] + m['load_s']:.2f} s)"
+              if m["saved_keyframes"] else "a new map")
+    return [f"map {m['file']}: {opened}; {m['localized']} frames localized in it, {n_out} not (stats.json "
+            "map.not_localized)" + ("" if m["localize"] else f"; {m['new_keyframes']} keyframes added")]
 
 
 def _mapping_lines(m: dict[str, Any] | None) -> list[str]:
@@ -97,7 +98,11 @@ def _mapping_lines(m: dict[str, Any] | None) -> list[str]:
         return []
     if "error" in m:
         return [f"mapping failed ({m['error']}): trajectory.txt holds the odometry chain, and no map or graph was written"]
-    out = [f"{m['keyframes']} keyframes, {m['loops_accepted']} loop closures, map {m['map_points']} points"]
+    if "shared_map" in m:  # a robot's run in the map robots share: the map goes on after it
+        out = [f"{m['keyframes']} keyframes in the shared map so far, {m['loops_accepted']} loop closures; its map "
+               f"files are written to {m['shared_map']} when the server stops"]
+    else:
+        out = [f"{m['keyframes']} keyframes, {m['loops_accepted']} loop closures, map {m['map_points']} points"]
     apart = [g["segment"] for g in m["segments"] if not g["in_map"]]
     if len(m["segments"]) > 1:
         n = len(m["segments"]) - 1

@@ -12,6 +12,7 @@ import queue
 import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
+from contextlib import AbstractContextManager, nullcontext
 from dataclasses import replace
 from pathlib import Path
 from typing import Any, Protocol
@@ -22,19 +23,20 @@ from numpy.typing import NDArray
 from .._version import __version__
 from ..contract.config import ResolvedConfig
 from ..contract.kinds import call_plugin
-from ..contract.stages import Backend, BundleAdjuster, PlaceRecognizer, Sink, SurfaceFusion
+from ..contract.stages import Sink
 from ..core.camera import CameraChoice
 from ..core.errors import PluginError, SlamkitError
-from ..core.evaluation import absolute_trajectory_error, ate_in_frame, evaluate, map_in_ground_truth
+from ..core.evaluation import absolute_trajectory_error, evaluate, map_in_ground_truth
 from ..core.logs import SAID, RunLog, in_run_context
 from ..core.types import RGBDFrame, StampedPose, UnreadableFrame
+from ..frontend.keyframe import KeyframeIds
 from ..frontend.record import FrameRecord
-from ..frontend.registrar import Registrar
 from ..frontend.tracker import FrameResult, Tracker
 from ..mapping.mapper import Mapper, MapResult
-from .maps import MapSession
+from .maps import MapSession, ate_in_saved_frame
 from .outputs import RunOutputs
 from .result import RunResult, stage_stats
+from .shared import SharedMap, build_mapper
 
 __all__ = ["Prefetcher", "Run", "RunObserver", "timed_frames"]
 
@@ -160,12 +162,19 @@ class Run:
 
     def __init__(self, config: ResolvedConfig, output: Path, overwrite: bool = False,
                  log: Callable[[str], None] | None = None, map: MapSession | None = None,
-                 inputs: Sequence[Path] = ()) -> None:
+                 inputs: Sequence[Path] = (), shared: SharedMap | None = None, label: str = "") -> None:
         self.config = config
         #: files the run reads (its recording, its config): ``overwrite`` never deletes them
         self.inputs = tuple(inputs)
+        #: the map several runs track in at once (``slamkit serve --map``): its mapper and map file are the run's
+        self.shared = shared
         #: the map file the run relocalizes in and (unless it localizes only) saves into
-        self.map = map
+        self.map = map if shared is None else shared.map
+        #: what the run maps, as its session of a map file names it (the recording, the robot)
+        self.label = label
+        #: the run's track of the mapper (several where runs share it)
+        self.track = 0
+        self._turn: AbstractContextManager[Any] = nullcontext() if shared is None else shared.turn
         self._say = log
         self._overwrite = overwrite
         self.outputs = RunOutputs(output)
@@ -180,6 +189,7 @@ class Run:
         #: what watches the run: the pipeline's sinks, then any added (a live view) before ``start``
         self.observers: list[RunObserver] = [SinkObserver(s) for s in config.build_all("sinks", Sink)]
         self._started: list[RunObserver] = []
+        self._ground_truth: list[StampedPose] | None = None
 
     def open(self) -> None:
         """The run folder made ready (refused where it holds a run, unless ``overwrite``), run.log started and the
@@ -200,26 +210,28 @@ class Run:
     def start(self, ground_truth: list[StampedPose] | None = None) -> None:
         """Open the trajectories, build the tracker and the mapper (each with its own stages), and tell the
         observers (the sinks, a live view) that the run starts (with the recording's ``ground_truth``)."""
+        self._ground_truth = ground_truth
         self.outputs.open_trajectories()
         c = self.config
-        backend = c.build("backend", Backend)
-        assert backend is not None  # a required kind
-        self.mapper = Mapper(Registrar.from_config(c), backend, c.build("loop_closure", PlaceRecognizer), c.mapping,
-                             c.build("bundle_adjustment", BundleAdjuster), c.build("surface", SurfaceFusion))
-        first = (0, 0)
-        if self.map is not None:
-            self.map.attach(self.mapper, self.mapper.registrar, c)
-            first = (self.map.first_keyframe, self.map.first_segment)
-        self.tracker = Tracker.from_config(c, index=self.mapper.store, first_keyframe=first[0], first_segment=first[1])
+        ids = None
+        if self.shared is not None:
+            self.mapper, ids = self.shared.mapper, self.shared.ids
+            self.track = self.shared.join(self.outputs.folder.name, self.label)
+        else:
+            self.mapper = build_mapper(c)
+            if self.map is not None:
+                self.map.attach(self.mapper, self.mapper.registrar, c)
+                self.map.join(self.track, self.label)
+                ids = KeyframeIds(self.map.first_keyframe, self.map.first_segment)
+        self.tracker = Tracker.from_config(c, index=self.mapper.store, ids=ids)
         self.mapper.listeners.append(self._graph_updated)
         for o in self.observers:
             o.on_start(self, ground_truth)
             self._started.append(o)
 
     def _graph_updated(self, mapper: Mapper) -> None:
-        """In the mapper's thread, after each graph update: the map file commits, the observers see the graph."""
-        if self.map is not None:
-            self.map.commit(mapper)
+        """In the mapper's thread, after each graph update (the map file has committed it): the observers see the
+        graph."""
         if self.observers:
             poses, edges = mapper.graph.poses(), list(mapper.graph.edges)
             for o in self.observers:
@@ -265,21 +277,22 @@ class Run:
         """Track one frame (``wait_ms``: how long the caller waited for it) and hand it to the mapper and sinks."""
         assert self.tracker is not None and self.mapper is not None, "start() first"
         t1 = time.perf_counter()
-        try:
-            result = self.tracker.process(frame)
-        except PluginError as exc:  # the plugin and its method are named; the frame is the run's to name
-            raise PluginError(f"frame {frame.index} (t={frame.timestamp:.6f}): {exc}") from exc
-        result.source_frame = frame
-        rec = result.record
-        rec.timings_ms["decode"] = frame.meta.get("decode_ms", wait_ms)
-        rec.timings_ms["decode_wait"] = wait_ms
-        if result.new_keyframe is not None and self.map is not None:
-            self.map.note_frame(result.new_keyframe.kf_id, frame)  # before the mapper's thread can commit it
         mapper_failed = None
-        try:
-            self.mapper.on_frame(result, rec.timings_ms)
-        except SlamkitError as exc:  # raised once this frame is kept: its pose was computed
-            mapper_failed = exc
+        with self._turn:  # (a map runs share: one frame at a time, so keyframes reach the mapper in id order)
+            try:
+                result = self.tracker.process(frame)
+            except PluginError as exc:  # the plugin and its method are named; the frame is the run's to name
+                raise PluginError(f"frame {frame.index} (t={frame.timestamp:.6f}): {exc}") from exc
+            result.source_frame = frame
+            rec = result.record
+            rec.timings_ms["decode"] = frame.meta.get("decode_ms", wait_ms)
+            rec.timings_ms["decode_wait"] = wait_ms
+            if result.new_keyframe is not None and self.map is not None:
+                self.map.note_frame(result.new_keyframe.kf_id, frame, self.track)  # before the mapper commits it
+            try:
+                self.mapper.on_frame(result, rec.timings_ms, self.track)
+            except SlamkitError as exc:  # raised once this frame is kept: its pose was computed
+                mapper_failed = exc
         rec.timings_ms["total"] = (time.perf_counter() - t1) * 1e3
         summary = self.result
         if result.T_world_cam is not None:
@@ -299,14 +312,14 @@ class Run:
         return result
 
     def finish(self, ground_truth: list[StampedPose] | None = None) -> RunResult:
-        """Close the trajectories, optimize and write the map, evaluate against ``ground_truth`` and write
-        stats.json. A mapping failure is recorded, and the odometry trajectory stays on disk. The run's threads
-        end, and so does run.log."""
+        """Close the trajectories, optimize and write the map, evaluate against ``ground_truth`` (default: the one
+        ``start`` was given) and write stats.json. A mapping failure is recorded, and the odometry trajectory stays
+        on disk. The run's threads end, and so does run.log."""
         try:
-            return self._finish(ground_truth)
+            return self._finish(ground_truth if ground_truth is not None else self._ground_truth)
         finally:
             self._close_threads()
-            if self.map is not None:
+            if self.map is not None and self.shared is None:
                 self.map.close()
             self.close_log()
 
@@ -315,10 +328,14 @@ class Run:
         summary = self.result
         optimized: list[tuple[float, F64]] | None = None
         mapped: MapResult | None = None
-        if self.mapper is not None and self.mapper.anchors:
+        if self.mapper is not None and self.mapper.tracks.get(self.track):
             try:
-                mapped = self.mapper.finalize()
-                self.outputs.write_map(mapped, self.mapper.graph)
+                if self.shared is not None:  # the map goes on: this run's frames at the graph's poses now
+                    mapped = self.shared.result_for(self.track)
+                    self.outputs.write_trajectory("trajectory.txt", mapped.frames)
+                else:
+                    mapped = self.mapper.finalize()
+                    self.outputs.write_map(mapped, self.mapper.graph)
                 summary.mapping, optimized = mapped.summary, mapped.frames
                 if mapped.floor is not None:
                     self.log(f"floor plan: {mapped.floor.line()}")
@@ -360,38 +377,29 @@ class Run:
 
     def _finish_map(self, mapped: MapResult | None, ground_truth: list[StampedPose] | None,
                     final: list[tuple[float, F64]]) -> None:
-        """The map file's session: closed with the final poses; which frames are localized in the saved map, and
-        their ATE in its frame (the first session's ground-truth alignment, not aligned again)."""
+        """The map file's session: closed with the final poses; which frames are localized in the map, and their ATE
+        in its frame (the first session's ground-truth alignment, not aligned again)."""
         m, mapper, s = self.map, self.mapper, self.result
         assert m is not None and mapper is not None
-        inside = [r.index for r in self.records if r.status == "ok" and r.keyframe is not None and m.saved
-                  and mapped is not None and m.in_map(mapper, r.keyframe)]
-        s.map = {"file": str(m.path), "localize": m.localize, "saved_keyframes": m.first_keyframe,
-                 "new_keyframes": m.committed if not m.localize else len(mapper.store) - m.first_keyframe,
-                 "open_s": round(m.timings_s["open"], 3), "load_s": round(m.timings_s.get("load", 0.0), 3)}
-        if m.saved:
-            s.map.update(localized=len(inside), not_localized=sorted({r.index for r in self.records} - set(inside)))
-        T_gt_map = m.ground_truth_alignment()
+        s.map = m.localization(self.track, mapper, self.records, mapped is not None, shared=self.shared is not None)
         ev = s.evaluation
+        T_gt_map = m.ground_truth_alignment()
         if ev is not None and "ate" in ev and T_gt_map is not None and ground_truth:
-            t = np.array([stamp for stamp, _ in final])
-            try:
-                ev["ate_in_saved_frame"] = ate_in_frame(t, np.array([T for _, T in final]),
-                                                        np.array([p.timestamp for p in ground_truth]),
-                                                        np.array([p.T_world_cam for p in ground_truth]), T_gt_map).as_dict()
-            except SlamkitError as exc:
-                ev["ate_in_saved_frame"] = {"error": str(exc)}
+            ev["ate_in_saved_frame"] = ate_in_saved_frame(final, ground_truth, T_gt_map)
         record = {"frames": s.frames, "tracked": s.tracked, "evaluation": ev, "map": s.map}
         if T_gt_map is None and ev is not None and "T_gt_est" in ev and not m.saved:
             record["T_gt_map"] = ev["T_gt_est"]  # the map's frame in the ground truth's: later sessions are scored by it
-        m.finish(mapper, mapped, record)
+        m.finish(self.track, mapper, None if mapped is None else mapped.keyframe_poses, record)
 
     def _close_threads(self) -> None:
-        """No thread of the run outlives it (``finish`` finalized the mapper where it had work)."""
+        """No thread of the run outlives it (``finish`` finalized the mapper where it had work); a map runs share
+        keeps its mapper, which no longer tells this run of its updates."""
         if self.tracker is not None:
             self.tracker.close()
-        if self.mapper is not None:
+        if self.mapper is not None and self.shared is None:
             self.mapper.close()
+        elif self.mapper is not None and self._graph_updated in self.mapper.listeners:
+            self.mapper.listeners.remove(self._graph_updated)
 
     def close_log(self) -> None:
         """Stop writing run.log and give the folder's lock back (``finish`` does; this is for a run that never got

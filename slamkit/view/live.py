@@ -72,14 +72,15 @@ class LiveView:
         self._put("log", ("info", f"run started into {run.outputs.folder}{gt}", time.time()))
         if run.mapper is not None and run.mapper.surface is not None:  # the mesh as it grows
             run.mapper.surface.listeners.append(self._on_mesh)
-        if run.map is not None and run.map.saved and run.mapper is not None:
+        if run.map is not None and run.mapper is not None and len(run.mapper.store):
             self._saved_map(run)
 
     def _saved_map(self, run: Run) -> None:
-        """The saved map a session starts from: its keyframes' shares of the map (the store keeps them; the frames'
-        images are gone once loaded), drawn before the first frame, where the graph updates move them."""
+        """The map a session starts from (saved, and, where robots share it, what the others mapped so far): its
+        keyframes' shares of the map (the store keeps them; the frames' images are gone once inserted), drawn before
+        the first frame, where the graph updates move them."""
         assert run.map is not None and run.mapper is not None
-        saved = run.mapper.store.records[:run.map.first_keyframe]
+        saved = list(run.mapper.store.records)
         for r in saved:
             step = max(1, len(r.cloud_cam) // SAVED_POINTS)
             self._put("saved", KeyframeUpdate(r.kf.kf_id, r.kf.frame.timestamp, r.kf.T_world_kf.copy(),
@@ -122,6 +123,9 @@ class LiveView:
             self._cond.notify_all()
 
     def on_finish(self, run: Run, mapped: MapResult | None) -> None:
+        surface = run.mapper.surface if run.mapper is not None else None
+        if surface is not None and self._on_mesh in surface.listeners:  # (a shared map's surface goes on)
+            surface.listeners.remove(self._on_mesh)
         s = run.result
         pts = np.zeros((0, 3), np.float32)
         cols = np.zeros((0, 3), np.uint8)
