@@ -36,6 +36,7 @@ from .core.errors import (
     MappingError,
     PluginError,
     RegistrationError,
+    RunWarning,
     SlamkitError,
     SourceError,
 )
@@ -81,6 +82,7 @@ __all__ = [
     "RegistrationError",
     "RegistrationResult",
     "RunResult",
+    "RunWarning",
     "Session",
     "Sink",
     "SlamkitError",

@@ -45,6 +45,8 @@ def test_compare_writes_every_output_and_resumes(two_recordings, tmp_path, capsy
     args = ["compare", *map(str, two_recordings), "--vary", "registration.type=gicp,point_to_plane", "-j", "2", "-q",
             "-o", str(out)]
     assert main(args) == 0
+    said = capsys.readouterr().out  # the ranking, on the terminal as in the report
+    assert "1. registration.type=" in said and "2. registration.type=" in said and "over 2 sample(s)" in said
     rows = _rows(out)
     assert len(rows) == 4 and all(r["status"] == "ok" for r in rows)
     assert all(r["ate_cm"] < 2.0 and r["icp_median_ms"] > 0 and r["peak_rss_mb"] > 50 for r in rows)
@@ -222,3 +224,15 @@ def test_the_report_draws_the_ground_truth_of_the_span_that_was_run():
     assert t_gt[inside].min() >= 2.95 and t_gt[inside].max() <= 6.55
     assert inside.sum() == pytest.approx((6.5 - 3.0 + 0.1) / 0.01, abs=3)
     assert not in_span(t_gt, []).any()
+
+
+def test_the_reference_verdict_does_not_outrun_its_samples():
+    from slamkit.tools.statistics import PairTest, VariantSummary, reference_lines
+
+    ranked = [VariantSummary("icp", 3, 0, {"mean": 1.0}), VariantSummary("irls", 3, 0, {"mean": 1.2})]
+    ref = {"title": "The thesis", "says": "IRLS wins.", "best": "irls"}
+    unsure = PairTest("icp", "irls", 3, -0.2, 0.25, 0.25, "too few samples to tell (icp lower on 3 of 3 samples)")
+    line = reference_lines(ref, ranked, [unsure])[-1]
+    assert "can neither confirm nor contradict it" in line and "does not agree" not in line
+    sure = PairTest("icp", "irls", 9, -0.2, 0.004, 0.004, "icp is better (p=0.004 after Holm; icp lower on 9 of 9 samples)")
+    assert "does not agree, significantly" in reference_lines(ref, ranked, [sure])[-1]

@@ -139,6 +139,16 @@ def test_real_library_initializes_and_reports_no_device():
     assert openni2.is_initialized()
 
 
+@pytest.mark.skipif(not (Path(default_library_dir()) / "libOpenNI2.so").exists(),
+                    reason="Debian's libopenni2-0/libopenni2-dev not installed (.ci/run installs them)")
+def test_a_run_without_its_device_writes_nothing(tmp_path, capsys):
+    from slamkit.cli import main
+
+    assert main(["run", "--set", "source.type=openni2", "-o", str(tmp_path / "run")]) == 2
+    assert "no devices found" in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()  # no folder with a config and an empty log
+
+
 def test_oni_files_are_detected(tmp_path, catalog):
     from slamkit.session.recording import detect_source
 

@@ -44,9 +44,19 @@ def test_a_run_fed_frame_by_frame_gives_the_run_over_the_source(tmp_path, small_
     source = session.source()
     for frame in source.frames():
         run.process(frame)
-    fed = run.finish(source.ground_truth())
+    fed = run.finish()  # scored against the recording's ground truth without being handed it
     whole = session.run(tmp_path / "whole", progress=False)
     assert fed.tracked == whole.tracked == 12
     assert (tmp_path / "fed" / "trajectory.txt").read_text() == (tmp_path / "whole" / "trajectory.txt").read_text()
     assert fed.evaluation is not None and whole.evaluation is not None
     assert abs(fed.evaluation["ate"]["rmse_m"] - whole.evaluation["ate"]["rmse_m"]) < 1e-9
+
+
+def test_what_a_script_must_know_is_a_python_warning(tmp_path, monkeypatch, small_tum):
+    import pytest
+
+    monkeypatch.chdir(tmp_path)
+    with pytest.warns(slamkit.RunWarning, match=r"no output= given: the run was written to runs[/\\]") as told:
+        result = slamkit.run(small_tum)
+    assert [p.name for p in (tmp_path / "runs").iterdir()] == [result.output_dir.name]
+    assert len(told) == 1 + len(result.warnings)

@@ -128,3 +128,26 @@ def test_a_view_that_cannot_open_leaves_the_robot_mapped(config: Any, tmp_path: 
         server.close()
     assert any("r1: no live view (--view foxglove: cannot serve" in line for line in lines)
     assert sorted(p.name for p in (tmp_path / "srv").iterdir()) == ["r1"]  # one run folder, not one per frame
+
+
+def test_a_camera_the_robot_guessed_stays_a_guess_on_the_server(config: Any, tmp_path: Path) -> None:
+    import json
+
+    from slamkit.network.wire import camera_message, encode_frame
+
+    frames = list(slamkit.Session.open(slamkit.open_recording()).frames(limit=2, depth_model=False))
+    z = FakeZenoh()
+    lines: list[str] = []
+    server = Server(z, config, tmp_path / "srv", log=lines.append)
+    try:
+        z.send("r1", "camera", camera_message("s1", frames[0].camera, "test", guessed="the folder name 'fr1_desk'"))
+        for seq, f in enumerate(frames):
+            z.send("r1", "frame", encode_frame(f, "s1", seq, time.time()))
+        z.send("r1", "end", b'{"stream": "s1", "last": 1}')
+        assert _until(lambda: (tmp_path / "srv" / "r1" / "stats.json").exists(), 60)
+    finally:
+        server.close()
+    stats = json.loads((tmp_path / "srv" / "r1" / "stats.json").read_text())
+    assert stats["camera"]["guessed"] and "which guessed it: the folder name 'fr1_desk'" in stats["camera"]["origin"]
+    assert any("the camera is a guess" in w for w in stats["warnings"])
+    assert any("r1: warning: the camera is a guess" in line for line in lines)

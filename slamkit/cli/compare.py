@@ -8,6 +8,7 @@ from typing import Any
 
 from ..session.recording import sample_recording
 from ..tools.compare import Plan, Study, Variant, base_config_file, compare, load_study, make_executor, parse_vary
+from ..tools.report import summary_lines
 from ._common import EXIT_FAILED, EXIT_OK
 
 
@@ -50,5 +51,7 @@ def main(args: argparse.Namespace) -> int:
     executor = make_executor(args.executor, args.jobs, args.address, args.cpus_per_task, args.ship)
     rows = compare(plan, executor, progress=not args.quiet)
     failed = sum(1 for r in rows if r["status"] != "ok")
+    for line in summary_lines(rows, plan):
+        print(line)
     print(f"{len(rows)} runs ({failed} failed): {output}/report.html, results.csv, results.json")
     return EXIT_FAILED if failed == len(rows) else EXIT_OK

@@ -63,9 +63,14 @@ def main(args: argparse.Namespace) -> int:
     log = (lambda line: None) if args.quiet else say
     source = session.source()
     text = f"{session.source_name} {session.recording.name if session.recording else ''}".strip()
-    streamer = Streamer(z, options, text, log)
+    choice = source.camera_choice
+    guessed = choice.origin if choice is not None and choice.guessed else None
+    streamer = Streamer(z, options, text, log, guessed=guessed)
     say(f"{options.robot}: {text} -> {args.to} ({'reliable' if options.reliable else 'live'}, colour "
         f"{options.color}, depth {options.depth})")
+    if guessed is not None:
+        say(f"{options.robot}: warning: the camera is a guess ({guessed}); the server is told so. Give the recording "
+            "a camera.yaml, or --set source.camera=FILE (docs/guide/own-data.md)")
     try:
         report = streamer.run(itertools.islice(source.frames(), session.config.pipeline.max_frames), source.live)
     finally:

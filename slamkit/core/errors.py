@@ -16,6 +16,7 @@ __all__ = [
     "OutputError",
     "PluginError",
     "RegistrationError",
+    "RunWarning",
     "SlamkitError",
     "SourceError",
     "unknown_message",
@@ -53,6 +54,11 @@ class MappingError(SlamkitError):
 
 class OutputError(SlamkitError):
     """An output cannot be written: a folder that is a file or read-only, a full disk, a run folder already used."""
+
+
+class RunWarning(UserWarning):
+    """What a user of the Python API must know about a run (a guessed camera, ground truth that cannot be read,
+    where the outputs went when no folder was given): ``slamkit.run`` warns with it, the command line prints it."""
 
 
 class RegistrationError(SlamkitError):

@@ -197,8 +197,11 @@ class Streamer:
     """Streams frames over an open Zenoh ``session`` to a ``slamkit serve``; ``log`` gets its status lines."""
 
     def __init__(self, session: Any, options: StreamOptions, source_text: str,
-                 log: Callable[[str], None] = lambda line: None, status_every_s: float = 2.0) -> None:
+                 log: Callable[[str], None] = lambda line: None, status_every_s: float = 2.0,
+                 guessed: str | None = None) -> None:
         self.z, self.options, self.source_text, self.log = session, options, source_text, log
+        #: where the source guessed its camera from (None: it knows it), told to the server with the camera
+        self.guessed = guessed
         self.stream = uuid.uuid4().hex[:16]
         self.report = StreamReport()
         self._final = threading.Event()
@@ -257,7 +260,7 @@ class Streamer:
         self._last_reply = data
 
     def _send_camera(self, frame: RGBDFrame) -> None:
-        msg = camera_message(self.stream, frame.camera, self.source_text)
+        msg = camera_message(self.stream, frame.camera, self.source_text, self.guessed)
         if msg != self._camera:
             self._camera = msg
             self.z.put(key(self.options.robot, "camera"), msg)

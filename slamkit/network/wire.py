@@ -60,9 +60,11 @@ def camera_id(cam: CameraModel) -> str:
     return hashlib.sha1(text.encode()).hexdigest()[:12]
 
 
-def camera_message(stream: str, cam: CameraModel, source: str) -> bytes:
+def camera_message(stream: str, cam: CameraModel, source: str, guessed: str | None = None) -> bytes:
+    """The camera message of a stream; ``guessed``: where the robot's source guessed the camera from (the server
+    warns as a run does)."""
     return json.dumps({"v": VERSION, "stream": stream, "id": camera_id(cam), "camera": camera_to_dict(cam),
-                       "source": source}).encode()
+                       "source": source, "guessed": guessed}).encode()
 
 
 def read_json(payload: bytes, what: str) -> dict[str, Any]:

@@ -15,6 +15,7 @@ import signal
 import sys
 import threading
 import time
+import warnings
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from datetime import datetime
@@ -27,7 +28,7 @@ from ..contract.config import ResolvedConfig, load_config
 from ..contract.kinds import call_plugin
 from ..contract.registry import PluginCatalog
 from ..contract.stages import Source
-from ..core.errors import ConfigError, PluginError, SlamkitError, SourceError
+from ..core.errors import ConfigError, PluginError, RunWarning, SlamkitError, SourceError
 from ..core.logs import SAID
 from ..core.sensor import apply_depth_model
 from ..core.types import RGBDFrame, StampedPose, UnreadableFrame, readable
@@ -130,10 +131,17 @@ class Session:
 
     def start(self, output: str | Path, overwrite: bool = False) -> Run:
         """A run into ``output`` fed by the caller, frame by frame (a network stream): ``process`` each frame,
-        then ``finish``."""
+        then ``finish`` (scored against the recording's ground truth, where it has one)."""
+        gt = None
+        if self.recording is not None:  # (a recording's, never a live device's: it is not opened here)
+            source = self.source()
+            try:
+                gt = self._ground_truth_for_view(source)
+            finally:
+                source.close()
         run = Run(self.config, Path(output), overwrite)
         run.open()
-        run.start()
+        run.start(gt)
         return run
 
     def run(self, output: str | Path | None = None, progress: bool | None = None, overwrite: bool = False,
@@ -153,14 +161,18 @@ class Session:
     def _run(self, out: Path, progress: bool | None, overwrite: bool, log: Callable[[str], None] | None,
              observers: Sequence[RunObserver], map_path: str | Path | None, localize: bool) -> RunResult:
         run = Run(self.config, out, overwrite, log, inputs=self._inputs())
-        run.open()
+        source = self.source()  # first: a device that is not there (or a recording that cannot be read) writes nothing
+        try:
+            run.open()
+        except BaseException:
+            source.close()
+            raise
         run.observers.extend(observers)
-        source = self.source()
         try:
             if map_path is not None:
                 rec = self.recording
                 label = str(rec.path.resolve()) if rec is not None and rec.path is not None else self.source_name
-                run.map = MapSession(map_path, localize, source=label)
+                run.map, run.label = MapSession(map_path, localize), label
             run.note_camera(source.camera_choice)  # (a view shows it from the start)
             run.start(self._ground_truth_for_view(source))
             self._feed(run, source, self.config.pipeline.progress if progress is None else progress)
@@ -313,4 +325,9 @@ def run(
     or to add a session to (``localize``: only localize in it, the file unchanged)."""
     rec = recording if recording is not None or config is not None else open_recording()
     session = Session.open(rec, config=config, overrides=overrides, plugins=plugins)
-    return session.run(output, progress=progress, map=map, localize=localize)
+    result = session.run(output, progress=progress, map=map, localize=localize)
+    told = [*result.warnings, *([] if output is not None else [f"no output= given: the run was written to "
+                                                                 f"{result.output_dir}"])]
+    for text in told:  # (the command line prints them; a script sees them as Python warnings)
+        warnings.warn(text, RunWarning, stacklevel=2)
+    return result

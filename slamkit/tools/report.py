@@ -62,6 +62,21 @@ def _esc(value: Any) -> str:
     return html.escape(str(value))
 
 
+def summary_lines(rows: list[dict[str, Any]], plan: Plan) -> list[str]:
+    """The ranking (and the reference's finding beside the measured one) in a few lines, for the terminal."""
+    from .statistics import pairwise, reference_lines, summarize
+
+    order = [v.name for v in plan.variants if any(r["variant"] == v.name for r in rows)]
+    ranked = summarize(rows, order)
+    out = [f"{s.rank}. {s.variant}: ATE " + (f"{s.ate['mean']:.2f} cm mean, {s.ate['min']:.2f} to {s.ate['max']:.2f} "
+                                             f"over {s.samples} sample(s)" if s.ate else "none")
+           + (f", {s.proc_ms['p50']:.1f} ms/frame p50" if s.proc_ms else "") + (f", {s.failed} failed" if s.failed else "")
+           for s in ranked]
+    if plan.reference:
+        out += reference_lines(plan.reference, ranked, pairwise(rows, order, plan.alpha))
+    return out
+
+
 def write_report(rows: list[dict[str, Any]], plan: Plan, executor: str) -> Path:
     """``report.html`` from every row so far: what was compared, the ranking, what each variant changes, the paired
     tests, the reference's finding beside the measured one, the plots, ATE per sample and each variant's config."""
@@ -76,7 +91,7 @@ def write_report(rows: list[dict[str, Any]], plan: Plan, executor: str) -> Path:
     plots = plan.output / "plots"
     plots.mkdir(exist_ok=True)
     parts = [_HEAD, *_intro(rows, plan, executor), *_ranking(ranked), *_diffs(config_diffs(rows, order), order)]
-    parts += _tests(tests, ranked, plan.alpha, friedman(rows, order))
+    parts += _tests(tests, ranked, plan.alpha, friedman(rows, order), overlapping=len(plan.starts) > 1)
     if plan.reference:
         parts += ["<h2>Against the reference</h2>", *(f"<p>{_esc(line)}</p>" for line in
                                                        reference_lines(plan.reference, ranked, tests))]
@@ -158,8 +173,14 @@ def _diffs(diffs: dict[str, ConfigDiff], order: list[str]) -> list[str]:
     return [*out, "</table>"]
 
 
+#: the caveat where samples are start windows of one recording
+_OVERLAP = (" <b>Caveat:</b> samples that start at different frames of one recording share most of their frames, so "
+            "they are not independent, as the tests assume: read their p-values as optimistic, and count the "
+            "recordings, not the start frames, as the evidence.")
+
+
 def _tests(tests: list[PairTest], ranked: list[VariantSummary], alpha: float,
-           friedman_result: tuple[int, float, float] | None) -> list[str]:
+           friedman_result: tuple[int, float, float] | None, overlapping: bool = False) -> list[str]:
     if not tests:
         return []
     top = ranked[0].variant
@@ -178,7 +199,8 @@ def _tests(tests: list[PairTest], ranked: list[VariantSummary], alpha: float,
                    f"({'the variants differ' if p < alpha else 'no difference shown'} at {alpha}).")
     out = [f"<h2>Is a difference real?</h2><p class='note'>Paired over the samples both variants tracked: the "
            f"Wilcoxon signed-rank test (two-sided), its p-values adjusted for all {len(tests)} pairs with Holm's "
-           f"method; significant below {alpha}.{omnibus} The first-ranked variant against each other:</p>",
+           f"method; significant below {alpha}.{omnibus}{_OVERLAP if overlapping else ''} The first-ranked variant "
+           "against each other:</p>",
            "<table>" + head + "".join(row(t) for t in mine) + "</table>"]
     if len(tests) > len(mine):
         out.append("<details><summary>every pair</summary><table>" + head + "".join(row(t) for t in tests)
@@ -214,11 +236,14 @@ def _runtime_plot(ranked: list[VariantSummary], path: Path) -> str:
     for s in ranked:
         if s.ate and s.proc_ms:
             p50, p95 = s.proc_ms["p50"], s.proc_ms["p95"]
-            ax.errorbar(p50, s.ate["mean"], xerr=[[0.0], [p95 - p50]], yerr=s.ate["std"], fmt="o", capsize=3)
-            ax.annotate(s.variant, (p50, s.ate["mean"]), textcoords="offset points", xytext=(6, 4), fontsize=9)
+            a = s.ate  # (the bar spans the samples: a +/- sd bar would reach below 0 cm where they spread)
+            ax.errorbar(p50, a["mean"], xerr=[[0.0], [p95 - p50]], yerr=[[a["mean"] - a["min"]], [a["max"] - a["mean"]]],
+                        fmt="o", capsize=3, label=s.variant)
     ax.set(xlabel="processing ms per frame: p50 (bar to p95), decoding excluded",
-           ylabel="mean ATE (cm), bar: sd over samples", title="runtime against accuracy")
+           ylabel="mean ATE (cm), bar: min to max over samples", title="runtime against accuracy")
     ax.grid(alpha=0.3)
+    if ax.get_legend_handles_labels()[0]:  # a legend, not labels beside the points: close points overlap
+        ax.legend(fontsize=8, loc="best")
     return _png(fig, path)
 
 

@@ -229,10 +229,16 @@ def reference_lines(reference: dict[str, Any], ranked: list[VariantSummary], tes
         top = by_ate[0].variant
         other = top if top != best else (by_ate[1].variant if len(by_ate) > 1 else best)
         sig = [t for t in tests if {t.a, t.b} == {best, other} and best != other]
-        agree = "agrees" if top == best else "does not agree"
+        told = bool(sig) and " is better " in sig[0].verdict
+        if not sig:
+            agree = "agrees" if top == best else "does not agree"
+        elif told:  # the pair's test tells them apart
+            agree = "agrees, and the difference is significant" if top == best else "does not agree, significantly"
+        else:  # a ranking by means that the samples cannot confirm is no verdict on the reference
+            agree = "can neither confirm nor contradict it"
         detail = f" ({best} against {other}: {sig[0].verdict})" if sig else ""
         lines.append(f"The reference's best, {best}, is {'first' if top == best else f'not first: {top} is'} by "
-                     f"accuracy here: this {agree}{detail}.")
+                     f"mean accuracy here; this {agree}{detail}.")
         if by_time:
             fastest = by_time[0].variant
             lines.append(f"By runtime, {fastest} is fastest here; {best} is "

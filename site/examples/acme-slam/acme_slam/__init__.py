@@ -1,0 +1,14 @@
+"""acme-slam: a median depth filter and a point-to-point ICP, added to slamkit as plugins."""
+
+from slamkit.plugin import PluginRegistry, hookimpl
+
+from .icp import AcmeIcp
+from .median import MedianDepth
+
+__all__ = ["AcmeIcp", "MedianDepth"]
+
+
+@hookimpl
+def slamkit_register_plugins(registry: PluginRegistry) -> None:
+    registry.add(MedianDepth)
+    registry.add(AcmeIcp)
