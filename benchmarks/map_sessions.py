@@ -10,7 +10,10 @@ processing milliseconds per frame (after decoding, median) localized against tra
 Then the two recordings streamed at once by two robots (``slamkit stream --reliable --rate 0``) to one server
 with one map (``slamkit serve --map FILE``), on loopback: per robot, its frames localized in the map (joined to the
 map's first keyframe), its ATE in the map's frame (the first robot's alignment to its ground truth applied to both,
-from the trajectories at the final poses), and its pose latency (robot send to pose back).
+from the trajectories at the final poses), its processing ms per frame (median, the wait for the other robot's turn
+excluded) and its pose latency (robot send to pose back: in an upload as fast as the server takes it, mostly the
+frames of the robot's window waiting, not a live stream's latency). Which robot's keyframes come first, and so
+the map, depends on the order the frames arrive in.
 
     python benchmarks/map_sessions.py --write docs/benchmarks/maps.md
 """

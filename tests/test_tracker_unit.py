@@ -176,3 +176,13 @@ def test_a_frame_record_keeps_what_its_attempts_reported():
     assert row["n_matches"] == 12 and row["initial_guess"] == "identity" and row["status"] == "lost"
     assert rec.failure_reason() == "RANSAC found 4 inliers (< 10)"
     assert "keyframe" not in row and "new_keyframe" not in row and row["timings_ms"] == {}
+
+
+def test_a_tracker_sharing_ids_whose_map_is_not_indexed_yet_starts_a_segment_at_the_origin():
+    ids = KeyframeIds()
+    assert ids.keyframe() == 0 and ids.segment() == 0  # another tracker's first keyframe, still in the mapper's queue
+    t = Tracker(FakeRegistrar(moving(2)), OverlapPolicy(), pipeline(), mapping(), FakeIndex(alike=[]), ids)
+    r = t.process(frame(0))
+    kf = r.new_keyframe
+    assert kf is not None and kf.kf_id == 1 and kf.segment == 1 and kf.ref_id == 0 and kf.information is None
+    assert np.array_equal(kf.T_prev_kf, np.eye(4)) and "not relocalized in the map" in r.record.note

@@ -168,9 +168,10 @@ class Tracker:
                 return self._tracked(obs, *found, rec, timed)
         new = self._make_keyframe(obs, np.eye(4), segment=self._first_segment)
         rec.status, rec.method, rec.keyframe, rec.new_keyframe_id = "ok", "first_frame", new.kf_id, new.kf_id
-        if self.in_map:  # not found in the map: a segment of its own, placed at the map's origin until joined
-            assert self.index is not None
-            new.T_prev_kf, new.ref_id = se3_inverse(self.index.pose(0)), 0
+        if new.kf_id > 0:  # not found in the map: a segment of its own, placed at the map's origin until joined
+            # (keyframe 0 may not be in the index yet: another tracker's, still in the mapper's queue, at the origin)
+            index = self.index
+            new.T_prev_kf, new.ref_id = se3_inverse(index.pose(0)) if index is not None and len(index) else np.eye(4), 0
             rec.segment = new.segment
             rec.note = ("not relocalized in the map: this session begins a segment of its own, placed at the map's "
                         "origin until a loop closure or a relocalization joins it")

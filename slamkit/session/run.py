@@ -276,9 +276,9 @@ class Run:
     def process(self, frame: RGBDFrame, wait_ms: float = 0.0) -> FrameResult:
         """Track one frame (``wait_ms``: how long the caller waited for it) and hand it to the mapper and sinks."""
         assert self.tracker is not None and self.mapper is not None, "start() first"
-        t1 = time.perf_counter()
         mapper_failed = None
         with self._turn:  # (a map runs share: one frame at a time, so keyframes reach the mapper in id order)
+            t1 = time.perf_counter()  # (the wait for the turn is another run's time)
             try:
                 result = self.tracker.process(frame)
             except PluginError as exc:  # the plugin and its method are named; the frame is the run's to name
