@@ -70,10 +70,12 @@ def _empty(binary: bool) -> Features:
 
 
 class SiftConfig(FeatureSettings):
-    contrast_threshold: float = Field(0.04, gt=0)
-    edge_threshold: float = Field(10.0, gt=0)
-    sigma: float = Field(1.6, gt=0)
-    n_octave_layers: int = Field(3, ge=1)
+    contrast_threshold: float = Field(0.04, gt=0, description="drops weak keypoints in low-contrast regions (larger: "
+                                      "fewer keypoints; OpenCV's contrastThreshold)")
+    edge_threshold: float = Field(10.0, gt=0, description="drops edge-like keypoints (larger: more kept; OpenCV's "
+                                  "edgeThreshold)")
+    sigma: float = Field(1.6, gt=0, description="blur of the first octave's image (lower for soft images)")
+    n_octave_layers: int = Field(3, ge=1, description="scale-space layers per octave (Lowe's 3)")
     root_sift: bool = Field(False, description="RootSIFT descriptor (Arandjelovic & Zisserman 2012)")
 
 
@@ -102,10 +104,12 @@ class Sift(OpenCVFeatures[SiftConfig]):
 
 
 class OrbConfig(FeatureSettings):
-    scale_factor: float = Field(1.2, gt=1.0)
-    n_levels: int = Field(8, ge=1)
-    fast_threshold: int = Field(20, ge=1)
-    edge_threshold: int = Field(31, ge=1)
+    scale_factor: float = Field(1.2, gt=1.0, description="image pyramid's ratio between levels (2: each level half "
+                                "the size; fewer matches across scales)")
+    n_levels: int = Field(8, ge=1, description="image pyramid levels")
+    fast_threshold: int = Field(20, ge=1, description="FAST corner threshold (lower: more, weaker corners)")
+    edge_threshold: int = Field(31, ge=1, description="border in pixels where no keypoint is detected (about the "
+                                "descriptor's patch size)")
 
 
 class Orb(OpenCVFeatures[OrbConfig]):
