@@ -184,7 +184,10 @@ def _serve(port: int, out: Path, *extra: str) -> subprocess.Popen[str]:
     said = [proc.stdout.readline()]
     while "--map" in extra and len(said) < 4 and "listening" not in said[-1]:  # (a map is said first)
         said.append(proc.stdout.readline())
-    assert "listening" in said[-1], said
+    if "listening" not in said[-1]:
+        proc.kill()  # (not left behind by a failing test)
+        proc.communicate(timeout=30)
+        raise AssertionError(f"the server did not start: {said}")
     return proc
 
 
