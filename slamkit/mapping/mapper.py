@@ -76,8 +76,7 @@ class Mapper:
         self.graph = PoseGraph(backend)
         self.store = KeyframeStore(registrar.registration, place, settings)
         self.background = settings.background
-        self.anchors: list[Anchor] = []  # (stamp, keyframe, T_kf_frame) per tracked frame, every track's
-        #: the anchors of each track (a run; several where robots share the map), in its order
+        #: the anchors of each track's tracked frames (a run; several where robots share the map), in its order
         self.tracks: dict[int, list[Anchor]] = {}
         self.loops: list[dict[str, Any]] = []
         self.loops_accepted = 0
@@ -97,9 +96,7 @@ class Mapper:
         if result.revisit is not None:
             self._submit(self._add_revisit, result.revisit, timings)  # the graph is the worker's alone
         assert result.kf_id is not None and result.T_kf_cur is not None
-        anchor = (result.frame.timestamp, result.kf_id, result.T_kf_cur)
-        self.anchors.append(anchor)
-        self.tracks.setdefault(track, []).append(anchor)
+        self.tracks.setdefault(track, []).append((result.frame.timestamp, result.kf_id, result.T_kf_cur))
         self.store.touch(result.kf_id)
         if self.surface is not None:
             self.surface.raise_failed()
@@ -155,6 +152,11 @@ class Mapper:
             if self.surface is not None:
                 self.surface.wait()
 
+    @property
+    def anchors(self) -> list[Anchor]:
+        """Every track's anchors, track after track (one run: its frames in order)."""
+        return [a for anchors in list(self.tracks.values()) for a in anchors]
+
     def settled(self, read: Callable[[], T]) -> T:
         """``read()`` of the graph once the work queued so far is done: in the worker, the graph's only user while
         it runs (a run that shares the mapper ends while others go on); a worker's error is raised."""
@@ -178,7 +180,7 @@ class Mapper:
         """A saved map's keyframes (in id order, going on from the store's, with their poses and segments) and its
         edges between keyframes loaded so far, before the first frame: the tracker relocalizes in them and the loop
         closures link to them. ``hold``: the backend keeps them where they are (a localization session)."""
-        assert not self.anchors, "preload before the first frame"
+        assert not self.tracks, "preload before the first frame"
         assert all(kf.kf_id == len(self.store) + i for i, kf in enumerate(keyframes)), "ids go on from the store's"
         with self.store.lock:
             self.graph.preload(keyframes, edges)
@@ -302,7 +304,8 @@ class Mapper:
         poses = self.graph.finalize()
         if self.adjustment is not None:
             poses = self.adjustment.finish(poses, self.graph.measurements)
-        frames = [(stamp, poses[k] @ T) for stamp, k, T in self.anchors]
+        anchors = self.anchors
+        frames = [(stamp, poses[k] @ T) for stamp, k, T in anchors]
         # the map: the joined segments with the most keyframes; any other is placed only by a guess, so it is a
         # map of its own
         groups: dict[int, list[Any]] = {}
@@ -316,7 +319,7 @@ class Mapper:
         vmap = maps.pop(main, VoxelMap(self.settings.map_voxel_m))
         plan, floor = None, None
         if len(vmap):
-            cams = np.array([poses[k] @ T for _, k, T in self.anchors if self.graph.group_of(k) == main])
+            cams = np.array([poses[k] @ T for _, k, T in anchors if self.graph.group_of(k) == main])
             floor = find_floor(vmap.points, cams)
             plan = render_floorplan(vmap.points, cams[:, :3, 3], floor, self.settings.floorplan_cell_m)
         apart = {g: m for g, m in maps.items() if len(m)}

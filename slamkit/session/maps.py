@@ -178,8 +178,8 @@ class MapSession:
         return member.session_id
 
     def _session_of_edge(self, mapper: Mapper, members: list[tuple[int, _Member]], a: int, b: int) -> int:
-        """An edge is its newer keyframe's session's; one between saved keyframes (a return between them) is the
-        session of the run that was tracking there, or the first that began."""
+        """An edge is its newer keyframe's session's; one between saved keyframes (a return between them) goes to the
+        first session begun (begun now, for the first run that joined, where none has been)."""
         newer = max(a, b)
         if newer in self._session_of:
             return self._session_of[newer]

@@ -15,7 +15,6 @@ final poses) are written into the map's folder when the server stops, and the fi
 
 from __future__ import annotations
 
-import logging
 import threading
 from pathlib import Path
 from typing import Any
@@ -35,7 +34,6 @@ from .outputs import RunOutputs
 __all__ = ["SharedMap", "build_mapper"]
 
 F64 = NDArray[np.float64]
-logger = logging.getLogger(__name__)
 
 
 def build_mapper(config: ResolvedConfig) -> Mapper:
@@ -99,7 +97,7 @@ class SharedMap:
         poses as ``trajectory_NAME.txt``), the file's final poses; the mapper's threads end. None where no frame was
         tracked."""
         try:
-            if not self.mapper.anchors:
+            if not any(self.mapper.tracks.values()):
                 return None
             mapped = self.mapper.finalize()
             self.outputs.write_map(mapped, self.mapper.graph, trajectory=False)
