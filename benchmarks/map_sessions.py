@@ -5,7 +5,9 @@ Per pair: the share of the second recording's frames localized in the saved map,
 (the first session's alignment to the ground truth applied, the second session not aligned again) beside its ATE
 tracked on its own (aligned on its own), the map file's size per keyframe, the time to open and load the map, the
 time the first frame took to be placed in it (relocalization, where it was relocalized at once), and the
-processing milliseconds per frame (after decoding, median) localized against tracked alone.
+processing milliseconds per frame (after decoding, median) localized against tracked alone. With bundle adjustment
+(``bundle_adjustment.type=gtsam`` in every run of the row) the map file holds the landmarks, and the second session
+finds the saved ones again (``saved landmarks found``) and is adjusted with them.
 
 Then the two recordings streamed at once by two robots (``slamkit stream --reliable --rate 0``) to one server
 with one map (``slamkit serve --map FILE``), on loopback: per robot, its frames localized in the map (joined to the
@@ -28,6 +30,7 @@ import socket
 import subprocess
 import sys
 import tempfile
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -53,17 +56,23 @@ def _first_frame(stats: dict[str, Any]) -> str:
     return f"{how}, {r['timings_ms'].get('relocalization', 0.0):.0f} ms"
 
 
-def pair(echo: Tables, name: str, first: Path, second: Path, tmp: Path) -> None:
-    map_path = tmp / f"{name}.map"
-    made = slamkit.run(first, output=tmp / f"{name}-map", map=map_path)
-    alone = slamkit.run(second, output=tmp / f"{name}-alone")
+BA = ["bundle_adjustment.type=gtsam"]
+
+
+def pair(echo: Tables, name: str, first: Path, second: Path, tmp: Path, overrides: Sequence[str] = ()) -> None:
+    tag = f"{name}{'-ba' if overrides else ''}"
+    map_path = tmp / f"{tag}.map"
+    made = slamkit.run(first, output=tmp / f"{tag}-map", map=map_path, overrides=overrides)
+    alone = slamkit.run(second, output=tmp / f"{tag}-alone", overrides=overrides)
     size_kb = map_path.stat().st_size / made.stats["map"]["new_keyframes"] / 1024
     for mode in ("localize", "extend"):
-        path = map_path if mode == "localize" else shutil.copy(map_path, tmp / f"{name}-extend.map")
-        r = slamkit.run(second, output=tmp / f"{name}-{mode}", map=path, localize=mode == "localize")
+        path = map_path if mode == "localize" else shutil.copy(map_path, tmp / f"{tag}-extend.map")
+        r = slamkit.run(second, output=tmp / f"{tag}-{mode}", map=path, localize=mode == "localize", overrides=overrides)
         m, ev = r.stats["map"], r.stats.get("evaluation")
         ms = r.stats["stage_ms"]["total"]["median"]
-        echo(f"| {name} | {mode} | {m['localized']} / {r.frames} ({m['localized'] / r.frames:.1%}) | "
+        found = (r.stats["mapping"]["bundle_adjustment"] or {}).get("saved_landmarks_found", "-")
+        echo(f"| {name} | {'BA' if overrides else '-'} | {mode} | {m['localized']} / {r.frames} "
+             f"({m['localized'] / r.frames:.1%}) | {found} | "
              f"{_cm(ev, 'ate_in_saved_frame')} | {_cm(ev, 'ate')} | {_cm(alone.stats.get('evaluation'), 'ate')} | "
              f"{size_kb:.0f} | {m['open_s'] + m['load_s']:.2f} | {_first_frame(r.stats)} | {ms:.1f} | "
              f"{alone.stats['stage_ms']['total']['median']:.1f} |")
@@ -114,19 +123,22 @@ def main() -> int:
     ap.add_argument("--write", type=Path, help="also write the table as a dated Markdown page")
     args = ap.parse_args()
     echo = Tables("Maps across sessions", __doc__.split("\n\n")[1].replace("\n", " "), args.write)
-    echo("| map, then | second session | frames localized | ATE in the saved frame cm | ATE, own alignment cm "
-         "| tracked alone cm | map kB per keyframe | open s | first frame | ms/frame | ms/frame alone |")
-    echo("|---|---|---|---|---|---|---|---|---|---|---|")
+    echo("| map, then | adjustment | second session | frames localized | saved landmarks found | ATE in the saved "
+         "frame cm | ATE, own alignment cm | tracked alone cm | map kB per keyframe | open s | first frame | ms/frame "
+         "| ms/frame alone |")
+    echo("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     data = ROOT.parent / "shared" / "data"
     xyz, rpy = data / "tum_fr1_xyz_head150", data / "tum_fr1_rpy_head150"
     with tempfile.TemporaryDirectory() as t:
         tmp = Path(t)
         if xyz.exists() and rpy.exists():
-            pair(echo, "fr1_xyz, then fr1_rpy", xyz, rpy, tmp)
-            pair(echo, "fr1_rpy, then fr1_xyz", rpy, xyz, tmp)
+            for overrides in ((), BA):
+                pair(echo, "fr1_xyz, then fr1_rpy", xyz, rpy, tmp, overrides)
+                pair(echo, "fr1_rpy, then fr1_xyz", rpy, xyz, tmp, overrides)
         loop = make_tum_folder(tmp / "loop", ["source.path=loop", "source.n_frames=90"])
         sweep = make_tum_folder(tmp / "sweep", ["source.path=sweep", "source.n_frames=40"])
-        pair(echo, "synthetic loop, then a sweep", loop, sweep, tmp)
+        for overrides in ((), BA):
+            pair(echo, "synthetic loop, then a sweep", loop, sweep, tmp, overrides)
         for line in ("", "## Two robots, one served map", "", __doc__.split("\n\n")[2].replace("\n", " "), "",
                      "| recordings | robot | frames localized | ATE in the map's frame cm | ms/frame | "
                      "pose latency p50 ms |", "|---|---|---|---|---|---|"):

@@ -178,3 +178,50 @@ def pipeline(**kw: Any) -> PipelineSettings:
 
 def mapping(**kw: Any) -> MappingSettings:
     return MappingSettings(**{"background": False, "local_edges": 0, "loop_min_separation": 2, **kw})
+
+
+class RecordingView:
+    """A live view's backend that keeps what it was given: the order of frames and keyframes, the graphs."""
+
+    def __init__(self) -> None:
+        self.order: list[tuple[str, int]] = []
+        self.graphs: list[set[int]] = []
+
+    def start(self, u: Any) -> None:
+        self.order.append(("start", -1))
+
+    def frame(self, u: Any) -> None:
+        self.order.append(("frame", u.index))
+
+    def keyframe(self, u: Any) -> None:
+        assert len(u.points) == len(u.colors) > 100 and u.T_world_kf.shape == (4, 4)
+        self.order.append(("keyframe", u.kf_id))
+
+    def graph(self, u: Any) -> None:
+        self.graphs.append(set(u.poses))
+
+    def mesh(self, u: Any) -> None:
+        pass
+
+    def final(self, u: Any) -> None:
+        self.order.append(("final", len(u.map_points)))
+
+    def log(self, level: str, text: str, stamp: float) -> None:
+        pass
+
+    def where(self) -> str:
+        return "memory"
+
+    def serving(self) -> bool:
+        return False
+
+    def republish(self) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+    @property
+    def keyframes(self) -> set[int]:
+        return {k for kind, k in self.order if kind == "keyframe"}
+

@@ -17,10 +17,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from fakes import RecordingView
 from plyfile import PlyData
 
 import slamkit
 from slamkit.cli import main
+from slamkit.io.mapfile import SCHEMA_VERSION
 from slamkit.io.trajectory import read_tum
 from slamkit.testing import make_tum_folder
 
@@ -113,7 +115,7 @@ def test_a_second_session_extends_the_map(room, tmp_path):
 def test_map_commands(room, tmp_path, capsys):
     assert main(["map", "info", str(room["map"])]) == 0
     out = capsys.readouterr().out
-    assert "slamkit map, schema 1" in out and "1 session(s)" in out and "kB per keyframe" in out
+    assert f"slamkit map, schema {SCHEMA_VERSION}" in out and "1 session(s)" in out and "kB per keyframe" in out
     assert main(["map", "export", str(room["map"]), "-o", str(tmp_path / "exp")]) == 0
     exp = tmp_path / "exp"
     assert (exp / "map.ply").stat().st_size > 1000 and (exp / "floorplan.pgm").exists()
@@ -231,51 +233,10 @@ def test_maps_that_nothing_links_are_not_merged(room, tmp_path, capsys):
     assert not out.exists() and not list(tmp_path.glob(".merged.map*"))
 
 
-class _Recorder:
-    """A view backend that keeps what it was given."""
-
-    def __init__(self) -> None:
-        self.order: list[tuple[str, int]] = []
-
-    def start(self, u):
-        self.order.append(("start", -1))
-
-    def frame(self, u):
-        self.order.append(("frame", u.index))
-
-    def keyframe(self, u):
-        assert len(u.points) == len(u.colors) > 100 and u.T_world_kf.shape == (4, 4)
-        self.order.append(("keyframe", u.kf_id))
-
-    def graph(self, u):
-        pass
-
-    def mesh(self, u):
-        pass
-
-    def final(self, u):
-        self.order.append(("final", len(u.map_points)))
-
-    def log(self, level, text, stamp):
-        pass
-
-    def where(self):
-        return "memory"
-
-    def serving(self):
-        return False
-
-    def republish(self):
-        pass
-
-    def close(self):
-        pass
-
-
 def test_the_live_view_shows_the_saved_map_before_the_first_frame(room, tmp_path):
     from slamkit.view.live import LiveView
 
-    backend = _Recorder()
+    backend = RecordingView()
     view = LiveView(backend)
     try:
         slamkit.Session.open(room["sweep"]).run(tmp_path / "v", observers=[view], map=room["map"], localize=True)

@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from fakes import RecordingView
 from test_server_unit import FakeZenoh, _until
 
 import slamkit
@@ -21,6 +22,7 @@ from slamkit.network.server import Server
 from slamkit.network.wire import camera_message, encode_frame
 from slamkit.session.shared import SharedMap
 from slamkit.testing import make_tum_folder
+from slamkit.view.live import LiveView
 
 
 @pytest.fixture(scope="module")
@@ -59,9 +61,11 @@ def _end(z: FakeZenoh, name: str, last: int, lines: list[str]) -> None:
     assert not any("error" in line for line in lines), lines
 
 
-def test_one_robot_in_a_shared_map_is_a_run_with_that_map(room: dict[str, Path], tmp_path: Path) -> None:
-    config = slamkit.Session.open(room["loop"]).config
-    plain = slamkit.run(room["loop"], output=tmp_path / "plain", map=tmp_path / "plain.map")
+@pytest.mark.parametrize("overrides", [[], ["bundle_adjustment.type=gtsam"]], ids=["graph", "bundle_adjustment"])
+def test_one_robot_in_a_shared_map_is_a_run_with_that_map(room: dict[str, Path], tmp_path: Path,
+                                                          overrides: list[str]) -> None:
+    config = slamkit.Session.open(room["loop"], overrides=overrides).config
+    plain = slamkit.run(room["loop"], output=tmp_path / "plain", map=tmp_path / "plain.map", overrides=overrides)
     z = FakeZenoh()
     lines: list[str] = []
     server = Server(z, config, tmp_path / "srv", log=lines.append,
@@ -80,6 +84,8 @@ def test_one_robot_in_a_shared_map_is_a_run_with_that_map(room: dict[str, Path],
         assert len(pa) == len(pb) == plain.stats["mapping"]["keyframes"]
         assert max(np.abs(x[2] - y[2]).max() for x, y in zip(pa, pb)) < 1e-6
         assert b.info().sessions[0].source.startswith("robot r1")
+        assert (b.info().landmarks, b.info().observations) == (a.info().landmarks, a.info().observations)
+        assert (a.info().landmarks > 0) == bool(overrides)
     for name in ("map.ply", "keyframes.g2o", "floorplan.pgm", "stats.json"):
         assert (tmp_path / "srv" / "map" / name).exists(), name
 
@@ -89,7 +95,9 @@ def test_two_robots_end_with_one_map_in_one_frame(room: dict[str, Path], tmp_pat
     z = FakeZenoh()
     lines: list[str] = []
     path = tmp_path / "room.map"
-    server = Server(z, config, tmp_path / "srv", log=lines.append, map=SharedMap(config, path, tmp_path / "srv" / "map"))
+    views = {"r1": RecordingView(), "r2": RecordingView()}
+    server = Server(z, config, tmp_path / "srv", log=lines.append, map=SharedMap(config, path, tmp_path / "srv" / "map"),
+                    make_view=lambda name: LiveView(views[name]))
     loop, sweep = _frames(room["loop"]), _frames(room["sweep"])
     try:
         _stream(z, server, "r1", loop, 0, 30)  # r1 maps half the room, then both stream at once
@@ -122,6 +130,10 @@ def test_two_robots_end_with_one_map_in_one_frame(room: dict[str, Path], tmp_pat
         assert first and second and first.isdisjoint(second) and len(first | second) == info.keyframes
         # one graph: an edge measured between the two robots' keyframes
         assert any((e.a in first) != (e.b in first) and e.kind != "segment" for e in m.file.edges())
+    # each robot's live view drew every keyframe of the graph it showed, the other robot's with their points too
+    for name, theirs in (("r1", second), ("r2", first)):
+        shown = set().union(*views[name].graphs)
+        assert shown & theirs and shown <= views[name].keyframes, name
 
 
 def test_serve_map_errors_are_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -3,9 +3,9 @@
 Per session: what was mapped, its camera and the resolved config that made it. Per keyframe: its pose in the map's
 frame, its images as the sensor gave them (depth a lossless 16-bit PNG in the camera's raw units, colour a JPEG),
 its features (keypoints, descriptors, their 3D points) and the motion its depth was deskewed by. Every pose-graph
-edge with its information matrix. The place-recognition index and the registration structures are rebuilt from
-these when the map is opened (they are functions of the features and the depth). The layout is
-``docs/map_format.md``'s.
+edge with its information matrix. The bundle adjustment's landmarks and their observations (schema 2). The
+place-recognition index and the registration structures are rebuilt from these when the map is opened (they are
+functions of the features and the depth). The layout is ``docs/map_format.md``'s.
 
 The file is written as a run goes: each keyframe the mapper adds is one transaction (its row, its edges, and every
 keyframe's current pose), so a run killed at any moment (SIGKILL included) leaves a file that opens, with every
@@ -15,13 +15,10 @@ keyframe up to the last committed one. A file that is not a map, a damaged one, 
 
 from __future__ import annotations
 
-import io
 import json
 import sqlite3
 import threading
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass
-from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
@@ -33,173 +30,30 @@ from .._version import __version__
 from ..core.camera import camera_from_dict, camera_to_dict
 from ..core.errors import MapError
 from ..core.types import CameraModel, Features, RGBDFrame
+from ..mapping.landmarks import LandmarkChanges, LandmarkRows
+from .map_records import (
+    FORMAT,
+    LANDMARK_TABLES,
+    MIGRATIONS,
+    SCHEMA,
+    SCHEMA_VERSION,
+    MapInfo,
+    SavedEdge,
+    SavedKeyframe,
+    SessionInfo,
+    as_int64,
+    decode_features,
+    decode_image,
+    encode_features,
+    encode_images,
+    from_blob,
+    to_blob,
+    utc_now,
+)
 
 __all__ = ["FORMAT", "SCHEMA_VERSION", "MapFile", "MapInfo", "SavedEdge", "SavedKeyframe", "SessionInfo"]
 
 F64 = NDArray[np.float64]
-
-FORMAT = "slamkit-map"
-SCHEMA_VERSION = 1
-#: a colour image's JPEG quality (the view, a thumbnail place index, re-extracting features)
-JPEG_QUALITY = 90
-
-_SCHEMA = """
-CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
-CREATE TABLE sessions (
-    id INTEGER PRIMARY KEY,
-    started TEXT NOT NULL,
-    finished TEXT,
-    source TEXT NOT NULL,
-    camera TEXT NOT NULL,
-    config TEXT NOT NULL,
-    summary TEXT
-);
-CREATE TABLE keyframes (
-    id INTEGER PRIMARY KEY,
-    session INTEGER NOT NULL REFERENCES sessions(id),
-    frame_index INTEGER NOT NULL,
-    stamp REAL NOT NULL,
-    segment INTEGER NOT NULL,
-    pose BLOB NOT NULL,
-    velocity BLOB,
-    depth_png BLOB NOT NULL,
-    color_jpeg BLOB NOT NULL,
-    features BLOB
-);
-CREATE TABLE edges (
-    id INTEGER PRIMARY KEY,
-    session INTEGER NOT NULL REFERENCES sessions(id),
-    a INTEGER NOT NULL REFERENCES keyframes(id),
-    b INTEGER NOT NULL REFERENCES keyframes(id),
-    kind TEXT NOT NULL,
-    transform BLOB NOT NULL,
-    information BLOB NOT NULL
-);
-CREATE TABLE frames (
-    session INTEGER NOT NULL REFERENCES sessions(id),
-    stamp REAL NOT NULL,
-    keyframe INTEGER NOT NULL REFERENCES keyframes(id),
-    pose_in_keyframe BLOB NOT NULL
-);
-CREATE INDEX keyframes_session ON keyframes(session);
-CREATE INDEX frames_session ON frames(session);
-CREATE INDEX edges_session ON edges(session);
-"""
-
-#: schema version -> the function that brings a file of that version to the next (none yet: version 1 is the first)
-_MIGRATIONS: dict[int, Any] = {}
-
-
-@dataclass(frozen=True)
-class SessionInfo:
-    id: int
-    started: str
-    finished: str | None
-    source: str
-    camera: CameraModel
-    config: str
-    keyframes: int
-    summary: dict[str, Any] | None
-
-
-@dataclass(frozen=True)
-class SavedKeyframe:
-    """A keyframe as the file holds it: ``depth_raw`` in the camera's raw units (``camera.depth_scale`` per metre),
-    ``color`` BGR, the pose ``T_map_kf`` in the map's frame."""
-
-    kf_id: int
-    session: int
-    frame_index: int
-    stamp: float
-    segment: int
-    T_map_kf: F64
-    velocity: F64 | None
-    depth_raw: NDArray[np.uint16]
-    color: NDArray[np.uint8]
-    features: Features | None
-
-    def frame(self, camera: CameraModel) -> RGBDFrame:
-        """The keyframe's frame as the source gave it (before the depth model and the preprocessors)."""
-        depth = self.depth_raw.astype(np.float32) / np.float32(camera.depth_scale)
-        return RGBDFrame(self.frame_index, self.stamp, self.color, depth, camera)
-
-
-@dataclass(frozen=True)
-class SavedEdge:
-    a: int
-    b: int
-    kind: str
-    T_a_b: F64
-    information: F64
-
-
-@dataclass(frozen=True)
-class MapInfo:
-    """What ``slamkit map info`` prints."""
-
-    path: Path
-    schema: int
-    created_by: str
-    sessions: list[SessionInfo]
-    keyframes: int
-    edges: dict[str, int]
-    extent_m: tuple[F64, F64] | None  # (min, max) corner of the keyframe positions
-    file_bytes: int
-
-    def lines(self) -> list[str]:
-        kb = self.file_bytes / max(self.keyframes, 1) / 1024
-        out = [f"{self.path}: slamkit map, schema {self.schema} (written by slamkit {self.created_by}), "
-               f"{self.file_bytes / 1e6:.1f} MB, {kb:.0f} kB per keyframe",
-               f"{len(self.sessions)} session(s), {self.keyframes} keyframes, edges: "
-               + (", ".join(f"{n} {k}" for k, n in sorted(self.edges.items())) or "none")]
-        if self.extent_m is not None:
-            lo, hi = self.extent_m
-            out.append("camera positions span " + " x ".join(f"{d:.2f}" for d in hi - lo) + " m")
-        for s in self.sessions:
-            state = "finished " + s.finished if s.finished else "not finished (stopped or killed)"
-            out.append(f"  session {s.id}: {s.keyframes} keyframes from {s.source}, started {s.started}, {state}")
-        return out
-
-
-def _now() -> str:
-    return datetime.now(timezone.utc).isoformat(timespec="seconds")
-
-
-def _f64(blob: bytes, shape: tuple[int, ...]) -> F64:
-    out: F64 = np.frombuffer(blob, "<f8").reshape(shape).astype(np.float64)
-    return out
-
-
-def _blob(a: F64) -> bytes:
-    return np.ascontiguousarray(a, "<f8").tobytes()
-
-
-def encode_features(f: Features) -> bytes:
-    arrays: dict[str, Any] = {"keypoints_px": f.keypoints_px, "descriptors": f.descriptors, "points_cam": f.points_cam,
-                              "binary": np.array(f.binary)}
-    if f.sizes is not None:
-        arrays["sizes"] = f.sizes
-    if f.responses is not None:
-        arrays["responses"] = f.responses
-    buf = io.BytesIO()
-    np.savez_compressed(buf, **arrays)
-    return buf.getvalue()
-
-
-def decode_features(blob: bytes) -> Features:
-    with np.load(io.BytesIO(blob), allow_pickle=False) as z:
-        return Features(z["keypoints_px"], z["descriptors"], z["points_cam"], bool(z["binary"]),
-                        z["sizes"] if "sizes" in z else None, z["responses"] if "responses" in z else None)
-
-
-def encode_images(frame: RGBDFrame) -> tuple[bytes, bytes]:
-    """(depth PNG in raw units, colour JPEG) of a frame as the source gave it."""
-    raw = np.rint(np.clip(frame.depth_m, 0, 65535 / frame.camera.depth_scale) * frame.camera.depth_scale)
-    ok_d, png = cv2.imencode(".png", raw.astype(np.uint16))
-    ok_c, jpg = cv2.imencode(".jpg", frame.color, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
-    if not (ok_d and ok_c):
-        raise MapError(f"frame {frame.index}: its images could not be encoded for the map file")
-    return png.tobytes(), jpg.tobytes()
 
 
 class MapFile:
@@ -210,6 +64,8 @@ class MapFile:
     def __init__(self, path: Path, conn: sqlite3.Connection, readonly: bool) -> None:
         self.path, self._conn, self.readonly = path, conn, readonly
         self._lock = threading.Lock()
+        #: the file's schema version (older than SCHEMA_VERSION only where opened read only: nothing migrated)
+        self.schema = SCHEMA_VERSION
 
     # -- opening -----------------------------------------------------------------------------------------
     @classmethod
@@ -221,10 +77,10 @@ class MapFile:
             raise MapError(f"{path}: the folder {path.parent} does not exist")
         try:
             conn = sqlite3.connect(path, check_same_thread=False, isolation_level=None)
-            conn.executescript("BEGIN;" + _SCHEMA + "COMMIT;")
+            conn.executescript("BEGIN;" + SCHEMA + LANDMARK_TABLES + "COMMIT;")
             with conn:
                 conn.executemany("INSERT INTO meta VALUES (?, ?)", [
-                    ("format", FORMAT), ("schema", str(SCHEMA_VERSION)), ("created_by", __version__), ("created", _now())])
+                    ("format", FORMAT), ("schema", str(SCHEMA_VERSION)), ("created_by", __version__), ("created", utc_now())])
         except sqlite3.Error as exc:
             path.unlink(missing_ok=True)
             raise MapError(f"{path}: the map file could not be created ({exc})") from None
@@ -263,14 +119,13 @@ class MapFile:
             raise MapError(f"{self.path} was written by a newer slamkit ({meta.get('created_by', '?')}, map schema "
                            f"{schema}); this slamkit {__version__} reads schema {SCHEMA_VERSION} and older: upgrade "
                            "slamkit")
-        if schema < SCHEMA_VERSION:
-            if self.readonly:
-                raise MapError(f"{self.path}: map schema {schema} needs a migration to {SCHEMA_VERSION}, which a "
-                               "read-only open does not do: open it once without --localize")
-            self._migrate(schema)
         problems = self._conn.execute("PRAGMA quick_check").fetchall()
         if problems != [("ok",)]:
             raise sqlite3.DatabaseError("; ".join(str(p[0]) for p in problems[:3]))
+        self.schema = schema
+        if schema < SCHEMA_VERSION and not self.readonly:  # (read only, it is read as it is)
+            self._migrate(schema)
+            self.schema = SCHEMA_VERSION
 
     def _meta(self) -> dict[str, str]:
         try:
@@ -281,7 +136,7 @@ class MapFile:
     def _migrate(self, schema: int) -> None:
         with self._transaction():
             while schema < SCHEMA_VERSION:
-                _MIGRATIONS[schema](self._conn)
+                MIGRATIONS[schema](self._conn)
                 schema += 1
             self._conn.execute("UPDATE meta SET value = ? WHERE key = 'schema'", (str(schema),))
 
@@ -314,10 +169,10 @@ class MapFile:
                 depth = np.zeros((0, 0), np.uint16)
                 color = np.zeros((0, 0, 3), np.uint8)
                 if images:
-                    depth = _decode(r[8], cv2.IMREAD_UNCHANGED, np.uint16)
-                    color = _decode(r[9], cv2.IMREAD_COLOR, np.uint8)
-                yield SavedKeyframe(r[0], r[1], r[2], r[3], r[4], _f64(r[5], (4, 4)),
-                                    None if r[6] is None else _f64(r[6], (6,)), depth, color,
+                    depth = decode_image(r[8], cv2.IMREAD_UNCHANGED, np.uint16)
+                    color = decode_image(r[9], cv2.IMREAD_COLOR, np.uint8)
+                yield SavedKeyframe(r[0], r[1], r[2], r[3], r[4], from_blob(r[5], (4, 4)),
+                                    None if r[6] is None else from_blob(r[6], (6,)), depth, color,
                                     None if r[7] is None else decode_features(r[7]))
             except (ValueError, KeyError, OSError) as exc:
                 raise MapError(f"{self.path}: keyframe {r[0]} is damaged ({exc})") from None
@@ -325,18 +180,30 @@ class MapFile:
     def poses(self, session: int | None = None) -> list[tuple[int, float, F64]]:
         """(keyframe id, stamp, T_map_kf) of the saved keyframes, in id order."""
         where = "" if session is None else f" WHERE session = {int(session)}"
-        return [(r[0], r[1], _f64(r[2], (4, 4))) for r in self._read(f"SELECT id, stamp, pose FROM keyframes{where} ORDER BY id")]
+        return [(r[0], r[1], from_blob(r[2], (4, 4))) for r in self._read(f"SELECT id, stamp, pose FROM keyframes{where} ORDER BY id")]
 
     def trajectory(self, session: int) -> list[tuple[float, F64]]:
         """Every tracked frame of ``session`` (stamp, T_map_cam), at its keyframe's saved pose."""
         poses = {k: T for k, _, T in self.poses()}
         rows = self._read(f"SELECT stamp, keyframe, pose_in_keyframe FROM frames WHERE session = {int(session)} "
                           "ORDER BY rowid")
-        return [(r[0], poses[r[1]] @ _f64(r[2], (4, 4))) for r in rows if r[1] in poses]
+        return [(r[0], poses[r[1]] @ from_blob(r[2], (4, 4))) for r in rows if r[1] in poses]
 
     def edges(self) -> list[SavedEdge]:
-        return [SavedEdge(r[0], r[1], r[2], _f64(r[3], (4, 4)), _f64(r[4], (6, 6)))
+        return [SavedEdge(r[0], r[1], r[2], from_blob(r[3], (4, 4)), from_blob(r[4], (6, 6)))
                 for r in self._read("SELECT a, b, kind, transform, information FROM edges ORDER BY id")]
+
+    def landmarks(self) -> LandmarkRows:
+        """The landmarks and their observations (none in a file of schema 1)."""
+        if self.schema < 2:
+            return LandmarkRows.empty()
+        lm = np.array(self._read("SELECT id, anchor, x, y, z, descriptor_keyframe, descriptor_feature, visible, found "
+                                 "FROM landmarks ORDER BY id"), np.float64).reshape(-1, 9)
+        obs = np.array(self._read("SELECT landmark, keyframe, feature, u, v, depth, level FROM observations "
+                                  "ORDER BY keyframe, landmark"), np.float64).reshape(-1, 7)
+        return LandmarkRows(as_int64(lm[:, 0]), as_int64(lm[:, 1]), lm[:, 2:5].copy(), as_int64(lm[:, 5]), as_int64(lm[:, 6]),
+                            as_int64(lm[:, 7]), as_int64(lm[:, 8]), as_int64(obs[:, 0]), as_int64(obs[:, 1]), as_int64(obs[:, 2]),
+                            obs[:, 3:5].astype(np.float32), obs[:, 5].astype(np.float32), obs[:, 6].astype(np.int8))
 
     def info(self) -> MapInfo:
         sessions = self.sessions()
@@ -344,8 +211,10 @@ class MapFile:
         positions = np.array([T[:3, 3] for _, _, T in self.poses()]).reshape(-1, 3)
         extent = (positions.min(0), positions.max(0)) if len(positions) else None
         meta = self._meta()
-        return MapInfo(self.path, int(meta["schema"]), meta.get("created_by", "?"), sessions, len(positions), kinds,
-                       extent, self.path.stat().st_size)
+        landmarks, observations = (self._read("SELECT (SELECT COUNT(*) FROM landmarks), (SELECT COUNT(*) FROM "
+                                              "observations)")[0] if self.schema >= 2 else (0, 0))
+        return MapInfo(self.path, self.schema, meta.get("created_by", "?"), sessions, len(positions), kinds,
+                       extent, self.path.stat().st_size, landmarks, observations)
 
     def _read(self, sql: str) -> list[Any]:
         try:
@@ -358,43 +227,48 @@ class MapFile:
     def begin_session(self, source: str, camera: CameraModel, config_yaml: str) -> int:
         with self._transaction() as c:
             cur = c.execute("INSERT INTO sessions (started, source, camera, config) VALUES (?, ?, ?, ?)",
-                            (_now(), source, json.dumps(camera_to_dict(camera)), config_yaml))
+                            (utc_now(), source, json.dumps(camera_to_dict(camera)), config_yaml))
             assert cur.lastrowid is not None
             return int(cur.lastrowid)
 
     def add(self, keyframes: Iterable[tuple[int, int, RGBDFrame, int, F64, F64 | None, Features | None]],
             edges: Iterable[tuple[int, SavedEdge]], poses: dict[int, F64],
-            frames: Iterable[tuple[int, float, int, F64]] = ()) -> None:
+            frames: Iterable[tuple[int, float, int, F64]] = (), landmarks: LandmarkChanges | None = None) -> None:
         """One transaction: new keyframes (session, id, the frame as the source gave it, segment, pose, velocity,
-        features), new edges (session, edge), the current pose of every keyframe in ``poses``, and tracked frames
-        (session, stamp, their keyframe, their pose in it) whose keyframes are in the file."""
+        features), new edges (session, edge), the current pose of every keyframe in ``poses``, tracked frames
+        (session, stamp, their keyframe, their pose in it) whose keyframes are in the file, and what changed in the
+        landmarks."""
         rows = []
         for session, kf_id, frame, segment, T, velocity, feats in keyframes:
             png, jpg = encode_images(frame)
-            rows.append((kf_id, session, frame.index, frame.timestamp, segment, _blob(T),
-                         None if velocity is None else _blob(velocity), png, jpg,
+            rows.append((kf_id, session, frame.index, frame.timestamp, segment, to_blob(T),
+                         None if velocity is None else to_blob(velocity), png, jpg,
                          None if feats is None else encode_features(feats)))
         with self._transaction() as c:
             c.executemany("INSERT INTO keyframes VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)", rows)
             c.executemany("INSERT INTO edges (session, a, b, kind, transform, information) VALUES (?, ?, ?, ?, ?, ?)",
-                          [(session, e.a, e.b, e.kind, _blob(e.T_a_b), _blob(e.information)) for session, e in edges])
-            c.executemany("UPDATE keyframes SET pose = ? WHERE id = ?", [(_blob(T), k) for k, T in poses.items()])
-            c.executemany("INSERT INTO frames VALUES (?, ?, ?, ?)", [(s, t, k, _blob(T)) for s, t, k, T in frames])
+                          [(session, e.a, e.b, e.kind, to_blob(e.T_a_b), to_blob(e.information)) for session, e in edges])
+            c.executemany("UPDATE keyframes SET pose = ? WHERE id = ?", [(to_blob(T), k) for k, T in poses.items()])
+            c.executemany("INSERT INTO frames VALUES (?, ?, ?, ?)", [(s, t, k, to_blob(T)) for s, t, k, T in frames])
+            _write_landmarks(c, landmarks)
 
     def finish_session(self, session: int, summary: dict[str, Any], poses: dict[int, F64], segments: dict[int, int],
-                       frames: Iterable[tuple[float, int, F64]] = ()) -> None:
+                       frames: Iterable[tuple[float, int, F64]] = (), landmarks: LandmarkChanges | None = None) -> None:
         """The session's end: every keyframe's final pose and segment (the group it was joined into), the frames
-        tracked since the last keyframe, its summary."""
+        tracked since the last keyframe, what the final adjustment changed in the landmarks, its summary."""
         with self._transaction() as c:
-            c.executemany("INSERT INTO frames VALUES (?, ?, ?, ?)", [(session, t, k, _blob(T)) for t, k, T in frames])
+            c.executemany("INSERT INTO frames VALUES (?, ?, ?, ?)", [(session, t, k, to_blob(T)) for t, k, T in frames])
             _settle(c, poses, segments)
+            _write_landmarks(c, landmarks)
             c.execute("UPDATE sessions SET finished = ?, summary = ? WHERE id = ?",
-                      (_now(), json.dumps(summary, default=str), session))
+                      (utc_now(), json.dumps(summary, default=str), session))
 
-    def settle(self, poses: dict[int, F64], segments: dict[int, int]) -> None:
-        """Every keyframe's final pose and segment, once the sessions that share the map have ended."""
+    def settle(self, poses: dict[int, F64], segments: dict[int, int], landmarks: LandmarkChanges | None = None) -> None:
+        """Every keyframe's final pose and segment (and the landmarks' changes), once the sessions that share the map
+        have ended."""
         with self._transaction() as c:
             _settle(c, poses, segments)
+            _write_landmarks(c, landmarks)
 
     def append(self, other: MapFile, placed: dict[int, F64], segments: dict[int, int], links: Iterable[SavedEdge],
                note: dict[str, Any]) -> None:
@@ -403,6 +277,7 @@ class MapFile:
         found between the two maps, in one transaction. ``note`` goes into each appended session's summary (which
         loses ``T_gt_map``: that was the other map's frame)."""
         kf0 = int(self._read("SELECT COALESCE(MAX(id) + 1, 0) FROM keyframes")[0][0])
+        lm0 = int(self._read("SELECT COALESCE(MAX(id) + 1, 0) FROM landmarks")[0][0])
         s0 = int(self._read("SELECT COALESCE(MAX(id), 0) FROM sessions")[0][0])
         sessions = [(s.id + s0, s.started, s.finished, s.source, json.dumps(camera_to_dict(s.camera)), s.config,
                      json.dumps({**{k: v for k, v in (s.summary or {}).items() if k != "T_gt_map"}, **note}, default=str))
@@ -420,10 +295,15 @@ class MapFile:
                           "b + ?, kind, transform, information FROM other.edges ORDER BY id", (s0, kf0, kf0))
                 c.execute("INSERT INTO frames SELECT session + ?, stamp, keyframe + ?, pose_in_keyframe FROM "
                           "other.frames ORDER BY rowid", (s0, kf0))
+                if other.schema >= 2:  # (its landmarks stay in their anchors' frames: they move with them)
+                    c.execute("INSERT INTO landmarks SELECT id + ?, anchor + ?, x, y, z, descriptor_keyframe + ?, "
+                              "descriptor_feature, visible, found FROM other.landmarks", (lm0, kf0, kf0))
+                    c.execute("INSERT INTO observations SELECT landmark + ?, keyframe + ?, feature, u, v, depth, level "
+                              "FROM other.observations", (lm0, kf0))
                 _settle(c, placed, segments)
                 c.executemany("INSERT INTO edges (session, a, b, kind, transform, information) VALUES "
                               "((SELECT session FROM keyframes WHERE id = ?), ?, ?, ?, ?, ?)",
-                              [(e.b, e.a, e.b, e.kind, _blob(e.T_a_b), _blob(e.information)) for e in links])
+                              [(e.b, e.a, e.b, e.kind, to_blob(e.T_a_b), to_blob(e.information)) for e in links])
         finally:
             with self._lock:
                 self._conn.execute("DETACH DATABASE other")
@@ -460,13 +340,23 @@ class _Transaction:
             raise MapError(f"{self.f.path} cannot be written ({exc}); it holds what was committed before") from exc
 
 
+def _write_landmarks(c: sqlite3.Connection, changes: LandmarkChanges | None) -> None:
+    """The landmarks made or changed (replaced), the culled ones deleted, and the observations of the keyframes whose
+    observations changed replaced by what they observe now."""
+    if not changes:
+        return
+    r, gone = changes.rows, [(k,) for k in changes.removed.tolist()]
+    c.executemany("DELETE FROM observations WHERE keyframe = ?", [(k,) for k in changes.keyframes.tolist()])
+    c.executemany("DELETE FROM observations WHERE landmark = ?", gone)
+    c.executemany("DELETE FROM landmarks WHERE id = ?", gone)
+    c.executemany("INSERT OR REPLACE INTO landmarks VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                  zip(r.ids.tolist(), r.anchor.tolist(), *r.p_anchor.T.tolist(), r.desc_kf.tolist(), r.desc_kp.tolist(),
+                      r.n_visible.tolist(), r.n_found.tolist()))
+    c.executemany("INSERT INTO observations VALUES (?, ?, ?, ?, ?, ?, ?)",
+                  zip(r.o_lm.tolist(), r.o_kf.tolist(), r.o_kp.tolist(), *r.o_uv.T.tolist(), r.o_z.tolist(),
+                      r.o_scale.tolist()))
+
+
 def _settle(c: sqlite3.Connection, poses: dict[int, F64], segments: dict[int, int]) -> None:
     c.executemany("UPDATE keyframes SET pose = ?, segment = ? WHERE id = ?",
-                  [(_blob(T), segments[k], k) for k, T in poses.items()])
-
-
-def _decode(blob: bytes, flags: int, dtype: Any) -> NDArray[Any]:
-    img = cv2.imdecode(np.frombuffer(blob, np.uint8), flags)
-    if img is None:
-        raise ValueError("an image does not decode")
-    return np.asarray(img, dtype)
+                  [(to_blob(T), segments[k], k) for k, T in poses.items()])

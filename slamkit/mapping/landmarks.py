@@ -11,6 +11,11 @@ again.
 A landmark is kept in the frame of the keyframe that made it (its anchor): whatever moves the keyframe poses (a
 loop closure in the pose graph, a bundle adjustment) moves its landmarks with them, so the landmarks always agree
 with the current poses.
+
+A map file keeps the landmarks as rows (``LandmarkRows``): each landmark has an id for good, and its descriptor is
+named by the keyframe feature it was taken from, so that the file needs no descriptor of its own. With
+``keep_changes`` the map records what changed since it was last asked (``changes()``), which is what the file's
+next transaction writes.
 """
 
 from __future__ import annotations
@@ -27,10 +32,11 @@ from ..core.geometry import se3_from_vector, transform_points
 from ..core.projection import lift_color_pixels
 from ..core.types import BundleProblem, BundleSolution, CameraModel, Features, RGBDFrame
 
-__all__ = ["Association", "LandmarkMap", "LandmarkProblem"]
+__all__ = ["Association", "LandmarkChanges", "LandmarkMap", "LandmarkProblem", "LandmarkRows"]
 
 F64 = NDArray[np.float64]
 I64 = NDArray[np.int64]
+F32 = NDArray[np.float32]
 
 #: the nearest keypoints to a projection that are compared by descriptor
 CANDIDATES = 8
@@ -56,6 +62,55 @@ class Association:
     matched: int
     created: int
     culled: int
+
+
+#: a landmark's arrays and an observation's, as LandmarkMap and LandmarkRows hold them (one row each)
+LANDMARK_FIELDS = ("ids", "anchor", "p_anchor", "desc_kf", "desc_kp", "n_visible", "n_found")
+OBSERVATION_FIELDS = ("o_lm", "o_kf", "o_kp", "o_uv", "o_z", "o_scale")
+
+
+@dataclass(frozen=True, eq=False)
+class LandmarkRows:
+    """Landmarks and observations as a map file's rows. A landmark: its id, the keyframe it is anchored in
+    (``anchor``) and its position in that keyframe's camera frame, the keyframe feature its descriptor is
+    (``desc_kf``, ``desc_kp``), how many keyframes it was in view of and found in. An observation: the landmark's
+    id (``o_lm``), the keyframe and the index of its feature, the undistorted pixel, the measured depth, the
+    keypoint's scale level."""
+
+    ids: I64
+    anchor: I64
+    p_anchor: F64
+    desc_kf: I64
+    desc_kp: I64
+    n_visible: I64
+    n_found: I64
+    o_lm: I64
+    o_kf: I64
+    o_kp: I64
+    o_uv: F32
+    o_z: F32
+    o_scale: NDArray[np.int8]
+
+    @classmethod
+    def empty(cls) -> LandmarkRows:
+        return cls(*(np.zeros(0, np.int64),) * 2, np.zeros((0, 3)), *(np.zeros(0, np.int64),) * 7,
+                   np.zeros((0, 2), np.float32), np.zeros(0, np.float32), np.zeros(0, np.int8))
+
+    def __len__(self) -> int:
+        return int(self.ids.shape[0])
+
+
+@dataclass(frozen=True, eq=False)
+class LandmarkChanges:
+    """What changed since the map was last asked: ``rows`` holds the landmarks made or changed and every observation
+    of ``keyframes`` (they replace what those keyframes observed before); ``removed``: the ids of culled landmarks."""
+
+    rows: LandmarkRows
+    keyframes: I64
+    removed: I64
+
+    def __bool__(self) -> bool:
+        return bool(len(self.rows) or len(self.keyframes) or len(self.removed))
 
 
 def _pinhole(points: NDArray[np.floating[Any]], camera: CameraModel) -> F64:
@@ -98,19 +153,29 @@ class LandmarkMap:
     def __init__(self, settings: MappingSettings) -> None:
         self.settings = settings
         self.camera: CameraModel | None = None  # the keyframes' (from the first)
+        self.ids = np.zeros(0, np.int64)  # each landmark's id for good (the map file's)
         self.anchor = np.zeros(0, np.int64)  # the keyframe that made each landmark
         self.p_anchor = np.zeros((0, 3))  # its position in that keyframe's camera frame
-        self.desc: NDArray[Any] | None = None  # its newest descriptor
+        self.desc: NDArray[Any] | None = None  # its newest descriptor ...
+        self.desc_kf = np.zeros(0, np.int64)  # ... which is that keyframe's feature
+        self.desc_kp = np.zeros(0, np.int64)
         self.binary = False
         self.n_visible = np.zeros(0, np.int64)
         self.n_found = np.zeros(0, np.int64)
-        self.o_lm = np.zeros(0, np.int64)  # observations: landmark, keyframe, undistorted pixel, depth
+        self.o_lm = np.zeros(0, np.int64)  # observations: landmark (row), keyframe, feature, undistorted pixel, depth
         self.o_kf = np.zeros(0, np.int64)
+        self.o_kp = np.zeros(0, np.int64)
         self.o_uv = np.zeros((0, 2), np.float32)
         self.o_z = np.zeros(0, np.float32)
         self.o_scale = np.zeros(0, np.int8)  # the keypoint's scale level (BundleProblem.obs_level)
         self.culled = 0
         self.outliers = 0
+        #: record what changes for ``changes()`` (a map file writes them)
+        self.keep_changes = False
+        self._changed = np.zeros(0, bool)  # per landmark
+        self._kf_changed: set[int] = set()  # keyframes whose observations changed
+        self._removed: list[I64] = []
+        self._next_id = 0
 
     def __len__(self) -> int:
         return int(self.anchor.shape[0])
@@ -121,8 +186,7 @@ class LandmarkMap:
 
     @property
     def nbytes(self) -> int:
-        arrays: list[NDArray[Any]] = [self.anchor, self.p_anchor, self.n_visible, self.n_found, self.o_lm, self.o_kf,
-                                      self.o_uv, self.o_z, self.o_scale]
+        arrays = [getattr(self, f) for f in (*LANDMARK_FIELDS, *OBSERVATION_FIELDS)]
         return sum(a.nbytes for a in arrays) + (0 if self.desc is None else self.desc.nbytes)
 
     def positions(self, poses: dict[int, F64], index: I64 | None = None) -> F64:
@@ -156,18 +220,21 @@ class LandmarkMap:
         lm, kp, visible = self._match(kf_id, uv, pts[:, 2], desc, poses, search)
         self.n_visible[visible] += 1
         self.n_found[lm] += 1
-        self.desc[lm] = desc[kp]
+        self.desc[lm], self.desc_kf[lm], self.desc_kp[lm] = desc[kp], kf_id, valid[kp]
+        self._changed[visible] = True
         fresh = np.setdiff1d(np.arange(len(valid)), kp)
-        first = len(self)
-        self.anchor = np.concatenate([self.anchor, np.full(len(fresh), kf_id, np.int64)])
-        self.p_anchor = np.concatenate([self.p_anchor, pts[fresh]])
+        first, n = len(self), len(fresh)
+        ones = np.ones(n, np.int64)
+        self._extend(ids=self._next_id + np.arange(n), anchor=kf_id * ones, p_anchor=pts[fresh], desc_kf=kf_id * ones,
+                     desc_kp=valid[fresh], n_visible=ones, n_found=ones, _changed=np.ones(n, bool))
         self.desc = np.concatenate([self.desc, desc[fresh]])
-        self.n_visible = np.concatenate([self.n_visible, np.ones(len(fresh), np.int64)])
-        self.n_found = np.concatenate([self.n_found, np.ones(len(fresh), np.int64)])
-        obs_lm = np.concatenate([lm, first + np.arange(len(fresh))])
+        self._next_id += n
         obs_kp = np.concatenate([kp, fresh])
         scale = _scale_levels(features.sizes[valid] if features.sizes is not None else None, len(valid))
-        self._observe(obs_lm, np.full(len(obs_lm), kf_id), uv[obs_kp], pts[obs_kp, 2], scale[obs_kp])
+        self._extend(o_lm=np.concatenate([lm, first + np.arange(n)]), o_kf=np.full(len(obs_kp), kf_id, np.int64),
+                     o_kp=valid[obs_kp], o_uv=uv[obs_kp].astype(np.float32), o_z=pts[obs_kp, 2].astype(np.float32),
+                     o_scale=scale[obs_kp])
+        self._note_keyframes([kf_id])
         culled = self._cull(kf_id)
         return Association(len(visible), len(lm), len(fresh), culled)
 
@@ -210,12 +277,13 @@ class LandmarkMap:
         keep = by_distance[first]
         return cand[lm_rows[keep]], kps[keep].astype(np.int64), cand
 
-    def _observe(self, lm: I64, kf: I64, uv: F64, z: F64, scale: NDArray[np.int8]) -> None:
-        self.o_scale = np.concatenate([self.o_scale, scale])
-        self.o_lm = np.concatenate([self.o_lm, lm])
-        self.o_kf = np.concatenate([self.o_kf, kf.astype(np.int64)])
-        self.o_uv = np.concatenate([self.o_uv, uv.astype(np.float32)])
-        self.o_z = np.concatenate([self.o_z, z.astype(np.float32)])
+    def _extend(self, **rows: NDArray[Any]) -> None:
+        for name, new in rows.items():
+            setattr(self, name, np.concatenate([getattr(self, name), new]))
+
+    def _note_keyframes(self, kfs: Any) -> None:
+        if self.keep_changes:
+            self._kf_changed.update(int(k) for k in np.unique(np.asarray(kfs, np.int64)))
 
     def _cull(self, kf_id: int) -> int:
         """Drop the young landmarks found in too few of the keyframes they were in view of, and those not seen
@@ -233,14 +301,20 @@ class LandmarkMap:
             return
         self.culled += int(bad.sum())
         keep = ~bad
-        new_index = np.cumsum(keep) - 1
+        if self.keep_changes:
+            self._removed.append(self.ids[bad])
         assert self.desc is not None
-        self.anchor, self.p_anchor, self.desc = self.anchor[keep], self.p_anchor[keep], self.desc[keep]
-        self.n_visible, self.n_found = self.n_visible[keep], self.n_found[keep]
+        self.desc = self.desc[keep]
+        for name in (*LANDMARK_FIELDS, "_changed"):
+            setattr(self, name, getattr(self, name)[keep])
         o_keep = keep[self.o_lm]
-        self.o_lm = new_index[self.o_lm[o_keep]]
-        self.o_kf, self.o_uv, self.o_z, self.o_scale = (self.o_kf[o_keep], self.o_uv[o_keep], self.o_z[o_keep],
-                                                        self.o_scale[o_keep])
+        self._note_keyframes(self.o_kf[~o_keep])
+        self._keep_observations(o_keep)
+        self.o_lm = (np.cumsum(keep) - 1)[self.o_lm]
+
+    def _keep_observations(self, keep: NDArray[np.bool_]) -> None:
+        for name in OBSERVATION_FIELDS:
+            setattr(self, name, getattr(self, name)[keep])
 
     # -- bundle adjustment -------------------------------------------------------------------------------
     def covisible(self, kf_id: int, n: int) -> list[int]:
@@ -281,13 +355,58 @@ class LandmarkMap:
         frames = {**poses, **solution.poses}
         T = self._stack(frames, anchors)
         self.p_anchor[lp.landmarks] = np.einsum("nji,nj->ni", T[:, :3, :3], solution.points - T[:, :3, 3])
+        self._changed[lp.landmarks] = True
         bad = lp.observations[~solution.inliers]
         if len(bad):
             self.outliers += len(bad)
+            self._note_keyframes(self.o_kf[bad])
             keep = np.ones(self.n_observations, bool)
             keep[bad] = False
-            self.o_lm, self.o_kf, self.o_uv, self.o_z, self.o_scale = (
-                self.o_lm[keep], self.o_kf[keep], self.o_uv[keep], self.o_z[keep], self.o_scale[keep])
+            self._keep_observations(keep)
+
+    # -- a map file --------------------------------------------------------------------------------------
+    def load(self, rows: LandmarkRows, features: dict[int, Features], camera: CameraModel) -> None:
+        """A saved map's landmarks (before any keyframe of the run), their descriptors taken from the saved keyframes'
+        ``features``; a row that names a feature those do not have raises ValueError."""
+        assert not len(self), "landmarks are loaded into an empty map"
+        if not len(rows):
+            return
+        order = np.argsort(rows.ids)
+        ids = rows.ids[order]
+        rows_of = np.searchsorted(ids, rows.o_lm)
+        if np.any(rows_of >= len(ids)) or not np.array_equal(ids[np.minimum(rows_of, len(ids) - 1)], rows.o_lm):
+            raise ValueError("an observation names a landmark that is not in the map")
+        for name in LANDMARK_FIELDS:
+            setattr(self, name, getattr(rows, name)[order])
+        for name in OBSERVATION_FIELDS:
+            setattr(self, name, getattr(rows, name))
+        self.o_lm = rows_of.astype(np.int64)
+        self.desc = None
+        for k in np.unique(self.desc_kf):  # (a keyframe at a time)
+            f = features.get(int(k))
+            which = np.flatnonzero(self.desc_kf == k)
+            if f is None or self.desc_kp[which].max() >= len(f):
+                raise ValueError(f"a landmark's descriptor names a feature keyframe {k} does not have")
+            if self.desc is None:
+                self.desc, self.binary = np.zeros((len(ids), f.descriptors.shape[1]), f.descriptors.dtype), f.binary
+            self.desc[which] = f.descriptors[self.desc_kp[which]]
+        self.camera, self._next_id = camera, int(ids[-1]) + 1
+        self._changed = np.zeros(len(ids), bool)
+
+    def changes(self) -> LandmarkChanges:
+        """What changed since the last call (``keep_changes``): the landmarks made or changed, the observations of
+        the keyframes whose observations changed, the ids of the landmarks culled."""
+        kfs = np.array(sorted(self._kf_changed), np.int64)
+        rows = self._rows(np.flatnonzero(self._changed), np.flatnonzero(np.isin(self.o_kf, kfs)))
+        removed = np.concatenate(self._removed) if self._removed else np.zeros(0, np.int64)
+        self._changed[:], self._kf_changed, self._removed = False, set(), []
+        return LandmarkChanges(rows, kfs, removed)
+
+    def _rows(self, landmarks: I64, observations: I64) -> LandmarkRows:
+        lm = {name: getattr(self, name)[landmarks] for name in LANDMARK_FIELDS}
+        obs = {name: getattr(self, name)[observations] for name in OBSERVATION_FIELDS}
+        obs["o_lm"] = self.ids[obs["o_lm"]]
+        return LandmarkRows(**lm, **obs)
 
 
 @dataclass(frozen=True, eq=False)

@@ -33,6 +33,7 @@ from .adjustment import Adjustment
 from .floorplan import FloorFrame, find_floor, render_floorplan
 from .graph import PoseGraph
 from .keyframe_store import KeyframeSchedule, KeyframeStore, TrackerView
+from .landmarks import LandmarkRows
 from .surface import SurfaceBuilder
 from .voxel_map import VoxelMap
 
@@ -79,6 +80,7 @@ class Mapper:
         self.background = settings.background
         #: the anchors of each track's tracked frames (a run; several where robots share the map), in its order
         self.tracks: dict[int, list[Anchor]] = {}
+        self.track_of: dict[int, int] = {}  # the track each keyframe made here came from
         self.loops: list[dict[str, Any]] = []
         self.loops_accepted = 0
         self.keyframe_ms: list[float] = []
@@ -100,6 +102,7 @@ class Mapper:
         if result.T_world_cam is None:
             return
         if result.new_keyframe is not None:
+            self.track_of[result.new_keyframe.kf_id] = track  # (before the worker can add it)
             self.schedule.made(result.new_keyframe.kf_id, self._submit(self._add_keyframe, result.new_keyframe, timings))
         if result.revisit is not None:
             self._submit(self._add_revisit, result.revisit, timings)  # the graph is the worker's alone
@@ -185,10 +188,11 @@ class Mapper:
             self.surface.close()
 
     def preload(self, keyframes: list[Keyframe], edges: list[tuple[int, int, F64, F64, str]],
-                hold: bool = False) -> None:
+                hold: bool = False, landmarks: LandmarkRows | None = None) -> None:
         """A saved map's keyframes (in id order, going on from the store's, with their poses and segments) and its
         edges between keyframes loaded so far, before the first frame: the tracker relocalizes in them and the loop
-        closures link to them. ``hold``: the backend keeps them where they are (a localization session)."""
+        closures link to them; with a bundle adjustment, its ``landmarks``. ``hold``: the backend and the
+        adjustment keep them where they are (a localization session)."""
         assert not self.tracks, "preload before the first frame"
         assert all(kf.kf_id == len(self.store) + i for i, kf in enumerate(keyframes)), "ids go on from the store's"
         with self.store.lock:
@@ -197,6 +201,8 @@ class Mapper:
                 for kf in keyframes:
                     self.graph.hold(kf.kf_id)
             self.graph.update()
+            if self.adjustment is not None:
+                self.adjustment.preload(keyframes, landmarks or LandmarkRows.empty(), self.graph.poses(), edges, hold)
             for kf in keyframes:
                 self.store.insert(kf)
                 if kf.kf_id > 0:
@@ -316,16 +322,7 @@ class Mapper:
             poses = self.adjustment.finish(poses, self.graph.measurements)
         anchors = self.anchors
         frames = [(stamp, poses[k] @ T) for stamp, k, T in anchors]
-        # the map: the joined segments with the most keyframes; any other is placed only by a guess, so it is a
-        # map of its own
-        groups: dict[int, list[Any]] = {}
-        for r in self.store.records:
-            groups.setdefault(self.graph.group(r.kf.segment), []).append(r)
-        main = max(groups, key=lambda g: len(groups[g]), default=0)
-        maps = {g: VoxelMap(self.settings.map_voxel_m) for g in groups}
-        for g, records in groups.items():
-            for r in records:
-                maps[g].add(transform_points(poses[r.kf.kf_id], r.cloud_cam), r.colors)
+        main, maps = _group_maps(self.store, self.graph, poses, self.settings.map_voxel_m)
         vmap = maps.pop(main, VoxelMap(self.settings.map_voxel_m))
         plan, floor = None, None
         if len(vmap):
@@ -362,3 +359,16 @@ class Mapper:
             "keyframe_ms": {"median": float(np.median(self.keyframe_ms)), "max": float(np.max(self.keyframe_ms)),
                             "background": self.background} if self.keyframe_ms else None,
         }
+
+
+def _group_maps(store: KeyframeStore, graph: PoseGraph, poses: dict[int, F64], voxel_m: float) -> tuple[int, dict[int, VoxelMap]]:
+    """The map of each group of joined segments at ``poses``, and which group is the map: the one with the most
+    keyframes (any other is placed only by a guess, so it is a map of its own)."""
+    groups: dict[int, list[Any]] = {}
+    for r in store.records:
+        groups.setdefault(graph.group(r.kf.segment), []).append(r)
+    maps = {g: VoxelMap(voxel_m) for g in groups}
+    for g, records in groups.items():
+        for r in records:
+            maps[g].add(transform_points(poses[r.kf.kf_id], r.cloud_cam), r.colors)
+    return max(groups, key=lambda g: len(groups[g]), default=0), maps

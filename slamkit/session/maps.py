@@ -30,6 +30,7 @@ from ..frontend.keyframe import Keyframe
 from ..frontend.record import FrameRecord
 from ..frontend.registrar import Registrar
 from ..io.mapfile import MapFile, SavedEdge
+from ..mapping.landmarks import LandmarkChanges
 from ..mapping.mapper import Mapper
 
 __all__ = ["MapSession", "Measurement", "ate_in_saved_frame", "load_keyframes"]
@@ -72,10 +73,10 @@ class _Member:
 class MapSession:
     """A map file ``path`` that runs track in: a new file where there is none, else the saved map. Each run that
     joins (``join``, one track of the mapper) is a session of its own in the file; ``localize``: the file is only
-    read, and nothing of the runs is saved into it."""
+    read, and nothing of the runs is saved into it; ``shared``: robots share it (their runs end while it goes on)."""
 
-    def __init__(self, path: str | Path, localize: bool = False) -> None:
-        self.path, self.localize = Path(path), localize
+    def __init__(self, path: str | Path, localize: bool = False, shared: bool = False) -> None:
+        self.path, self.localize, self.shared = Path(path), localize, shared
         t0 = time.perf_counter()
         if not self.path.exists():
             if localize:
@@ -107,8 +108,14 @@ class MapSession:
         writer onto the mapper's updates (first of its listeners: what the others see is saved)."""
         t0 = time.perf_counter()
         keyframes, edges = load_keyframes(self.file, registrar)
+        if mapper.adjustment is not None:  # (before the preload: landmarks made from the saved keyframes are new)
+            mapper.adjustment.landmarks.keep_changes = not self.localize
         if keyframes:
-            mapper.preload(keyframes, edges, hold=self.localize)
+            try:
+                mapper.preload(keyframes, edges, hold=self.localize,
+                               landmarks=self.file.landmarks() if mapper.adjustment is not None else None)
+            except ValueError as exc:
+                raise MapError(f"{self.path}: its landmarks are damaged ({exc})") from None
         self.first_keyframe = len(keyframes)
         self.first_segment = max((kf.segment for kf in keyframes), default=-1) + 1
         self._written_keyframes, self._written_edges = len(keyframes), len(mapper.graph.measurements)
@@ -166,7 +173,7 @@ class MapSession:
             ready = anchors[:next((i for i, a in enumerate(anchors) if a[1] >= n_kf), len(anchors))]
             frames += [(member.session_id, *a) for a in ready]
             member.written_frames += len(ready)
-        self.file.add(rows, edges, mapper.graph.poses(), frames)
+        self.file.add(rows, edges, mapper.graph.poses(), frames, _landmark_changes(mapper))
         self._written_keyframes = n_kf
         self._written_edges += len(measurements)
 
@@ -192,19 +199,21 @@ class MapSession:
     # -- the end ---------------------------------------------------------------------------------------------
     def finish(self, track: int, mapper: Mapper, poses: dict[int, F64] | None, summary: dict[str, Any]) -> None:
         """The run of ``track`` ends: every keyframe's pose (and the segments' groups) as ``poses`` has them, the
-        frames it tracked since its last commit and its summary. Without ``poses`` (the mapping failed) the file
-        keeps what was committed."""
+        frames it tracked since its last commit, what changed in the landmarks (a run's own map: its mapper has
+        finished; a shared map's landmarks are its mapper thread's to write, and ``settle``'s) and its summary.
+        Without ``poses`` (the mapping failed) the file keeps what was committed."""
         member = self._members.get(track)
         if self.localize or member is None or member.session_id is None or poses is None:
             return
         groups = {k: mapper.graph.group_of(k) for k in poses}
         self.file.finish_session(member.session_id, summary, poses, groups,
-                                 mapper.tracks.get(track, [])[member.written_frames:])
+                                 mapper.tracks.get(track, [])[member.written_frames:],
+                                 None if self.shared else _landmark_changes(mapper))
 
     def settle(self, mapper: Mapper, poses: dict[int, F64]) -> None:
         """The final poses of a map that several runs shared, once every run has ended."""
         if not self.localize and len(mapper.store) > self.first_keyframe:
-            self.file.settle(poses, {k: mapper.graph.group_of(k) for k in poses})
+            self.file.settle(poses, {k: mapper.graph.group_of(k) for k in poses}, _landmark_changes(mapper))
 
     def ground_truth_alignment(self) -> F64 | None:
         """``T_gt_map``: the map's frame in the ground truth's, from the alignment of the session that made the map
@@ -233,6 +242,10 @@ class MapSession:
                       and mapper.graph.group_of(r.keyframe) == first}
             out.update(localized=len(inside), not_localized=sorted({r.index for r in records} - inside))
         return out
+
+
+def _landmark_changes(mapper: Mapper) -> LandmarkChanges | None:
+    return None if mapper.adjustment is None else mapper.adjustment.landmarks.changes()
 
 
 def ate_in_saved_frame(final: list[tuple[float, F64]], ground_truth: list[StampedPose], T_gt_map: F64) -> dict[str, Any]:

@@ -220,8 +220,8 @@ class Run:
         else:
             self.mapper = build_mapper(c)
             if self.map is not None:
+                self.map.join(self.track, self.label)  # (first: its map record exists if attaching fails)
                 self.map.attach(self.mapper, self.mapper.registrar, c)
-                self.map.join(self.track, self.label)
                 ids = KeyframeIds(self.map.first_keyframe, self.map.first_segment)
         self.tracker = Tracker.from_config(c, index=self.mapper.view, ids=ids)
         self.mapper.listeners.append(self._graph_updated)

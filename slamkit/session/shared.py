@@ -53,7 +53,7 @@ class SharedMap:
         self.outputs = RunOutputs(output)
         self.outputs.prepare()  # locked now: a robot of the same name takes another folder
         try:
-            self.map = MapSession(path, localize)
+            self.map = MapSession(path, localize, shared=True)
         except BaseException:
             self.outputs.release()
             raise

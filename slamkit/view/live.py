@@ -15,6 +15,7 @@ import numpy as np
 from ..core.types import StampedPose, SurfaceMesh
 from ..frontend.record import FrameRecord
 from ..frontend.tracker import FrameResult
+from ..mapping.keyframe_store import KeyframeRecord
 from ..mapping.mapper import MapResult
 from ..session.run import Run
 from .scene import FinalUpdate, FrameUpdate, GraphUpdate, KeyframeUpdate, MeshUpdate, StartUpdate, keyframe_cloud
@@ -58,6 +59,8 @@ class LiveView:
         self._frames_waiting = 0
         self._keyframes = 0
         self._loops = 0
+        self._run: Run | None = None
+        self._drawn: set[int] = set()  # keyframes of the map not the run's own, drawn (saved, other robots')
         self._was_lost = False
         self._t0 = time.perf_counter()
         self.backend_error: str | None = None
@@ -72,6 +75,7 @@ class LiveView:
         self._put("log", ("info", f"run started into {run.outputs.folder}{gt}", time.time()))
         if run.mapper is not None and run.mapper.surface is not None:  # the mesh as it grows
             run.mapper.surface.listeners.append(self._on_mesh)
+        self._run = run
         if run.map is not None and run.mapper is not None and len(run.mapper.store):
             self._saved_map(run)
 
@@ -82,10 +86,24 @@ class LiveView:
         assert run.map is not None and run.mapper is not None
         saved = list(run.mapper.store.records)
         for r in saved:
-            step = max(1, len(r.cloud_cam) // SAVED_POINTS)
-            self._put("saved", KeyframeUpdate(r.kf.kf_id, r.kf.frame.timestamp, r.kf.T_world_kf.copy(),
-                                              r.cloud_cam[::step].copy(), r.colors[::step, ::-1].copy()))
+            self._put_keyframe_of_map(r, r.kf.T_world_kf)
         self._put("log", ("info", f"map {run.map.path}: {len(saved)} saved keyframes", time.time()))
+
+    def _put_keyframe_of_map(self, record: KeyframeRecord, T_world_kf: Any) -> None:
+        step = max(1, len(record.cloud_cam) // SAVED_POINTS)
+        self._drawn.add(record.kf.kf_id)
+        self._put("saved", KeyframeUpdate(record.kf.kf_id, record.kf.frame.timestamp, np.array(T_world_kf),
+                                          record.cloud_cam[::step].copy(), record.colors[::step, ::-1].copy()))
+
+    def _others(self, poses: dict[int, Any]) -> None:
+        """Where robots share the map: the keyframes the others made since the last graph update, drawn as the saved
+        ones are (in the mapper's thread, which has inserted them)."""
+        run = self._run
+        if run is None or run.map is None or run.mapper is None:
+            return
+        mapper = run.mapper
+        for k in sorted(k for k in poses if k not in self._drawn and mapper.track_of.get(k, run.track) != run.track):
+            self._put_keyframe_of_map(mapper.store.records[k], poses[k])
 
     def on_frame(self, run: Run, result: FrameResult) -> None:
         t0 = time.perf_counter()
@@ -112,6 +130,7 @@ class LiveView:
                                        result.inliers, status))
 
     def on_graph(self, poses: dict[int, Any], edges: list[tuple[int, int, str]]) -> None:
+        self._others(poses)  # (queued before the graph that names them)
         with self._cond:
             self._graph = GraphUpdate(dict(poses), edges)
             self._cond.notify_all()
@@ -174,7 +193,8 @@ class LiveView:
                 if self._closed:
                     return None
                 self._cond.wait(0.1)
-            ahead = not self._items or self._items[0][0] != "keyframe"  # (a keyframe first: the graph names it)
+            # (a keyframe first: the graph names it)
+            ahead = not self._items or self._items[0][0] not in ("keyframe", "saved")
             if self._graph is not None and ahead:
                 g, self._graph = self._graph, None
                 return "graph", g
