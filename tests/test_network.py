@@ -368,6 +368,73 @@ def test_a_malformed_message_is_skipped_and_a_robot_that_comes_back_continues(tm
 
 
 @pytest.mark.slow
+def test_with_users_no_robot_can_stream_as_another_or_read_it(tmp_path: Path) -> None:
+    """User evil, authenticated, goes after r1 while r1 streams: frames, a camera and a stream end as r1, forged pose
+    replies to r1, and subscriptions to every key. The server's access control lets none of it through."""
+    import zenoh
+
+    from slamkit.network.transport import Credentials, key, open_zenoh
+
+    port = free_port()
+    (tmp_path / "users.txt").write_text("r1:pw-r1\nevil:pw-evil\n")
+    (tmp_path / "pw").write_text("pw-r1\n")
+    server = _serve(port, tmp_path / "srv", "--users", str(tmp_path / "users.txt"))
+    evil = open_zenoh("client", connect=[f"tcp/127.0.0.1:{port}"], credentials=Credentials("evil", "pw-evil"))
+    sent: set[bytes] = set()
+    seen: list[bytes] = []
+    subs = [evil.declare_subscriber(k, lambda s: seen.append(s.payload.to_bytes()))
+            for k in ("slamkit/**", key("r1", "frame"), key("r1", "pose"), key("r1", "camera"))]
+    frame = sample_frames(1)[0]
+    try:
+        robot = subprocess.Popen([*SLAMKIT, "stream", "--to", f"tcp/127.0.0.1:{port}", "--robot", "r1", "--user", "r1",
+                                  "--password-file", str(tmp_path / "pw"), "--reliable", "--rate", "0", "-q"],
+                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        n = 0
+        while robot.poll() is None and n < 400:
+            n += 1
+            forged = [(key("r1", "frame"), encode_frame(frame, "s1", 10**6 + n, time.time(), keep=True)),
+                      (key("r1", "pose"), json.dumps({"stream": "s1", "seq": n, "status": "ok", "final": n % 7 == 0})
+                       .encode()),
+                      (key("r1", "end"), json.dumps({"stream": "s1", "last": n}).encode()),
+                      (key("r1", "camera"), b'{"forged": true}')]
+            for k, payload in forged:
+                sent.add(payload)
+                evil.put(k, payload, congestion_control=zenoh.CongestionControl.BLOCK)
+            replies = list(evil.get(key("r1", "camera"), timeout=0.2))
+            seen += [r.ok.payload.to_bytes() for r in replies if r.ok is not None]
+        out = robot.communicate(timeout=120)[0]
+    finally:
+        for sub in subs:
+            sub.undeclare()
+        evil.close()
+        log = _stop(server)
+    assert robot.returncode == 0 and n > 5, out + log
+    assert "20 poses back (20 tracked" in out, out
+    assert set(seen) <= sent, "evil received what was not its own"  # (a session sees its own puts)
+    runs = sorted(p.name for p in (tmp_path / "srv").iterdir() if p.is_dir())
+    assert runs == ["r1"], runs  # no run split off by forged frames, no evil run
+    stats = json.loads((tmp_path / "srv" / "r1" / "stats.json").read_text())
+    assert stats["frames"] == 20 and stats["stream"]["duplicates"] == 0 and stats["stream"]["gap_frames"] == 0
+
+
+def test_an_open_server_needs_users_or_insecure(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from slamkit.cli import main
+    from slamkit.cli.serve import _loopback
+    from slamkit.network.transport import Credentials
+
+    assert main(["serve", "--listen", "tcp/0.0.0.0:7447", "-o", str(tmp_path / "srv")]) == 2
+    err = capsys.readouterr().err
+    assert "without --users" in err and "--insecure" in err and not (tmp_path / "srv").exists()
+    assert [_loopback(e) for e in ("tcp/127.0.0.1:7447", "tcp/[::1]:7447", "tcp/localhost:7447", "udp/127.0.0.9:1",
+                                   "tcp/0.0.0.0:7447", "tcp/192.168.1.5:7447", "tls/[::]:7447")] == [True] * 4 + [False] * 3
+    (tmp_path / "users.txt").write_text("r1:a\nbad/name:b\n")
+    with pytest.raises(ConfigError, match="line 2: user 'bad/name' cannot name a robot"):
+        Credentials.for_server(str(tmp_path / "users.txt"))
+    assert main(["stream", "--to", "tcp/127.0.0.1:1", "--robot", "r2", "--user", "r1"]) == 2
+    assert "stream only as robot r1" in capsys.readouterr().err
+
+
+@pytest.mark.slow
 @pytest.mark.skipif(shutil.which("openssl") is None, reason="needs openssl to make certificates")
 def test_tls_from_a_zenoh_config_file(tmp_path: Path) -> None:
     def openssl(*args: str) -> None:

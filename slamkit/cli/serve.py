@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import ipaddress
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -24,7 +25,10 @@ def register(sub: Any) -> None:
                    help=f"Zenoh endpoint to listen on (default {DEFAULT_ENDPOINT}: this machine only; "
                         "tcp/0.0.0.0:7447 opens it to the network, see docs/guide/streaming.md)")
     s.add_argument("--output", "-o", default="runs/serve", help="runs go to OUTPUT/ROBOT/ (default runs/serve)")
-    s.add_argument("--users", help="accept only robots with a user:password line in this file (Zenoh usrpwd)")
+    s.add_argument("--users", help="accept only robots with a user:password line in this file (Zenoh usrpwd); each "
+                   "user streams as the robot of its name and reaches only that robot's keys (Zenoh access control)")
+    s.add_argument("--insecure", action="store_true", help="listen beyond this machine without --users: any host that "
+                   "reaches the port may stream as any robot and read every robot's frames and poses")
     s.add_argument("--zenoh-config", help="a Zenoh configuration file (JSON5) to start from: TLS, routers")
     s.add_argument("--idle-timeout", type=float, default=300.0, metavar="SECONDS",
                    help="finish a robot's run when it has been away this long (default 300)")
@@ -65,6 +69,16 @@ def _views(args: argparse.Namespace) -> Callable[[str], LiveView] | None:
     return make
 
 
+def _loopback(endpoint: str) -> bool:
+    """Whether a Zenoh endpoint (``tcp/HOST:PORT``, ``[::1]`` in brackets) listens on this machine only."""
+    address = endpoint.split("/", 1)[-1].split("#", 1)[0]
+    host = address.rsplit(":", 1)[0].strip("[]")
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return host == "localhost"
+
+
 def main(args: argparse.Namespace) -> int:
     if args.idle_timeout <= 0 or (args.duration is not None and args.duration <= 0) or args.max_robots < 1:
         raise ConfigError("--idle-timeout, --duration and --max-robots must be positive")
@@ -81,6 +95,10 @@ def main(args: argparse.Namespace) -> int:
             say(f"map {args.map}: the robots only localize in it; the file is not written")
     # a Zenoh file that says where to listen (TLS) is kept as it is unless --listen is given
     listen = [args.listen or DEFAULT_ENDPOINT] if args.listen or not args.zenoh_config else None
+    if listen is not None and not _loopback(listen[0]) and args.users is None and not args.insecure:
+        raise ConfigError(f"--listen {listen[0]} opens the server beyond this machine without --users: anyone who "
+                          "reaches it could stream as any robot and read every robot's data. Give --users FILE "
+                          "(docs/guide/streaming.md), or --insecure on a network you trust")
     try:
         z = open_zenoh("peer", listen=listen,
                        credentials=Credentials.for_server(args.users), config_file=args.zenoh_config)

@@ -35,7 +35,8 @@ def register(sub: Any) -> None:
     s.add_argument("--buffer", type=float, default=2.0, metavar="SECONDS",
                    help="while the server is away, keep this many seconds of frames, then drop the oldest (live mode)")
     s.add_argument("--timeout", type=float, default=5.0, help="seconds to reach the server at the start (default 5)")
-    s.add_argument("--user", help="Zenoh user name (the password from --password-file or SLAMKIT_PASSWORD)")
+    s.add_argument("--user", help="Zenoh user name (the password from --password-file or SLAMKIT_PASSWORD); a server "
+                   "with --users lets a user stream only as the robot of its name")
     s.add_argument("--password-file", help="a file holding the password")
     s.add_argument("--zenoh-config", help="a Zenoh configuration file (JSON5) to start from: TLS, routers")
     s.add_argument("--report", help="write what the stream counted (JSON) to this file")
@@ -50,6 +51,9 @@ def _options(args: argparse.Namespace) -> StreamOptions:
         raise ConfigError(f"--window {args.window}: give 1 or more")
     if not (args.rate >= 0 and args.buffer >= 0 and args.timeout > 0):
         raise ConfigError("--rate and --buffer must be >= 0, --timeout > 0")
+    if args.user is not None and args.user != args.robot:
+        raise ConfigError(f"--user {args.user} --robot {args.robot}: a server with users lets user {args.user} stream "
+                          f"only as robot {args.user} (its access control drops anything else): give --robot {args.user}")
     return StreamOptions(check_robot_name(args.robot), args.color, args.depth, args.jpeg_quality, args.reliable,
                          args.rate, args.window, args.buffer)
 

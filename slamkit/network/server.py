@@ -32,7 +32,7 @@ from ..core.logs import SAID
 from ..core.types import CameraModel
 from ..session.run import Run
 from ..session.shared import SharedMap
-from .transport import SERVER_KEY, key
+from .transport import PRESENCE, SERVER_KEY, SERVER_SUBSCRIBES, key
 from .wire import FrameHeader, WireError, check_robot_name, decode_frame, pose_reply, read_camera, read_header, read_json
 
 __all__ = ["RobotRun", "Server"]
@@ -327,9 +327,8 @@ class Server:
         self.refused = 0
         self._lock = threading.Lock()
         self.output.mkdir(parents=True, exist_ok=True)
-        self._subs = [session.declare_subscriber(f"slamkit/*/{what}", self._on(what))
-                      for what in ("frame", "camera", "end")]
-        self._presence = session.liveliness().declare_subscriber("slamkit/*/alive", self._on_presence, history=True)
+        self._subs = [session.declare_subscriber(f"slamkit/*/{what}", self._on(what)) for what in SERVER_SUBSCRIBES]
+        self._presence = session.liveliness().declare_subscriber(PRESENCE, self._on_presence, history=True)
         self._token = session.liveliness().declare_token(f"{SERVER_KEY}/{uuid.uuid4().hex[:12]}")
 
     def log(self, line: str) -> None:

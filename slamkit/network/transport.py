@@ -8,6 +8,12 @@ TLS, routers, and anything else Zenoh can do; the options here are set on top of
 Keys, for a robot ``NAME``: ``slamkit/NAME/frame`` (frames), ``slamkit/NAME/camera`` (the camera, put once per stream
 and answered on request), ``slamkit/NAME/end`` (the stream ended), ``slamkit/NAME/pose`` (the server's replies),
 ``slamkit/NAME/alive`` (the robot's liveliness token); ``slamkit/_server/ID`` (the server's).
+
+With a users file (``slamkit serve --users``) each user is a robot of that name, and the server's Zenoh access
+control (``access_control``) holds each to its own keys: user ``NAME`` may send and receive on ``slamkit/NAME/**``
+only (and see the server's liveliness), so no robot can stream as another, answer for the server, or read another
+robot's frames, cameras or poses; everything else is denied. Zenoh applies it to what passes the server's links,
+which is all there is: robots are clients of the server and reach nothing else.
 """
 
 from __future__ import annotations
@@ -18,11 +24,19 @@ from pathlib import Path
 from typing import Any
 
 from ..core.errors import ConfigError, SlamkitError
+from .wire import ROBOT_NAME
 
-__all__ = ["Credentials", "NetworkError", "key", "open_zenoh", "zenoh_module"]
+__all__ = ["PRESENCE", "SERVER_SUBSCRIBES", "Credentials", "NetworkError", "access_control", "key", "open_zenoh",
+           "zenoh_module"]
 
 SERVER_KEY = "slamkit/_server"
+#: what the server subscribes to, from every robot (``slamkit/*/WHAT``), and the robots' liveliness it watches
+SERVER_SUBSCRIBES = ("frame", "camera", "end")
+PRESENCE = "slamkit/*/alive"
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+#: every kind of message Zenoh's access control knows
+_MESSAGES = ["put", "delete", "declare_subscriber", "query", "declare_queryable", "reply", "liveliness_token",
+             "declare_liveliness_subscriber", "liveliness_query"]
 
 
 class NetworkError(SlamkitError):
@@ -41,6 +55,8 @@ class Credentials:
     user: str | None = None
     password: str | None = None
     users_file: Path | None = None
+    #: the users file's user names: each the one robot that user may be
+    users: tuple[str, ...] = ()
 
     @classmethod
     def for_robot(cls, user: str | None, password_file: str | None, env_password: str | None) -> Credentials:
@@ -67,7 +83,12 @@ class Credentials:
             raise ConfigError(f"{path}: cannot read the users file ({exc})") from None
         if not lines or any(":" not in ln for ln in lines):
             raise ConfigError(f"{path}: a users file holds one 'user:password' per line")
-        return cls(users_file=path.resolve())
+        users = tuple(ln.split(":", 1)[0] for ln in lines)
+        for n, user in enumerate(users, 1):
+            if not ROBOT_NAME.fullmatch(user):
+                raise ConfigError(f"{path} line {n}: user {user!r} cannot name a robot (a user streams as the robot "
+                                  "of its name: 1-64 letters, digits, '_' or '-', starting with a letter or digit)")
+        return cls(users_file=path.resolve(), users=users)
 
     def zenoh(self) -> dict[str, Any] | None:
         auth: dict[str, Any] = {}
@@ -76,6 +97,27 @@ class Credentials:
         if self.users_file is not None:
             auth["dictionary_file"] = str(self.users_file)
         return auth or None
+
+
+def access_control(users: tuple[str, ...]) -> dict[str, Any]:
+    """Zenoh's access control for a server whose robots are ``users``: each user only on its own robot's keys, every
+    user told of the server's liveliness, nothing else."""
+    rules: list[dict[str, Any]] = [
+        {"id": "server-presence-out", "permission": "allow", "flows": ["egress"], "key_exprs": [f"{SERVER_KEY}/**"],
+         "messages": ["liveliness_token", "reply"]},
+        # (a client sends a put only where it knows a subscriber: the server's wildcard subscriptions must reach it)
+        {"id": "server-subscriptions", "permission": "allow", "flows": ["egress"],
+         "messages": ["declare_subscriber", "declare_liveliness_subscriber"],
+         "key_exprs": [f"slamkit/*/{what}" for what in SERVER_SUBSCRIBES] + [PRESENCE]},
+        {"id": "server-presence-in", "permission": "allow", "flows": ["ingress"], "key_exprs": [f"{SERVER_KEY}/**"],
+         "messages": ["declare_liveliness_subscriber", "liveliness_query"]},
+    ]
+    rules += [{"id": f"robot-{u}", "permission": "allow", "flows": ["ingress", "egress"], "messages": _MESSAGES,
+               "key_exprs": [key(u, "**")]} for u in users]
+    return {"enabled": True, "default_permission": "deny", "rules": rules,
+            "subjects": [{"id": f"user-{u}", "usernames": [u]} for u in users],
+            "policies": [{"rules": [*(r["id"] for r in rules[:3]), f"robot-{u}"], "subjects": [f"user-{u}"]}
+                         for u in users]}
 
 
 def zenoh_module() -> Any:
@@ -108,6 +150,8 @@ def _config(mode: str, listen: list[str] | None, connect: list[str] | None, cred
     auth = credentials.zenoh()
     if auth is not None:
         values["transport/auth/usrpwd"] = auth
+    if credentials.users:
+        values["access_control"] = access_control(credentials.users)
     for name, value in values.items():
         try:
             cfg.insert_json5(name, json.dumps(value))
