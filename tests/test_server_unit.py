@@ -3,6 +3,7 @@ has been quiet, the robots served at once are bounded, and a peer inventing name
 
 from __future__ import annotations
 
+import json
 import threading
 import time
 from pathlib import Path
@@ -49,9 +50,12 @@ class FakeZenoh:
     def declare_token(self, key: str) -> _Entity:
         return _Entity()
 
-    def declare_publisher(self, key: str) -> _Entity:
+    def declare_publisher(self, key: str, **kw: Any) -> _Entity:
         self.publishers[key] = _Entity()
         return self.publishers[key]
+
+    def declare_queryable(self, key: str, callback: Any) -> _Entity:
+        return _Entity()
 
     def get(self, key: str, timeout: float) -> list[Any]:
         return []
@@ -213,3 +217,21 @@ def test_a_server_behind_tracks_the_newest_frame_unless_told_to_keep_each(config
         skipped = [s for s, v in status.items() if v == "skipped"]
         assert skipped and status[7] == "ok" and stats["frames"] == 8 - len(skipped)
         assert stats["stream"]["skipped_newer"] == len(skipped)
+
+
+def test_a_robot_reads_a_malformed_or_foreign_pose_reply_as_nothing() -> None:
+    """Replies a robot cannot use (damaged, another stream's, a sequence number that is not an integer) change
+    nothing it counts and raise nothing in the session's callback thread."""
+    from slamkit.network.robot import Streamer, StreamOptions
+
+    z = FakeZenoh()
+    streamer = Streamer(z, StreamOptions("r1"), "test")
+    reply = z.subs["slamkit/r1/pose"]
+    for payload in (b"\xff\xfe", b"[1, 2]", b'{"stream": "other", "final": true}',
+                    *(json.dumps({"stream": streamer.stream, "seq": seq, "status": "ok"}).encode()
+                      for seq in ("3", 1.5, True, [1], None, 10**30)),
+                    f'{{"stream": "{streamer.stream}", "seq": Infinity}}'.encode()):
+        reply(_Sample("slamkit/r1/pose", payload))
+    r = streamer.report
+    assert (r.answered, r.tracked, r.final) == (0, 0, None)
+

@@ -250,7 +250,10 @@ class Streamer:
             self.report.final = data
             self._final.set()
             return
-        item = self.sender.answered(int(data.get("seq", -1)))
+        seq = data.get("seq")
+        if type(seq) is not int:  # (a forged or damaged reply: a string, a float, true, a list)
+            return
+        item = self.sender.answered(seq)
         if item is None:
             return
         self.report.answered += 1
