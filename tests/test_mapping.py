@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -189,6 +190,49 @@ def test_floorplan_measures_the_room(loop_run):
     ros = yaml.safe_load((out / "floorplan.yaml").read_text())
     assert ros["image"] == "floorplan.pgm" and ros["resolution"] == pytest.approx(meta["cell_m"])
     assert ros["origin"][:2] == pytest.approx(meta["origin_xy_m"], abs=1e-6) and ros["mode"] == "trinary"
+
+
+def _plan_cells_in_world(out: Path) -> tuple[np.ndarray, np.ndarray]:
+    """The floor plan's grid of a synthetic run and each cell's centre in the scene's world (x, y), placed by the
+    run's own alignment to the ground truth."""
+    import cv2
+
+    from slamkit.mapping.floorplan import FloorFrame
+
+    meta = json.loads((out / "floorplan.json").read_text())
+    floor = FloorFrame(**{k: tuple(v) if isinstance(v, list) else v for k, v in meta["floor"].items()})
+    grid = cv2.imread(str(out / "floorplan.pgm"), cv2.IMREAD_UNCHANGED)
+    rows, cols = np.indices(grid.shape)
+    x = meta["origin_xy_m"][0] + (cols.ravel() + 0.5) * meta["cell_m"]
+    y = meta["origin_xy_m"][1] + (meta["height_px"] - 1 - rows.ravel() + 0.5) * meta["cell_m"]
+    on_floor = np.asarray(floor.origin) + x[:, None] * np.asarray(floor.e1) + y[:, None] * np.asarray(floor.e2)
+    T = np.array(json.loads((out / "stats.json").read_text())["evaluation"]["T_gt_est"])
+    world = on_floor @ T[:3, :3].T + T[:3, 3]
+    return grid.ravel(), world[:, :2]
+
+
+def test_the_plan_is_free_where_the_cameras_looked_and_nowhere_past_the_walls(loop_run):
+    """The synthetic room is [0, 6] x [0, 5] m with furniture along its walls: the free space is what the keyframes'
+    depth passed over, which covers most of the room's floor (not only where the floor itself was seen) and stops
+    at the walls; the obstacles are on the walls and the furniture."""
+    from slamkit_plugins.sources.synthetic import Scene
+
+    out, _ = loop_run
+    grid, xy = _plan_cells_in_world(out)
+    free, occupied = grid == 254, grid == 0
+    inside = (xy[:, 0] > 0.15) & (xy[:, 0] < 5.85) & (xy[:, 1] > 0.15) & (xy[:, 1] < 4.85)
+    beyond = (xy[:, 0] < -0.1) | (xy[:, 0] > 6.1) | (xy[:, 1] < -0.1) | (xy[:, 1] > 5.1)
+    assert free[inside].mean() > 0.75, free[inside].mean()  # (the floor points alone cover about a third)
+    assert free[beyond].sum() < 0.005 * free.sum()
+    room = Scene.room(0)
+    near = (xy[:, 0] < 0.1) | (xy[:, 0] > 5.9) | (xy[:, 1] < 0.1) | (xy[:, 1] > 4.9)
+    for box in room.boxes:
+        c, s = np.cos(box.yaw), np.sin(box.yaw)
+        d = xy - np.asarray(box.center[:2])
+        local = np.column_stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]])
+        near |= (np.abs(local) <= np.asarray(box.half[:2]) + 0.1).all(axis=1)
+    assert near[occupied].mean() > 0.95, near[occupied].mean()
+    assert json.loads((out / "floorplan.json").read_text())["free_space"] == "depth rays of the keyframes"
 
 
 def test_a_plan_without_a_floor_stands_on_the_largest_level_surface() -> None:

@@ -3,13 +3,16 @@
 The floor is found from the data: "up" is the normal most level surfaces below the cameras agree on (the points'
 normals, among those within 60 degrees of the cameras' up: a hand-held camera's own up is tilted by its pitch),
 and the floor is the lowest plane facing it that holds enough of the points, lies well below the cameras and has
-next to nothing under it (``find_floor``). Cells are free where floor was seen, occupied where something stands
-10 cm to 2 m above it, unknown elsewhere. The metadata records the pixel <-> metre mapping for measurements (the
-run writes it as ``floorplan.json`` beside ``floorplan.png``).
+next to nothing under it (``find_floor``). A cell is occupied where something stands 10 cm to 2 m above it (a
+robot's body: the band), free where a keyframe's depth rays passed over it within the band or reached its floor,
+and unknown elsewhere: the 2D projection of a 3D occupancy map (octomap_server's projected map), cast from the
+keyframes' shares of the map (``Ray``). The metadata records the pixel <-> metre mapping for measurements (the run
+writes it as ``floorplan.json`` beside ``floorplan.png``).
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterator, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -17,11 +20,23 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["FREE", "OCCUPIED", "UNKNOWN", "FloorFrame", "find_floor", "map_server_yaml", "polygon_area_m2",
+from ..core.geometry import transform_points
+
+__all__ = ["FREE", "OCCUPIED", "UNKNOWN", "FloorFrame", "Ray", "find_floor", "map_server_yaml", "polygon_area_m2",
            "render_floorplan"]
 
 
 F64 = NDArray[np.float64]
+#: what one keyframe saw: its pose T_world_kf and the points of its depth in its camera frame
+Ray = tuple[F64, NDArray[np.floating[Any]]]
+#: heights above the floor that the plan is about: something there is an obstacle, nothing there is free space
+BAND_M = (0.10, 2.0)
+#: a point this close to the floor is floor
+FLOOR_M = 0.05
+#: rays cast per keyframe (an even share of its points: the plan's cost does not grow with the map's density) ...
+RAYS_PER_KEYFRAME = 3000
+#: ... each stopped this many cells short of what it hit (that cell is the obstacle's)
+STOP_CELLS = 2
 
 
 @dataclass(frozen=True)
@@ -194,11 +209,12 @@ PATH_BGR, START_BGR = (0, 0, 220), (0, 160, 0)
 
 
 def render_floorplan(
-    points: F64, cam_positions: F64, frame: FloorFrame, cell_m: float
+    points: F64, cam_positions: F64, frame: FloorFrame, cell_m: float, rays: Sequence[Ray] = ()
 ) -> tuple[NDArray[np.uint8], dict[str, Any], NDArray[np.uint8]]:
     """The floor plan image (BGR: the grid, the camera path, a legend, a scale bar, and what it stands on where
-    that is not the floor), its metadata (cell size, origin, the pixel <-> floor mapping, the floor) and the
-    occupancy grid alone (FREE, OCCUPIED, UNKNOWN), the map a robot's navigation stack loads."""
+    that is not the floor), its metadata (cell size, origin, the pixel <-> floor mapping, the floor, the cells of
+    each kind) and the occupancy grid alone (FREE, OCCUPIED, UNKNOWN), the map a robot's navigation stack loads.
+    Free space is what the keyframes' ``rays`` passed over; without them, only where the floor was seen."""
     fp = frame.to_floor(points)
     cams = frame.to_floor(cam_positions)
     xy = np.concatenate([fp[:, :2], cams[:, :2]])
@@ -216,10 +232,13 @@ def render_floorplan(
         return np.stack([np.clip(col, 0, w - 1), np.clip(row, 0, h - 1)], axis=1)
 
     grid = np.full((h, w), UNKNOWN, np.uint8)
-    free = np.abs(fp[:, 2]) < 0.05
-    occupied = (fp[:, 2] > 0.10) & (fp[:, 2] < 2.0)
+    free = np.abs(fp[:, 2]) < FLOOR_M
+    occupied = (fp[:, 2] > BAND_M[0]) & (fp[:, 2] < BAND_M[1])
     px = to_px(fp[:, :2])
     grid[px[free, 1], px[free, 0]] = FREE
+    for passed in _passed_over(rays, frame, cell_m):
+        cells = to_px(passed)
+        grid[cells[:, 1], cells[:, 0]] = FREE
     grid[px[occupied, 1], px[occupied, 0]] = OCCUPIED
     img: NDArray[np.uint8] = np.asarray(cv2.cvtColor(grid, cv2.COLOR_GRAY2BGR), np.uint8)
     img[grid == FREE] = 255  # white on screen; 254 in the grid, as map_server's trinary maps have it
@@ -236,8 +255,31 @@ def render_floorplan(
         "pixel_to_floor": "x = origin_x + col * cell_m; y = origin_y + (height_px - 1 - row) * cell_m",
         "floor": asdict(frame),
         "stands_on": frame.description(),
+        "free_space": "depth rays of the keyframes" if rays else "where the floor was seen",
+        "cells": {"free": int((grid == FREE).sum()), "occupied": int((grid == OCCUPIED).sum()),
+                  "unknown": int((grid == UNKNOWN).sum())},
     }
     return img, meta, grid
+
+
+def _passed_over(rays: Sequence[Ray], frame: FloorFrame, cell_m: float) -> Iterator[F64]:
+    """Per keyframe, the floor coordinates (x, y) its rays passed over within the band, and those of the floor its
+    rays reached: each ray from the camera to a point, sampled every 3/4 cell, stopped STOP_CELLS short of it."""
+    step_m = 0.75 * cell_m
+    for T_world_kf, cloud in rays:
+        ends = frame.to_floor(transform_points(T_world_kf, cloud[:: max(1, len(cloud) // RAYS_PER_KEYFRAME)]))
+        if not len(ends):
+            continue
+        o = frame.to_floor(np.asarray(T_world_kf)[None, :3, 3])[0]
+        d = ends - o
+        length = np.linalg.norm(d, axis=1)
+        usable = length - STOP_CELLS * cell_m
+        s = np.arange(0.0, max(float(usable.max()), 0.0) + step_m, step_m)
+        t = s[None, :] / np.maximum(length, 1e-9)[:, None]  # (rays, samples)
+        z = o[2] + t * d[:, 2:3]
+        inside = (s[None, :] <= usable[:, None]) & (z > BAND_M[0]) & (z < BAND_M[1])
+        rows, cols = np.nonzero(inside)
+        yield np.concatenate([o[:2] + t[rows, cols, None] * d[rows, :2], ends[np.abs(ends[:, 2]) < FLOOR_M, :2]])
 
 
 def _annotate(img: NDArray[np.uint8], cell_m: float, extent_m: float, frame: FloorFrame) -> NDArray[np.uint8]:

@@ -328,7 +328,8 @@ class Mapper:
         if len(vmap):
             cams = np.array([poses[k] @ T for _, k, T in anchors if self.graph.group_of(k) == main])
             floor = find_floor(vmap.points, cams)
-            plan = render_floorplan(vmap.points, cams[:, :3, 3], floor, self.settings.floorplan_cell_m)
+            rays = [(poses[r.kf.kf_id], r.cloud_cam) for r in self.store.records if self.graph.group_of(r.kf.kf_id) == main]
+            plan = render_floorplan(vmap.points, cams[:, :3, 3], floor, self.settings.floorplan_cell_m, rays)
         apart = {g: m for g, m in maps.items() if len(m)}
         summary = self._summary(main, vmap, floor)
         mesh = None

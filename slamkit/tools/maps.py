@@ -24,7 +24,7 @@ from ..frontend.registrar import Registrar
 from ..io.files import replacing, write_floorplan, write_mesh_ply, write_ply
 from ..io.mapfile import MapFile, MapInfo, SavedEdge
 from ..io.trajectory import TrajectoryWriter
-from ..mapping.floorplan import find_floor, render_floorplan
+from ..mapping.floorplan import Ray, find_floor, render_floorplan
 from ..mapping.mapper import Mapper
 from ..mapping.surface import canonical
 from ..mapping.voxel_map import VoxelMap
@@ -129,11 +129,13 @@ def export_map(file: MapFile, out: Path, surface: SurfaceFusion[Any] | None = No
         trajectories[s.id] = path
     cameras = {s.id: s.camera for s in sessions}
     vmap = VoxelMap(voxel)
+    rays: list[Ray] = []
     for kf in file.keyframes():
         frame = apply_depth_model(replace(kf.frame(cameras[kf.session]), velocity=kf.velocity))
         pts, idx = frame_points(frame, 2, 0.0, max_depth)
         keep = np.unique(voxel_keys(pts, voxel), return_index=True)[1]
         vmap.add(transform_points(kf.T_map_kf, pts[keep]), frame.color.reshape(-1, 3)[idx[keep]])
+        rays.append((kf.T_map_kf, pts[keep]))
         if surface is not None:
             call_plugin(surface, "integrate", frame, kf.T_map_kf)
     mesh_ply, triangles = None, 0
@@ -150,7 +152,7 @@ def export_map(file: MapFile, out: Path, surface: SurfaceFusion[Any] | None = No
             cams = [T for _, _, T in file.poses()]
         cam_T = np.array(cams)
         floor = find_floor(vmap.points, cam_T)
-        write_floorplan(out, render_floorplan(vmap.points, cam_T[:, :3, 3], floor, cell))
+        write_floorplan(out, render_floorplan(vmap.points, cam_T[:, :3, 3], floor, cell, rays))
         plan_png = out / "floorplan.png"
     return MapExport(trajectories, map_ply, plan_png, len(vmap), mesh_ply, triangles)
 
