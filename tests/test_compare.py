@@ -64,6 +64,16 @@ def test_compare_writes_every_output_and_resumes(two_recordings, tmp_path, capsy
     text = capsys.readouterr().out
     assert "resuming: 3 runs done" in text and "[1/1]" in text and "[2/" not in text
     assert len(_rows(out)) == 4
+    # another config into the same folder: nothing of the old one is resumed, or reported as the new one's
+    other = tmp_path / "other.yaml"
+    other.write_text("features:\n  max_features: 400\n")
+    assert main([*args, "--config", str(other)]) == 0
+    text = capsys.readouterr().out
+    assert "4 run(s)" in text and "made with another config" in text and "resuming" not in text
+    rows = _rows(out)
+    assert len(rows) == 4 and all(r["config"]["features"]["max_features"] == 400 for r in rows)
+    logged = [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()]
+    assert len(logged) == 4 and all(r["config"]["features"]["max_features"] == 400 for r in logged)
 
 
 def test_a_variant_changes_only_what_it_names(two_recordings, tmp_path):
@@ -236,3 +246,25 @@ def test_the_reference_verdict_does_not_outrun_its_samples():
     assert "can neither confirm nor contradict it" in line and "does not agree" not in line
     sure = PairTest("icp", "irls", 9, -0.2, 0.004, 0.004, "icp is better (p=0.004 after Holm; icp lower on 9 of 9 samples)")
     assert "does not agree, significantly" in reference_lines(ref, ranked, [sure])[-1]
+
+
+def _dies_on_b(task):
+    """A run whose worker is killed (as out of memory would) for variant b; the others give a row."""
+    import os
+    import signal
+    import time
+
+    if task.variant == "b":
+        os.kill(os.getpid(), signal.SIGKILL)
+    time.sleep(0.3)  # (so that b's death finds others running)
+    return {**task.row(), "ate_cm": 1.0}
+
+
+def test_a_dead_worker_fails_only_its_own_run(tmp_path):
+    from slamkit.tools.executors import LocalExecutor, Task
+
+    tasks = [Task("rec", "rec", 0, v, (), 0, str(tmp_path / v)) for v in "abcde"]
+    rows = list(LocalExecutor(2, run=_dies_on_b).run(tasks))
+    assert sorted(r["variant"] for r in rows) == list("abcde")
+    assert {r["variant"]: r["status"] for r in rows} == {"a": "ok", "b": "failed", "c": "ok", "d": "ok", "e": "ok"}
+    assert "died again when the run was run alone" in next(r["error"] for r in rows if r["variant"] == "b")

@@ -3,8 +3,9 @@ cluster, with statistics and a report.
 
 A variant changes only what it names (the config's layering keeps the rest). Rows are appended to
 ``results.jsonl`` as runs finish, so an interrupted comparison keeps them and a rerun with the same output folder
-runs only what is missing (resume; failed runs are run again). ``results.csv``, ``results.json`` and
-``report.html`` are rebuilt from all rows at the end.
+runs only what is missing (resume; failed runs are run again). A row is resumed only where its resolved config is
+the one the run would have now (another ``--config``, a changed default): the others are run again and their
+rows dropped. ``results.csv``, ``results.json`` and ``report.html`` are rebuilt from all rows at the end.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from ..core.text import read_yaml
 from ..io.files import replacing
 from ..session.recording import open_recording
 from ..session.session import Session
-from .executors import LocalExecutor, RayExecutor, Task
+from .executors import LocalExecutor, RayExecutor, Task, task_overrides
 from .report import slug, write_report
 
 __all__ = ["Plan", "Study", "Variant", "compare", "load_study", "make_executor", "parse_vary", "recording_labels"]
@@ -204,7 +205,7 @@ def compare(plan: Plan, executor: Executor, echo: Callable[[str], Any] = print, 
     plan.output.mkdir(parents=True, exist_ok=True)
     log = plan.output / "results.jsonl"
     wanted = {t.key: t for t in _tasks(plan)}
-    kept = [r for r in read_log(log, echo) if _key(r) in wanted]
+    kept = _same_config(read_log(log, echo), wanted, catalog, log, echo)
     rows = [r for r in kept if r["status"] == "ok"]
     done = {_key(r) for r in rows}
     todo = [t for k, t in wanted.items() if k not in done]
@@ -233,6 +234,38 @@ def compare(plan: Plan, executor: Executor, echo: Callable[[str], Any] = print, 
             write_tables(rows, plan.output)
             write_report(rows, plan, executor.name)
     return rows
+
+
+def _same_config(logged: list[dict[str, Any]], wanted: dict[tuple[str, int, str, int], Task], catalog: PluginCatalog,
+                 log: Path, echo: Callable[[str], Any]) -> list[dict[str, Any]]:
+    """The logged rows of ``wanted`` runs made with the config those runs resolve to now. Rows of wanted runs made
+    with another are said, and dropped from ``log`` (their runs are run again into the same folders)."""
+    expected: dict[tuple[str, int, str], str] = {}
+
+    def fingerprint(config: Any) -> str:  # (where the recording is read from is the row's key, not its config)
+        if isinstance(config, dict) and isinstance(config.get("source"), dict):
+            config = {**config, "source": {k: v for k, v in config["source"].items() if k != "path"}}
+        return hashlib.sha1(json.dumps(config, sort_keys=True, default=str).encode()).hexdigest()
+
+    kept, stale = [], 0
+    for row in logged:
+        task = wanted.get(_key(row))
+        if task is None:
+            continue
+        which = (task.recording, task.start, task.variant)
+        if which not in expected:
+            session = Session.open(task.recording, config=task.config, overrides=task_overrides(task), catalog=catalog)
+            expected[which] = fingerprint(json.loads(json.dumps(session.config.to_dict(), default=str)))
+        if fingerprint(row.get("config")) == expected[which]:
+            kept.append(row)
+        else:
+            stale += 1
+    if stale:
+        echo(f"{stale} run(s) in {log} were made with another config than this comparison's: they are run again")
+        gone = {_key(r) for r in logged if _key(r) in wanted} - {_key(r) for r in kept}
+        with replacing(log) as tmp:
+            tmp.write_text("".join(json.dumps(r) + "\n" for r in logged if _key(r) not in gone or r in kept))
+    return kept
 
 
 def _absolute(plan: Plan) -> Plan:

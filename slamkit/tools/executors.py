@@ -17,8 +17,9 @@ import sys
 import tarfile
 import tempfile
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Generator, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -28,7 +29,7 @@ from ..session.result import stats_row
 from ..session.session import Session
 from .report import STAGES
 
-__all__ = ["LocalExecutor", "RayExecutor", "Task", "failed_row", "run_task"]
+__all__ = ["LocalExecutor", "RayExecutor", "Task", "failed_row", "run_task", "task_overrides"]
 
 
 @dataclass(frozen=True)
@@ -75,6 +76,11 @@ def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
+def task_overrides(task: Task) -> list[str]:
+    """The overrides a task's run is opened with: its variant's, its start frame, no progress bar."""
+    return [*task.overrides, *([f"source.start={task.start}"] if task.start else []), "pipeline.progress=false"]
+
+
 def run_task(task: Task, recording: str | None = None, out_dir: str | None = None) -> dict[str, Any]:
     """One pipeline run in this process (``recording``/``out_dir``: where they are here, if not the task's); its
     results row: the run's table row, its resolved config, every frame's processing milliseconds and the mean
@@ -83,9 +89,8 @@ def run_task(task: Task, recording: str | None = None, out_dir: str | None = Non
     row.update(host=socket.gethostname(), pid=os.getpid())
     _reset_peak_rss()
     t0 = time.perf_counter()
-    overrides = [*task.overrides, *([f"source.start={task.start}"] if task.start else []), "pipeline.progress=false"]
     try:
-        session = Session.open(recording or task.recording, config=task.config, overrides=overrides)
+        session = Session.open(recording or task.recording, config=task.config, overrides=task_overrides(task))
         row["config"] = session.config.to_dict()
         result = session.run(out_dir or task.run_dir, progress=False, overwrite=True, log=lambda _text: None)
         row.update(stats_row(result.stats, STAGES))
@@ -104,31 +109,77 @@ def run_task(task: Task, recording: str | None = None, out_dir: str | None = Non
     return row
 
 
+def _mark(marks: Path, task: Task) -> Path:
+    return marks / hashlib.sha1(repr(task.key).encode()).hexdigest()
+
+
+def _marked(run: Callable[[Task], dict[str, Any]], task: Task, marks: Path) -> dict[str, Any]:
+    """``run(task)`` in a worker, a mark file telling the planner it had started until it ends."""
+    mark = _mark(marks, task)
+    mark.touch()
+    try:
+        return run(task)
+    finally:
+        mark.unlink(missing_ok=True)
+
+
 def failed_row(task: Task, error: str) -> dict[str, Any]:
     """The row of a task that gave none (its worker died, the cluster lost it)."""
     return {**task.row(), "status": "failed", "error": error}
 
 
 class LocalExecutor:
-    """``jobs`` processes on this machine, a fresh one per run (Python >= 3.11), so each row's memory is its own."""
+    """``jobs`` processes on this machine, a fresh one per run (Python >= 3.11), so each row's memory is its own.
+
+    A worker that dies (out of memory, a signal) breaks Python's process pool and every run still in it: the runs
+    that had started then are run again one at a time, and the one whose worker dies alone is the failed row (the
+    others, and those that had not started, go on in a new pool). ``run`` is the function that runs a task."""
 
     name = "local"
 
-    def __init__(self, jobs: int) -> None:
-        self.jobs = jobs
+    def __init__(self, jobs: int, run: Callable[[Task], dict[str, Any]] = run_task) -> None:
+        self.jobs, self._run = jobs, run
 
     def run(self, tasks: list[Task]) -> Iterator[dict[str, Any]]:
+        with tempfile.TemporaryDirectory(prefix="slamkit-compare-") as marks:
+            queue, suspects = list(tasks), list[Task]()
+            while queue or suspects:
+                alone = bool(suspects)
+                batch = [suspects.pop(0)] if alone else queue
+                left = yield from self._pool(batch, 1 if alone else self.jobs, Path(marks))
+                if not alone:
+                    queue = []
+                if not left:
+                    continue
+                started = [t for t in left if _mark(Path(marks), t).exists()] or left[:1]
+                for t in started:
+                    _mark(Path(marks), t).unlink(missing_ok=True)
+                if alone:
+                    yield failed_row(batch[0], "the worker process died (out of memory or killed): it died again when "
+                                     "the run was run alone")
+                else:
+                    suspects += started
+                    queue = [t for t in left if t not in started]
+
+    def _pool(self, tasks: list[Task], jobs: int, marks: Path) -> Generator[dict[str, Any], None, list[Task]]:
+        """The rows of ``tasks`` run in one pool; the tasks left without a row when the pool broke."""
         fresh: dict[str, Any] = {"max_tasks_per_child": 1} if sys.version_info >= (3, 11) else {}  # 3.10 reuses workers
-        with ProcessPoolExecutor(max_workers=self.jobs, **fresh) as pool:
-            pending: dict[Future[dict[str, Any]], Task] = {pool.submit(run_task, t): t for t in tasks}
+        left = list(tasks)
+        with ProcessPoolExecutor(max_workers=jobs, **fresh) as pool:
+            pending: dict[Future[dict[str, Any]], Task] = {pool.submit(_marked, self._run, t, marks): t for t in tasks}
             while pending:
                 done, _ = wait(pending, return_when=FIRST_COMPLETED)
                 for fut in done:
                     task = pending.pop(fut)
                     try:
-                        yield fut.result()
-                    except Exception as exc:  # the worker process died (out of memory, a signal)
-                        yield failed_row(task, f"the worker process died: {type(exc).__name__}: {exc}")
+                        row = fut.result()
+                    except BrokenProcessPool:
+                        continue
+                    except Exception as exc:  # (the task could not be handed to a worker)
+                        row = failed_row(task, f"the run could not start: {type(exc).__name__}: {exc}")
+                    left.remove(task)
+                    yield row
+        return left
 
     def close(self) -> None:
         pass
