@@ -269,6 +269,35 @@ def test_a_failed_write_keeps_the_previous_file_whole(tmp_path):
     assert path.read_text() == '{"old": true}' and sorted(p.name for p in tmp_path.iterdir()) == ["stats.json"]
 
 
+def test_a_full_disk_at_the_map_keeps_every_other_output_and_says_only_what_is_true(tmp_path, monkeypatch):
+    """map.ply cannot be written (no space left): the optimized trajectory, the graph and the floor plan are still
+    written, the run says that map.ply was not, and nothing says the trajectory is the odometry."""
+    import errno
+
+    import slamkit.session.outputs as outputs
+    from slamkit.io.files import replacing
+    from slamkit.io.trajectory import read_tum
+    from slamkit.testing import run_synthetic
+
+    def full(path, *args):
+        with replacing(path):
+            raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(outputs, "write_ply", full)
+    out = tmp_path / "r"
+    result = run_synthetic(out, ["source.n_frames=20"])
+    stats = json.loads((out / "stats.json").read_text())
+    mapping = stats["mapping"]
+    assert mapping["not_written"] == ["map.ply"] and "error" not in mapping and mapping["graph_file"] == "keyframes.g2o"
+    assert [w for w in stats["warnings"] if "map.ply" in w] == [
+        f"{out / 'map.ply'} could not be written (No space left on device); the previous file, if any, is kept"]
+    assert not (out / "map.ply").exists()
+    assert all((out / name).stat().st_size > 0 for name in ("keyframes.g2o", "floorplan.png", "floorplan.pgm"))
+    t, T = read_tum(out / "trajectory.txt")  # the optimized poses, the ones evaluated
+    assert np.allclose(T, [p.T_world_cam for p in result.poses], atol=1e-6) and len(t) == result.tracked
+    assert not any("odometry" in w for w in stats["warnings"])
+
+
 def test_a_camera_that_stands_still_has_no_ate_and_the_run_says_why(tmp_path, capsys):
     out = tmp_path / "still"
     args = [*SMALL_SYNTHETIC, "source.translation_m=0", "source.rotation_deg=0"]

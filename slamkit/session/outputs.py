@@ -18,7 +18,8 @@ import fcntl
 import json
 import os
 import shutil
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -151,23 +152,39 @@ class RunOutputs:
             for stamp, T in frames:
                 traj.write(stamp, T)
 
-    def write_map(self, result: MapResult, graph: PoseGraph, trajectory: bool = True) -> None:
+    def write_map(self, result: MapResult, graph: PoseGraph, trajectory: bool = True) -> dict[str, str]:
         """The optimized trajectory (unless not ``trajectory``: a map several runs shared), the pose graph, the maps
-        and the floor plan; ``result.summary`` learns the graph file's name."""
+        and the floor plan, each on its own: one that cannot be written (a full disk) is left as it was and the
+        others are still written. What could not be written, with why; ``result.summary`` learns the graph file's
+        name (None where it was not written)."""
+        failed: dict[str, str] = {}
+
+        def attempt(name: str, write: Callable[[], Any]) -> Any:
+            try:
+                return write()
+            except OutputError as exc:
+                failed[name] = str(exc)
+                return None
+
         if trajectory:
-            self.write_trajectory("trajectory.txt", result.frames)
-        with replacing(self.folder / "keyframes.g2o") as tmp:
-            saved = graph.save(tmp)  # None: the backend writes no graph file
-        result.summary["graph_file"] = "keyframes.g2o" if saved else None
+            attempt("trajectory.txt", lambda: self.write_trajectory("trajectory.txt", result.frames))
+        result.summary["graph_file"] = "keyframes.g2o" if attempt("keyframes.g2o", lambda: self._write_graph(graph)) \
+            else None
         for g, part in result.apart.items():
-            _write_map(self.folder / f"map_segment{g}.ply", part)
+            attempt(f"map_segment{g}.ply", partial(_write_map, self.folder / f"map_segment{g}.ply", part))
         if len(result.map):
-            _write_map(self.folder / "map.ply", result.map)
-        if result.mesh is not None and len(result.mesh):
-            m = result.mesh
-            write_mesh_ply(self.folder / "mesh.ply", m.vertices, m.triangles, m.colors_bgr)
-        if result.floorplan is not None:
-            write_floorplan(self.folder, result.floorplan)
+            attempt("map.ply", lambda: _write_map(self.folder / "map.ply", result.map))
+        m = result.mesh
+        if m is not None and len(m):
+            attempt("mesh.ply", lambda: write_mesh_ply(self.folder / "mesh.ply", m.vertices, m.triangles, m.colors_bgr))
+        plan = result.floorplan
+        if plan is not None:
+            attempt("floorplan.png", lambda: write_floorplan(self.folder, plan))
+        return failed
+
+    def _write_graph(self, graph: PoseGraph) -> bool:
+        with replacing(self.folder / "keyframes.g2o") as tmp:
+            return graph.save(tmp) is not None  # (False: the backend writes no graph file)
 
     def write_stats(self, doc: dict[str, Any]) -> None:
         """``stats.json``, whole or the previous one."""

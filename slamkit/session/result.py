@@ -7,10 +7,16 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
+from ..core.errors import SlamkitError
+from ..core.evaluation import absolute_trajectory_error, evaluate
 from ..core.types import StampedPose
+from ..frontend.record import FrameRecord
 
-__all__ = ["STAGES", "RunResult", "stage_stats", "stats_row"]
+__all__ = ["STAGES", "RunResult", "evaluate_run", "in_map", "stage_stats", "stats_row"]
+
+F64 = NDArray[np.float64]
 
 #: the timed stages of a frame, in pipeline order ("decode" runs in the reader thread, beside the others)
 STAGES = ("decode", "decode_wait", "preprocess", "features", "flow", "matching", "estimation", "icp_prepare", "icp",
@@ -144,3 +150,31 @@ def stats_row(stats: dict[str, Any], stages: tuple[str, ...] = (*STAGES, "total"
     if kf:
         row["keyframe_median_ms"] = round(kf["median"], 2)
     return row
+
+
+def evaluate_run(tracked: list[tuple[float, F64]], final: F64, gt: list[StampedPose],
+                 inside: NDArray[np.bool_] | None) -> dict[str, Any]:
+    """A run's evaluation against its ground truth: the ATE of its ``final`` poses (one per ``tracked`` frame), of
+    its odometry (the ``tracked`` poses), and, where some frames' segments stayed out of the map (``inside``), of
+    those in it; the error, where it cannot be evaluated."""
+    t_gt = np.array([p.timestamp for p in gt])
+    T_gt = np.array([p.T_world_cam for p in gt])
+    t = np.array([s for s, _ in tracked])
+    try:
+        ev = evaluate(t, final, t_gt, T_gt)
+        ev["ate_odometry"] = absolute_trajectory_error(t, np.array([T for _, T in tracked]), t_gt, T_gt).as_dict()
+        if inside is not None and len(inside) == len(final) and inside.sum() >= 3:  # a segment stayed apart
+            ev["ate_in_map"] = absolute_trajectory_error(t[inside], final[inside], t_gt, T_gt).as_dict()
+        return ev
+    except SlamkitError as exc:
+        return {"error": str(exc)}
+
+
+def in_map(records: list[FrameRecord], mapping: dict[str, Any] | None) -> NDArray[np.bool_] | None:
+    """Per tracked frame, whether its segment is in the map; None when every segment is."""
+    segments = (mapping or {}).get("segments", [])
+    if all(g["in_map"] for g in segments):
+        return None
+    inside = {g["segment"] for g in segments if g["in_map"]}
+    return np.array([r.segment in inside for r in records if r.status == "ok"], bool)
+

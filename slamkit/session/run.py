@@ -26,7 +26,7 @@ from ..contract.kinds import call_plugin
 from ..contract.stages import Sink
 from ..core.camera import CameraChoice
 from ..core.errors import PluginError, SlamkitError
-from ..core.evaluation import absolute_trajectory_error, evaluate, map_in_ground_truth
+from ..core.evaluation import map_in_ground_truth
 from ..core.logs import SAID, RunLog, in_run_context
 from ..core.types import RGBDFrame, StampedPose, UnreadableFrame
 from ..frontend.keyframe import KeyframeIds
@@ -35,7 +35,7 @@ from ..frontend.tracker import FrameResult, Tracker
 from ..mapping.mapper import Mapper, MapResult
 from .maps import MapSession, ate_in_saved_frame
 from .outputs import RunOutputs
-from .result import RunResult, stage_stats
+from .result import RunResult, evaluate_run, in_map, stage_stats
 from .shared import SharedMap, build_mapper
 
 __all__ = ["Prefetcher", "Run", "RunObserver", "timed_frames"]
@@ -335,7 +335,7 @@ class Run:
                     self.outputs.write_trajectory("trajectory.txt", mapped.frames)
                 else:
                     mapped = self.mapper.finalize()
-                    self.outputs.write_map(mapped, self.mapper.graph)
+                    self._not_written(self.outputs.write_map(mapped, self.mapper.graph), mapped.summary)
                 summary.mapping, optimized = mapped.summary, mapped.frames
                 if mapped.floor is not None:
                     self.log(f"floor plan: {mapped.floor.line()}")
@@ -351,7 +351,8 @@ class Run:
         summary.wall_s = time.perf_counter() - self._t_start
         summary.stage_ms = stage_stats([r.timings_ms for r in self.records])
         if ground_truth and len(self._tracked) >= 3:
-            summary.evaluation = self._evaluate(ground_truth, np.array([T for _, T in final]))
+            summary.evaluation = evaluate_run(self._tracked, np.array([T for _, T in final]), ground_truth,
+                                              in_map(self.records, summary.mapping))
         if self.map is not None:
             self._finish_map(mapped, ground_truth, final)
         summary.stats = self._stats()
@@ -360,6 +361,13 @@ class Run:
             logger.info("%s", line, extra=SAID)  # the command prints them itself
         self._finish_observers(mapped)  # (after stats.json: what they do at the end cannot lose it)
         return summary
+
+    def _not_written(self, failed: dict[str, str], summary: dict[str, Any]) -> None:
+        """Map outputs a full disk (or the like) kept from being written: said, and in stats.json; the rest stands."""
+        for name, why in failed.items():
+            self.warn(why + (" (it holds the odometry; the optimized poses are in stats.json and the evaluation)"
+                             if name == "trajectory.txt" else ""))
+        summary["not_written"] = sorted(failed)
 
     def _finish_observers(self, mapped: MapResult | None) -> None:
         """Every observer that started is told of the end, each even where one before it failed (a sink's file is
@@ -406,29 +414,6 @@ class Run:
         there)."""
         self.run_log.close()
         self.outputs.release()
-
-    def _evaluate(self, gt: list[StampedPose], final: F64) -> dict[str, Any]:
-        t_gt = np.array([p.timestamp for p in gt])
-        T_gt = np.array([p.T_world_cam for p in gt])
-        t = np.array([s for s, _ in self._tracked])
-        odometry = np.array([T for _, T in self._tracked])
-        try:
-            ev = evaluate(t, final, t_gt, T_gt)
-            ev["ate_odometry"] = absolute_trajectory_error(t, odometry, t_gt, T_gt).as_dict()
-            in_map = self._in_map()
-            if in_map is not None and len(in_map) == len(final) and in_map.sum() >= 3:  # a segment stayed apart
-                ev["ate_in_map"] = absolute_trajectory_error(t[in_map], final[in_map], t_gt, T_gt).as_dict()
-            return ev
-        except SlamkitError as exc:
-            return {"error": str(exc)}
-
-    def _in_map(self) -> NDArray[np.bool_] | None:
-        """Per tracked frame, whether its segment is in the map; None when every segment is."""
-        segments = (self.result.mapping or {}).get("segments", [])
-        if all(g["in_map"] for g in segments):
-            return None
-        inside = {g["segment"] for g in segments if g["in_map"]}
-        return np.array([r.segment in inside for r in self.records if r.status == "ok"], bool)
 
     def _stats(self) -> dict[str, Any]:
         s, records = self.result, self.records
