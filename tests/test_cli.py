@@ -202,3 +202,9 @@ def test_bench_smoke_on_a_few_synthetic_frames(small_tum, capsys):
     out = capsys.readouterr().out
     lines = [ln for ln in out.splitlines() if ln.startswith("| synthetic_room")]
     assert len(lines) == 1 and "| fast |" in lines[0] and "failed" not in lines[0]
+    header = next(ln for ln in out.splitlines() if ln.startswith("| recording"))
+    assert header.rstrip(" |").endswith("| cores used | each core %")
+    cores, each = (c.strip() for c in lines[0].strip("| \n").split("|")[-2:])
+    import os
+
+    assert float(cores) > 0 and len(each.split("/")) == os.cpu_count()  # (each core's share, whatever its value)
