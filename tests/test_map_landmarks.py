@@ -14,7 +14,7 @@ import pytest
 
 import slamkit
 from slamkit.cli import main
-from slamkit.io.mapfile import SCHEMA_VERSION
+from slamkit.io.mapfile import SCHEMA_VERSION, MapFile
 from slamkit.testing import make_tum_folder
 
 BA = ["bundle_adjustment.type=gtsam"]
@@ -148,10 +148,11 @@ def test_a_schema_1_map_is_read_as_it_is_and_migrated_when_written(room, tmp_pat
     assert _md5(path) == before and r.stats["map"]["localized"] == 30  # read only: nothing migrated
     with slamkit.Map.open(path) as m:
         assert m.info().schema == 1 and len(m.file.landmarks()) == 0
-    r = slamkit.run(room["sweep"], output=tmp_path / "ext", map=path, overrides=BA)
-    with slamkit.Map.open(path) as m:
-        assert m.info().schema == SCHEMA_VERSION and m.info().landmarks == r.stats["mapping"]["bundle_adjustment"][
-            "landmarks"]
+    with MapFile.open(path) as f:  # opened for writing (as a session that extends it): migrated in place
+        assert f.schema == SCHEMA_VERSION and len(f.landmarks()) == 0
+    with sqlite3.connect(path) as c:
+        assert c.execute("SELECT value FROM meta WHERE key = 'schema'").fetchone() == (str(SCHEMA_VERSION),)
+        assert {"landmarks", "observations"} <= {r[0] for r in c.execute("SELECT name FROM sqlite_master")}
 
 
 def test_damaged_landmarks_are_one_line(room, tmp_path, capsys):

@@ -34,7 +34,7 @@ BAND_M = (0.10, 2.0)
 #: a point this close to the floor is floor
 FLOOR_M = 0.05
 #: rays cast per keyframe (an even share of its points: the plan's cost does not grow with the map's density) ...
-RAYS_PER_KEYFRAME = 3000
+RAYS_PER_KEYFRAME = 1500
 #: ... each stopped this many cells short of what it hit (that cell is the obstacle's)
 STOP_CELLS = 2
 
@@ -264,8 +264,8 @@ def render_floorplan(
 
 def _passed_over(rays: Sequence[Ray], frame: FloorFrame, cell_m: float) -> Iterator[F64]:
     """Per keyframe, the floor coordinates (x, y) its rays passed over within the band, and those of the floor its
-    rays reached: each ray from the camera to a point, sampled every 3/4 cell, stopped STOP_CELLS short of it."""
-    step_m = 0.75 * cell_m
+    rays reached: each ray from the camera to a point, sampled every cell, stopped STOP_CELLS short of it."""
+    step_m = cell_m
     for T_world_kf, cloud in rays:
         ends = frame.to_floor(transform_points(T_world_kf, cloud[:: max(1, len(cloud) // RAYS_PER_KEYFRAME)]))
         if not len(ends):
