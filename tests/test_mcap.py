@@ -22,9 +22,11 @@ def _source(path, *overrides):
 
 @pytest.fixture(scope="module")
 def recorded(small_tum, tmp_path_factory):
-    """The 12-frame synthetic TUM folder recorded to MCAP, lossless (PNG colour, PNG depth)."""
+    """The 12-frame synthetic TUM folder recorded to MCAP, lossless (PNG colour, PNG depth: raw depth, the default, is
+    recorded by the other tests)."""
     out = tmp_path_factory.mktemp("mcap") / "room.mcap"
-    assert main(["record", str(small_tum), "--out", str(out), "--color-format", "png", "-q"]) == 0
+    assert main(["record", str(small_tum), "--out", str(out), "--color-format", "png", "--depth-format", "png",
+                 "-q"]) == 0
     return out
 
 

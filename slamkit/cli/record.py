@@ -35,7 +35,9 @@ def register(sub: Any) -> None:
 
 def _formats(p: argparse.ArgumentParser) -> None:
     p.add_argument("--color-format", choices=["jpeg", "png"], default="jpeg", help="MCAP colour encoding")
-    p.add_argument("--depth-format", choices=["png", "raw"], default="png", help="MCAP depth: 16-bit PNG or 16UC1")
+    p.add_argument("--depth-format", choices=["png", "raw"], default="raw",
+                   help="MCAP depth: 16UC1 in the file's zstd chunks (default: smaller and faster to read than PNG, "
+                        "docs/benchmarks/decoders.md) or 16-bit PNG")
 
 
 def main(args: argparse.Namespace) -> int:

@@ -16,9 +16,10 @@ from numpy.typing import NDArray
 
 from ..core.errors import MapError
 from ..core.types import CameraModel, Features, RGBDFrame
+from .images import decode_image
 
 __all__ = ["FORMAT", "LANDMARK_TABLES", "MIGRATIONS", "SCHEMA", "SCHEMA_VERSION", "MapInfo", "SavedEdge",
-           "SavedKeyframe", "SessionInfo", "as_int64", "decode_features", "decode_image", "encode_features",
+           "SavedKeyframe", "SessionInfo", "as_int64", "decode_features", "decode_stored_image", "encode_features",
            "encode_images", "from_blob", "to_blob", "utc_now"]
 
 F64 = NDArray[np.float64]
@@ -231,8 +232,6 @@ def as_int64(a: NDArray[Any]) -> NDArray[np.int64]:
     return a.astype(np.int64)  # (ids read as float64 are exact below 2^53)
 
 
-def decode_image(blob: bytes, flags: int, dtype: Any) -> NDArray[Any]:
-    img = cv2.imdecode(np.frombuffer(blob, np.uint8), flags)
-    if img is None:
-        raise ValueError("an image does not decode")
-    return np.asarray(img, dtype)
+def decode_stored_image(blob: bytes, flags: int, dtype: Any) -> NDArray[Any]:
+    """A keyframe's stored image (ValueError where it does not decode)."""
+    return np.asarray(decode_image(blob, flags), dtype)

@@ -43,7 +43,7 @@ from .map_records import (
     SessionInfo,
     as_int64,
     decode_features,
-    decode_image,
+    decode_stored_image,
     encode_features,
     encode_images,
     from_blob,
@@ -169,8 +169,8 @@ class MapFile:
                 depth = np.zeros((0, 0), np.uint16)
                 color = np.zeros((0, 0, 3), np.uint8)
                 if images:
-                    depth = decode_image(r[8], cv2.IMREAD_UNCHANGED, np.uint16)
-                    color = decode_image(r[9], cv2.IMREAD_COLOR, np.uint8)
+                    depth = decode_stored_image(r[8], cv2.IMREAD_UNCHANGED, np.uint16)
+                    color = decode_stored_image(r[9], cv2.IMREAD_COLOR, np.uint8)
                 yield SavedKeyframe(r[0], r[1], r[2], r[3], r[4], from_blob(r[5], (4, 4)),
                                     None if r[6] is None else from_blob(r[6], (6,)), depth, color,
                                     None if r[7] is None else decode_features(r[7]))

@@ -53,7 +53,7 @@ class McapRecorder:
         self,
         path: Path,
         color_format: Literal["jpeg", "png"] = "jpeg",
-        depth_format: Literal["png", "raw"] = "png",
+        depth_format: Literal["png", "raw"] = "raw",
         jpeg_quality: int = 90,
         source_name: str = "",
     ) -> None:
