@@ -417,6 +417,30 @@ def test_with_users_no_robot_can_stream_as_another_or_read_it(tmp_path: Path) ->
     assert stats["frames"] == 20 and stats["stream"]["duplicates"] == 0 and stats["stream"]["gap_frames"] == 0
 
 
+def test_the_server_takes_no_message_over_its_size_limit() -> None:
+    """Zenoh's own limit on the server: a message over it is dropped before it is assembled in memory, and the
+    robot's link stays up for the next."""
+    from slamkit.network.transport import open_zenoh
+
+    port = free_port()
+    server = open_zenoh("peer", listen=[f"tcp/127.0.0.1:{port}"], max_message_bytes=2**20)
+    sizes: list[int] = []
+    sub = server.declare_subscriber("slamkit/*/frame", lambda s: sizes.append(len(s.payload.to_bytes())))
+    robot = open_zenoh("client", connect=[f"tcp/127.0.0.1:{port}"])
+    try:
+        time.sleep(0.5)  # (the subscription reaches the client)
+        for n in (1000, 3 * 2**20, 2000):
+            robot.put("slamkit/r1/frame", b"x" * n)
+        deadline = time.monotonic() + 10
+        while len(sizes) < 2 and time.monotonic() < deadline:
+            time.sleep(0.05)
+    finally:
+        sub.undeclare()
+        robot.close()
+        server.close()
+    assert sizes == [1000, 2000]
+
+
 def test_an_open_server_needs_users_or_insecure(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from slamkit.cli import main
     from slamkit.cli.serve import _loopback

@@ -4,6 +4,7 @@ has been quiet, the robots served at once are bounded, and a peer inventing name
 from __future__ import annotations
 
 import json
+import queue
 import threading
 import time
 from pathlib import Path
@@ -235,3 +236,18 @@ def test_a_robot_reads_a_malformed_or_foreign_pose_reply_as_nothing() -> None:
     r = streamer.report
     assert (r.answered, r.tracked, r.final) == (0, 0, None)
 
+
+
+def test_a_robots_queue_is_bounded_in_messages_and_bytes() -> None:
+    """A flood, or a few huge messages, from one robot cannot take the server's memory: the oldest go, counted, and
+    the newest is always kept."""
+    from slamkit.network.server import MessageQueue
+
+    q = MessageQueue(max_items=4, max_bytes=1000)
+    assert [q.offer("frame", bytes([i]) * 100) for i in range(4)] == [0, 0, 0, 0]
+    assert q.offer("frame", b"x" * 100) == 1 and len(q.waiting()) == 4  # by count
+    assert q.offer("frame", b"y" * 900) == 3 and [len(p) for _, p in q.waiting()] == [100, 900]  # by bytes
+    assert q.offer("frame", b"z" * 5000) == 2 and [p[:1] for _, p in q.waiting()] == [b"z"]  # the newest stays
+    assert q.get(timeout=0.1) == ("frame", b"z" * 5000) and q.nbytes == 0
+    with pytest.raises(queue.Empty):
+        q.get(timeout=0.05)

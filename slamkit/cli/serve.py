@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from ..core.errors import ConfigError
-from ..network.server import Server
+from ..network.server import MAX_MESSAGE_BYTES, Server
 from ..network.transport import DEFAULT_ENDPOINT, Credentials, open_zenoh
 from ..session.session import Session, finishing, single_threaded_blas
 from ..session.shared import SharedMap
@@ -100,8 +100,8 @@ def main(args: argparse.Namespace) -> int:
                           "reaches it could stream as any robot and read every robot's data. Give --users FILE "
                           "(docs/guide/streaming.md), or --insecure on a network you trust")
     try:
-        z = open_zenoh("peer", listen=listen,
-                       credentials=Credentials.for_server(args.users), config_file=args.zenoh_config)
+        z = open_zenoh("peer", listen=listen, credentials=Credentials.for_server(args.users),
+                       config_file=args.zenoh_config, max_message_bytes=MAX_MESSAGE_BYTES)
     except BaseException:
         if shared is not None:
             shared.close()

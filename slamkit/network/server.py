@@ -39,8 +39,11 @@ __all__ = ["RobotRun", "Server"]
 
 logger = logging.getLogger(__name__)
 
-#: messages waiting per robot; a robot's window is far smaller, so only a flood from one fills it
+#: messages, and their bytes, waiting per robot; a robot's window is far smaller, so only a flood from one fills it
 QUEUE = 64
+QUEUE_BYTES = 64 * 2**20
+#: the largest message the server's Zenoh assembles (its own limit, applied before a message is in memory)
+MAX_MESSAGE_BYTES = 48 * 2**20
 #: how far a frame's sequence number may run ahead of the last one: this many frames, and as many as a robot sending
 #: MAX_FPS could have numbered since (one frame numbered 10^9 would otherwise make every later one a duplicate)
 MAX_SEQ_STEP = 300
@@ -87,13 +90,53 @@ class RobotRun:
     replies: OrderedDict[int, bytes] = field(default_factory=OrderedDict)
 
 
+class MessageQueue:
+    """A robot's messages waiting, at most ``max_items`` and ``max_bytes`` of them: a message offered past either
+    drops the oldest (the newest is always kept). Offered from Zenoh's threads, taken by the robot's."""
+
+    def __init__(self, max_items: int = QUEUE, max_bytes: int = QUEUE_BYTES) -> None:
+        self.max_items, self.max_bytes = max_items, max_bytes
+        self._items: deque[tuple[str, bytes]] = deque()
+        self._bytes = 0
+        self._cond = threading.Condition()
+
+    def offer(self, kind: str, payload: bytes) -> int:
+        """Queue a message; how many older ones it dropped."""
+        with self._cond:
+            self._items.append((kind, payload))
+            self._bytes += len(payload)
+            dropped = 0
+            while len(self._items) > 1 and (len(self._items) > self.max_items or self._bytes > self.max_bytes):
+                self._bytes -= len(self._items.popleft()[1])
+                dropped += 1
+            self._cond.notify()
+            return dropped
+
+    def get(self, timeout: float) -> tuple[str, bytes]:
+        """The oldest message, waiting up to ``timeout`` s for one (queue.Empty where none came)."""
+        with self._cond:
+            if not self._cond.wait_for(lambda: bool(self._items), timeout):
+                raise queue.Empty
+            kind, payload = self._items.popleft()
+            self._bytes -= len(payload)
+            return kind, payload
+
+    def waiting(self) -> list[tuple[str, bytes]]:
+        with self._cond:
+            return list(self._items)
+
+    @property
+    def nbytes(self) -> int:
+        with self._cond:
+            return self._bytes
+
+
 class _Robot:
     """A robot known to the server: its queue, its worker, and its current run (None between streams)."""
 
     def __init__(self, server: Server, name: str) -> None:
         self.server, self.name = server, name
-        self.queue: queue.Queue[tuple[str, bytes]] = queue.Queue(maxsize=QUEUE)
-        self._held: deque[tuple[str, bytes]] = deque()  # taken from the queue to look for newer frames
+        self.queue = MessageQueue()
         self.current: RobotRun | None = None
         self.cameras: dict[str, CameraModel] = {}
         self.guessed: dict[str, str] = {}  # camera id -> where the robot's source guessed it from
@@ -108,33 +151,18 @@ class _Robot:
         self.thread.start()
 
     def offer(self, kind: str, payload: bytes) -> None:
-        """Queue a message (called from Zenoh's threads: no work here); a full queue drops its oldest frame."""
-        while True:
-            try:
-                self.queue.put_nowait((kind, payload))
-                return
-            except queue.Full:
-                try:
-                    self.queue.get_nowait()
-                    if self.current is not None:
-                        self.current.counts.server_dropped += 1
-                except queue.Empty:
-                    pass
+        """Queue a message (called from Zenoh's threads: no work here); a full queue drops its oldest ones."""
+        dropped = self.queue.offer(kind, payload)
+        current = self.current
+        if dropped and current is not None:
+            current.counts.server_dropped += dropped
 
     def _next(self) -> tuple[str, bytes]:
-        """The next message: those taken out of the queue to look past come first, in order."""
-        if self._held:
-            return self._held.popleft()
         return self.queue.get(timeout=1.0)
 
     def _newer_waiting(self, header: FrameHeader) -> bool:
-        """Whether a newer frame of ``header``'s stream waits behind it (all that wait are taken out to see)."""
-        while len(self._held) < QUEUE:  # (as bounded as the queue: a flood is dropped at the queue)
-            try:
-                self._held.append(self.queue.get_nowait())
-            except queue.Empty:
-                break
-        for kind, payload in self._held:
+        """Whether a newer frame of ``header``'s stream waits behind it."""
+        for kind, payload in self.queue.waiting():
             if kind == "frame":
                 try:
                     other = read_header(payload)
@@ -373,7 +401,7 @@ class Server:
         """Called by an idle robot's thread: whether it is to end (no run, nothing queued, quiet for ``RETIRE_S``);
         if so it is no longer the server's, and its next message makes a new one."""
         with self._lock:
-            if robot.current is not None or not robot.queue.empty() or time.monotonic() - robot.last_message < RETIRE_S:
+            if robot.current is not None or robot.queue.waiting() or time.monotonic() - robot.last_message < RETIRE_S:
                 return False
             if self.robots.get(robot.name) is robot:
                 del self.robots[robot.name]

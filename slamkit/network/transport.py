@@ -129,7 +129,7 @@ def zenoh_module() -> Any:
 
 
 def _config(mode: str, listen: list[str] | None, connect: list[str] | None, credentials: Credentials,
-            config_file: str | None, timeout_s: float) -> Any:
+            config_file: str | None, timeout_s: float, max_message_bytes: int | None = None) -> Any:
     zenoh = zenoh_module()
     if config_file is not None:
         try:
@@ -152,6 +152,8 @@ def _config(mode: str, listen: list[str] | None, connect: list[str] | None, cred
         values["transport/auth/usrpwd"] = auth
     if credentials.users:
         values["access_control"] = access_control(credentials.users)
+    if max_message_bytes is not None:  # (Zenoh drops a bigger message before assembling it; the link stays)
+        values["transport/link/rx/max_message_size"] = max_message_bytes
     for name, value in values.items():
         try:
             cfg.insert_json5(name, json.dumps(value))
@@ -161,11 +163,13 @@ def _config(mode: str, listen: list[str] | None, connect: list[str] | None, cred
 
 
 def open_zenoh(mode: str, *, listen: list[str] | None = None, connect: list[str] | None = None,
-               credentials: Credentials = Credentials(), config_file: str | None = None, timeout_s: float = 5.0) -> Any:
+               credentials: Credentials = Credentials(), config_file: str | None = None, timeout_s: float = 5.0,
+               max_message_bytes: int | None = None) -> Any:
     """A Zenoh session: a ``peer`` that listens on ``listen``, or a ``client`` that connects to ``connect`` within
-    ``timeout_s`` (not there, or refused: a NetworkError that says so)."""
+    ``timeout_s`` (not there, or refused: a NetworkError that says so); ``max_message_bytes``: the largest message
+    it takes in."""
     zenoh = zenoh_module()
-    cfg = _config(mode, listen, connect, credentials, config_file, timeout_s)
+    cfg = _config(mode, listen, connect, credentials, config_file, timeout_s, max_message_bytes)
     try:
         return zenoh.open(cfg)
     except Exception as exc:  # zenoh.ZError: a port in use, nothing listening, credentials refused
