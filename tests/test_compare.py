@@ -214,11 +214,13 @@ def test_plugins_lists_what_a_run_uses(capsys):
 
 
 @pytest.mark.slow
-def test_ray_gives_the_local_executors_results(two_recordings, tmp_path):
+def test_ray_gives_the_local_executors_results(two_recordings, tmp_path, capsys):
     pytest.importorskip("ray")
     args = [*map(str, two_recordings), "--vary", "registration.type=gicp,point_to_plane", "-j", "2", "-q"]
     assert main(["compare", *args, "-o", str(tmp_path / "local")]) == 0
+    assert "listens on every network interface" not in capsys.readouterr().err
     assert main(["compare", *args, "--executor", "ray", "--ship", "-o", str(tmp_path / "ray")]) == 0
+    assert "warning: the Ray started for this comparison listens on every network interface" in capsys.readouterr().err
     local, ray = ({(r["recording"], r["variant"]): r for r in _rows(tmp_path / d)} for d in ("local", "ray"))
     assert local.keys() == ray.keys() and all(local[k]["ate_cm"] == ray[k]["ate_cm"] for k in local)
     for r in ray.values():  # each run's files came back into its run folder here

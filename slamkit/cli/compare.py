@@ -9,7 +9,7 @@ from typing import Any
 from ..session.recording import sample_recording
 from ..tools.compare import Plan, Study, Variant, base_config_file, compare, load_study, make_executor, parse_vary
 from ..tools.report import summary_lines
-from ._common import EXIT_FAILED, EXIT_OK
+from ._common import EXIT_FAILED, EXIT_OK, say
 
 
 def register(sub: Any) -> None:
@@ -42,6 +42,12 @@ def _variants(args: argparse.Namespace, study: Study | None) -> list[Variant]:
     return [Variant(f"{s.name} {v.name}", s.overrides + v.overrides) for s in study.variants for v in variants]
 
 
+#: what a Ray started here exposes (measured with Ray 2.61, whose ray.init has no setting that keeps them on loopback)
+RAY_PORTS = ("the Ray started for this comparison listens on every network interface while it runs (its GCS and "
+             "raylet ports; Ray offers no loopback-only setting): on a network you do not trust, use --executor "
+             "local, or a firewall")
+
+
 def main(args: argparse.Namespace) -> int:
     study = load_study(Path(args.study)) if args.study else None
     output = Path(args.output)
@@ -49,6 +55,8 @@ def main(args: argparse.Namespace) -> int:
     plan = Plan(tuple(args.recordings) or (str(sample_recording()),), tuple(_variants(args, study)), output, config,
                 tuple(args.starts), args.repeat, study.reference if study else None, args.alpha)
     executor = make_executor(args.executor, args.jobs, args.address, args.cpus_per_task, args.ship)
+    if args.executor == "ray" and not args.address:
+        say(f"warning: {RAY_PORTS}")
     rows = compare(plan, executor, progress=not args.quiet)
     failed = sum(1 for r in rows if r["status"] != "ok")
     for line in summary_lines(rows, plan):
