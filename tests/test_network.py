@@ -449,6 +449,9 @@ def test_an_open_server_needs_users_or_insecure(tmp_path: Path, capsys: pytest.C
     assert main(["serve", "--listen", "tcp/0.0.0.0:7447", "-o", str(tmp_path / "srv")]) == 2
     err = capsys.readouterr().err
     assert "without --users" in err and "--insecure" in err and not (tmp_path / "srv").exists()
+    (tmp_path / "open.json5").write_text('{ listen: { endpoints: ["tcp/127.0.0.1:7447", "tcp/0.0.0.0:7448"] } }')
+    assert main(["serve", "--zenoh-config", str(tmp_path / "open.json5"), "-o", str(tmp_path / "srv")]) == 2
+    assert "listening on tcp/0.0.0.0:7448" in capsys.readouterr().err  # (the file's endpoints are checked too)
     assert [_loopback(e) for e in ("tcp/127.0.0.1:7447", "tcp/[::1]:7447", "tcp/localhost:7447", "udp/127.0.0.9:1",
                                    "tcp/0.0.0.0:7447", "tcp/192.168.1.5:7447", "tls/[::]:7447")] == [True] * 4 + [False] * 3
     (tmp_path / "users.txt").write_text("r1:a\nbad/name:b\n")

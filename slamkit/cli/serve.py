@@ -11,7 +11,7 @@ from typing import Any
 
 from ..core.errors import ConfigError
 from ..network.server import MAX_MESSAGE_BYTES, Server
-from ..network.transport import DEFAULT_ENDPOINT, Credentials, open_zenoh
+from ..network.transport import DEFAULT_ENDPOINT, Credentials, config_endpoints, open_zenoh
 from ..session.session import Session, finishing, single_threaded_blas
 from ..session.shared import SharedMap
 from ..view import LiveView, open_backend
@@ -85,6 +85,13 @@ def main(args: argparse.Namespace) -> int:
     if args.localize and args.map is None:
         raise ConfigError("--localize needs a map file to localize in (--map FILE)")
     config = Session.open(None, config=args.config, overrides=args.set).config  # errors now, not per robot
+    # a Zenoh file that says where to listen (TLS) is kept as it is unless --listen is given
+    listen = [args.listen or DEFAULT_ENDPOINT] if args.listen or not args.zenoh_config else None
+    open_to = [e for e in (listen or config_endpoints(args.zenoh_config, "listen")) if not _loopback(e)]
+    if open_to and args.users is None and not args.insecure:
+        raise ConfigError(f"listening on {open_to[0]} opens the server beyond this machine without --users: anyone "
+                          "who reaches it could stream as any robot and read every robot's data. Give --users FILE "
+                          "(docs/guide/streaming.md), or --insecure on a network you trust")
     views = _views(args)
     shared = None
     if args.map is not None:  # opened (and loaded) before the network, so that a bad file is one line, now
@@ -93,12 +100,6 @@ def main(args: argparse.Namespace) -> int:
             say(f"map {args.map}: a new map")
         if args.localize:
             say(f"map {args.map}: the robots only localize in it; the file is not written")
-    # a Zenoh file that says where to listen (TLS) is kept as it is unless --listen is given
-    listen = [args.listen or DEFAULT_ENDPOINT] if args.listen or not args.zenoh_config else None
-    if listen is not None and not _loopback(listen[0]) and args.users is None and not args.insecure:
-        raise ConfigError(f"--listen {listen[0]} opens the server beyond this machine without --users: anyone who "
-                          "reaches it could stream as any robot and read every robot's data. Give --users FILE "
-                          "(docs/guide/streaming.md), or --insecure on a network you trust")
     try:
         z = open_zenoh("peer", listen=listen, credentials=Credentials.for_server(args.users),
                        config_file=args.zenoh_config, max_message_bytes=MAX_MESSAGE_BYTES)

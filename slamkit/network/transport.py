@@ -26,8 +26,8 @@ from typing import Any
 from ..core.errors import ConfigError, SlamkitError
 from .wire import ROBOT_NAME
 
-__all__ = ["PRESENCE", "SERVER_SUBSCRIBES", "Credentials", "NetworkError", "access_control", "key", "open_zenoh",
-           "zenoh_module"]
+__all__ = ["PRESENCE", "SERVER_SUBSCRIBES", "Credentials", "NetworkError", "access_control", "config_endpoints", "key",
+           "open_zenoh", "zenoh_module"]
 
 SERVER_KEY = "slamkit/_server"
 #: what the server subscribes to, from every robot (``slamkit/*/WHAT``), and the robots' liveliness it watches
@@ -118,6 +118,20 @@ def access_control(users: tuple[str, ...]) -> dict[str, Any]:
             "subjects": [{"id": f"user-{u}", "usernames": [u]} for u in users],
             "policies": [{"rules": [*(r["id"] for r in rules[:3]), f"robot-{u}"], "subjects": [f"user-{u}"]}
                          for u in users]}
+
+
+def config_endpoints(config_file: str, what: str) -> list[str]:
+    """The ``what`` (listen, connect) endpoints a Zenoh configuration file names (per mode or for all)."""
+    try:
+        cfg = zenoh_module().Config.from_file(config_file)
+        value = json.loads(cfg.get_json(f"{what}/endpoints"))
+    except ConfigError:
+        raise
+    except Exception as exc:  # zenoh's own ZError for a missing or invalid file
+        raise ConfigError(f"{config_file}: not a Zenoh configuration ({exc})") from None
+    if isinstance(value, dict):  # (per mode: {"router": [...], "peer": [...]})
+        return [str(e) for endpoints in value.values() for e in (endpoints or [])]
+    return [str(e) for e in value or []]
 
 
 def zenoh_module() -> Any:
