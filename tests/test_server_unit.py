@@ -223,6 +223,7 @@ def test_a_server_behind_tracks_the_newest_frame_unless_told_to_keep_each(config
 def test_a_robot_reads_a_malformed_or_foreign_pose_reply_as_nothing() -> None:
     """Replies a robot cannot use (damaged, another stream's, a sequence number that is not an integer) change
     nothing it counts and raise nothing in the session's callback thread."""
+    pytest.importorskip("zenoh")  # (the robot names Zenoh's reliability and congestion settings)
     from slamkit.network.robot import Streamer, StreamOptions
 
     z = FakeZenoh()
