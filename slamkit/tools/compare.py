@@ -247,7 +247,8 @@ def _same_config(logged: list[dict[str, Any]], wanted: dict[tuple[str, int, str,
             config = {**config, "source": {k: v for k, v in config["source"].items() if k != "path"}}
         return hashlib.sha1(json.dumps(config, sort_keys=True, default=str).encode()).hexdigest()
 
-    kept, stale = [], 0
+    kept: list[dict[str, Any]] = []
+    stale: set[int] = set()  # (the rows themselves: a run's key may have a row of each config)
     for row in logged:
         task = wanted.get(_key(row))
         if task is None:
@@ -255,16 +256,15 @@ def _same_config(logged: list[dict[str, Any]], wanted: dict[tuple[str, int, str,
         which = (task.recording, task.start, task.variant)
         if which not in expected:
             session = Session.open(task.recording, config=task.config, overrides=task_overrides(task), catalog=catalog)
-            expected[which] = fingerprint(json.loads(json.dumps(session.config.to_dict(), default=str)))
+            expected[which] = fingerprint(session.config.to_dict())
         if fingerprint(row.get("config")) == expected[which]:
             kept.append(row)
         else:
-            stale += 1
+            stale.add(id(row))
     if stale:
-        echo(f"{stale} run(s) in {log} were made with another config than this comparison's: they are run again")
-        gone = {_key(r) for r in logged if _key(r) in wanted} - {_key(r) for r in kept}
+        echo(f"{len(stale)} run(s) in {log} were made with another config than this comparison's: they are run again")
         with replacing(log) as tmp:
-            tmp.write_text("".join(json.dumps(r) + "\n" for r in logged if _key(r) not in gone or r in kept))
+            tmp.write_text("".join(json.dumps(r) + "\n" for r in logged if id(r) not in stale))
     return kept
 
 

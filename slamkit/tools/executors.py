@@ -141,19 +141,20 @@ class LocalExecutor:
         self.jobs, self._run = jobs, run
 
     def run(self, tasks: list[Task]) -> Iterator[dict[str, Any]]:
-        with tempfile.TemporaryDirectory(prefix="slamkit-compare-") as marks:
+        with tempfile.TemporaryDirectory(prefix="slamkit-compare-") as tmp:
+            marks = Path(tmp)
             queue, suspects = list(tasks), list[Task]()
             while queue or suspects:
                 alone = bool(suspects)
                 batch = [suspects.pop(0)] if alone else queue
-                left = yield from self._pool(batch, 1 if alone else self.jobs, Path(marks))
+                left = yield from self._pool(batch, 1 if alone else self.jobs, marks)
                 if not alone:
                     queue = []
                 if not left:
                     continue
-                started = [t for t in left if _mark(Path(marks), t).exists()] or left[:1]
+                started = [t for t in left if _mark(marks, t).exists()] or left[:1]
                 for t in started:
-                    _mark(Path(marks), t).unlink(missing_ok=True)
+                    _mark(marks, t).unlink(missing_ok=True)
                 if alone:
                     yield failed_row(batch[0], "the worker process died (out of memory or killed): it died again when "
                                      "the run was run alone")
