@@ -39,7 +39,10 @@ def test_a_session_reads_frames_and_registers_them(small_tum):
 
 
 def test_a_run_fed_frame_by_frame_gives_the_run_over_the_source(tmp_path, small_tum):
-    session = slamkit.Session.open(small_tum)
+    # the run over the source is pipelined (decoding and preprocessing in the reader thread, optical flow beside ICP
+    # preparation), the fed run is not: a filter that changes what it is given again (bilateral) shows a frame
+    # preprocessed twice or not at all
+    session = slamkit.Session.open(small_tum, overrides=["preprocess=[{type: depth_range}, {type: bilateral}]"])
     run = session.start(tmp_path / "fed")
     source = session.source()
     for frame in source.frames():
@@ -47,6 +50,7 @@ def test_a_run_fed_frame_by_frame_gives_the_run_over_the_source(tmp_path, small_
     fed = run.finish()  # scored against the recording's ground truth without being handed it
     whole = session.run(tmp_path / "whole", progress=False)
     assert fed.tracked == whole.tracked == 12
+    assert sum("n_tracked" in r for r in whole.stats["per_frame"]) >= 6  # frames were followed by optical flow
     assert (tmp_path / "fed" / "trajectory.txt").read_text() == (tmp_path / "whole" / "trajectory.txt").read_text()
     assert fed.evaluation is not None and whole.evaluation is not None
     assert abs(fed.evaluation["ate"]["rmse_m"] - whole.evaluation["ate"]["rmse_m"]) < 1e-9

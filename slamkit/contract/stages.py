@@ -142,7 +142,8 @@ class Source(Plugin[C]):
 
 
 class Preprocessor(Plugin[C]):
-    """Transforms a frame before feature extraction and registration (depth filtering, undistortion...)."""
+    """Transforms a frame before feature extraction and registration (depth filtering, undistortion...). The
+    result must depend on the frame alone: a run preprocesses frames ahead of their tracking, in its reader thread."""
 
     @abstractmethod
     def apply(self, frame: RGBDFrame) -> RGBDFrame: ...

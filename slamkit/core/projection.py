@@ -165,8 +165,9 @@ def deskew_points(
         return p
     w, v = np.asarray(velocity[:3], np.float64), np.asarray(velocity[3:6], np.float64)
     tau = ((np.asarray(rows, np.float64) + 0.5) / camera.height - 0.5) * camera.depth_readout_s
-    a = np.cross(w, p) + v
-    out: F64 = p + tau[:, None] * a + (0.5 * tau**2)[:, None] * np.cross(w, a)
+    wx_t = np.array([[0.0, w[2], -w[1]], [-w[2], 0.0, w[0]], [w[1], -w[0], 0.0]])  # x @ wx_t = w x x (np.cross: slower)
+    a = p @ wx_t + v
+    out: F64 = p + tau[:, None] * (a + (0.5 * tau)[:, None] * (a @ wx_t))
     return out
 
 

@@ -19,8 +19,9 @@ from ..core.geometry import se3_inverse, transform_points
 from ..core.projection import lift_frame_pixels, lift_pixels, project_points
 from ..core.sensor import depth_sigma_z
 from ..core.types import Features, Matches, RGBDFrame
+from .timing import StageTimer
 
-__all__ = ["FlowTracker"]
+__all__ = ["FlowTracker", "Followed"]
 
 F32 = NDArray[np.float32]
 
@@ -31,6 +32,15 @@ class _Tracks:
     gray: NDArray[np.uint8]  # the image the positions refer to
     px: F32  # Nx2 positions in that image
     kf_idx: NDArray[np.int64]  # the keyframe keypoint each track follows
+
+
+@dataclass(frozen=True)
+class Followed:
+    """The tracks followed into a new image: their positions there and which survived the forward-backward check."""
+
+    gray: NDArray[np.uint8]
+    px: F32
+    ok: NDArray[np.bool_]
 
 
 class FlowTracker:
@@ -87,19 +97,35 @@ class FlowTracker:
     def track(self, frame: RGBDFrame, keyframe: Features) -> tuple[Features, Matches] | None:
         """This frame's correspondences to the keyframe: (features of the tracked points, matches), or None
         when fewer than ``min_tracks`` survive."""
+        return self.finish(frame, keyframe, self.follow(frame))
+
+    def follow(self, frame: RGBDFrame, timed: StageTimer | None = None) -> Followed | None:
+        """The tracks followed into the frame's image and checked forward-backward, the tracker's state untouched:
+        a function of the tracks and the image alone, so it may run in another thread while the frame is prepared
+        for ICP (OpenCV's LK releases the GIL); ``finish`` takes it on."""
         t = self._tracks
         if t is None:
             return None
-        gray = frame.gray
+        with (timed or StageTimer())("flow"):
+            return self._follow(t, frame.gray)
+
+    def _follow(self, t: _Tracks, gray: NDArray[np.uint8]) -> Followed:
         p0 = t.px.reshape(-1, 1, 2)
         p1, ok1, _ = self._lk(t.gray, gray, p0)
         if p1 is None:
-            self._tracks = None
-            return None
+            return Followed(gray, np.zeros((0, 2), np.float32), np.zeros(0, bool))
         back, ok2, _ = self._lk(gray, t.gray, p1)
         fb = np.linalg.norm((back - p0).reshape(-1, 2), axis=1)
-        px = p1.reshape(-1, 2)
-        keep = (ok1.ravel() == 1) & (ok2.ravel() == 1) & (fb < self.max_fb_px) & _inside(px, frame)
+        return Followed(gray, p1.reshape(-1, 2), (ok1.ravel() == 1) & (ok2.ravel() == 1) & (fb < self.max_fb_px))
+
+    def finish(self, frame: RGBDFrame, keyframe: Features, followed: Followed | None) -> tuple[Features, Matches] | None:
+        """``track``'s second half: the followed tracks lifted with the frame's depth (its rolling shutter undone),
+        the survivors kept as the tracks from this frame on."""
+        t = self._tracks
+        if t is None or followed is None:
+            return None
+        px = followed.px
+        keep = followed.ok & _inside(px, frame)
         pts = lift_frame_pixels(frame, px)
         keep &= np.isfinite(pts[:, 2])
         n = int(keep.sum())
@@ -107,7 +133,7 @@ class FlowTracker:
             self._tracks = None
             return None
         px, pts, kf_idx = px[keep], pts[keep], t.kf_idx[keep]
-        self._tracks = _Tracks(t.kf_id, gray, px, kf_idx)
+        self._tracks = _Tracks(t.kf_id, followed.gray, px, kf_idx)
         feats = Features(px, keyframe.descriptors[kf_idx], pts, keyframe.binary)
         return feats, Matches(np.arange(n, dtype=np.int64), kf_idx, np.zeros(n, np.float32))
 

@@ -9,9 +9,12 @@ two, if any, stands. The answer is a frozen ``RegistrationOutcome``.
 
 from __future__ import annotations
 
+import time
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
-from typing import Any, Protocol
+from functools import partial
+from typing import Any, Protocol, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -26,10 +29,12 @@ from ..core.sensor import apply_depth_model
 from ..core.types import Features, Matches, MotionEstimate, RegistrationResult, RGBDFrame
 from .timing import StageTimer
 
-__all__ = ["FrontendStages", "IcpReport", "Observation", "Reference", "Registrar", "RegistrationOutcome", "failure_reason"]
+__all__ = ["FrontendStages", "IcpReport", "Observation", "Preprocessed", "Reference", "Registrar", "RegistrationOutcome",
+           "failure_reason"]
 
 F32 = NDArray[np.float32]
 F64 = NDArray[np.float64]
+R = TypeVar("R")
 
 
 @dataclass(frozen=True)
@@ -52,6 +57,15 @@ class FrontendStages:
             config.build("estimator", MotionEstimator) if features else None,
             config.build("registration", Registration),
         )
+
+
+@dataclass(frozen=True)
+class Preprocessed:
+    """A frame with the sensor's depth model and the preprocessors applied (``Registrar.preprocess_ahead``), and the
+    milliseconds they took."""
+
+    frame: RGBDFrame
+    ms: float
 
 
 @dataclass(frozen=True, eq=False)
@@ -216,34 +230,64 @@ class Registrar:
             frame = call_plugin(p, "apply", frame)
         return frame
 
+    def preprocess_ahead(self, frame: RGBDFrame) -> Preprocessed:
+        """``preprocess``, timed, for ``observe`` to take later: another thread may do it ahead of the frame's turn
+        (preprocessing depends on the frame alone)."""
+        t0 = time.perf_counter()
+        done = self.preprocess(frame)
+        return Preprocessed(done, (time.perf_counter() - t0) * 1e3)
+
     def observe(
-        self, frame: RGBDFrame, velocity: F64 | None = None, timed: StageTimer | None = None, features: bool = True
+        self, frame: RGBDFrame | Preprocessed, velocity: F64 | None = None, timed: StageTimer | None = None,
+        features: bool = True,
     ) -> Observation:
-        """Preprocess a frame, extract its features (unless ``features`` is False) and prepare it for ICP.
-        ``velocity`` (the tracker's motion model) undoes the rolling shutter where the source gave none."""
+        """Preprocess a frame (unless it comes ``Preprocessed``), extract its features (unless ``features`` is False)
+        and prepare it for ICP. ``velocity`` (the tracker's motion model) undoes the rolling shutter where the source
+        gave none."""
         timed = timed or StageTimer()
-        with timed("preprocess"):
-            frame = self.preprocess(frame)
+        extract = partial(self.extract, timed=timed) if self.stages.features is not None and features else None
+        done, prepared, feats, valid = self._observed(frame, velocity, timed, extract)
+        return Observation(done, feats, prepared, valid)
+
+    def observe_beside(
+        self, frame: RGBDFrame | Preprocessed, velocity: F64 | None, timed: StageTimer, beside: Callable[[RGBDFrame], R]
+    ) -> tuple[Observation, R | None]:
+        """``observe`` without features, and ``beside`` of the preprocessed frame, run in the feature thread while
+        the frame is prepared for ICP: a job that releases the GIL and reads nothing the preparation writes (the
+        tracker's optical flow)."""
+        done, prepared, out, valid = self._observed(frame, velocity, timed, beside)
+        return Observation(done, None, prepared, valid), out
+
+    def _observed(
+        self, given: RGBDFrame | Preprocessed, velocity: F64 | None, timed: StageTimer,
+        job: Callable[[RGBDFrame], R] | None,
+    ) -> tuple[RGBDFrame, Any, R | None, float]:
+        """The preprocessed frame, its prepared cloud, what ``job`` gave of it, and its share of valid depth."""
+        if isinstance(given, Preprocessed):
+            frame, timed.timings["preprocess"] = given.frame, given.ms
+        else:
+            with timed("preprocess"):
+                frame = self.preprocess(given)
         if not self.settings.rolling_shutter:
             frame = replace(frame, velocity=None) if frame.velocity is not None else frame  # off means off
         elif frame.velocity is None and frame.camera.depth_readout_s:
             frame = replace(frame, velocity=velocity)  # a source's own (an IMU's) goes first
         n_valid = int(np.count_nonzero(frame.depth_m > 0))
-        feats, prepared, pending = None, None, None
+        done, prepared, pending = None, None, None
         registration = self.stages.registration
-        if self.stages.features is not None and features:
+        if job is not None:
             if registration is not None and n_valid:
-                # OpenCV's feature extraction releases the GIL, so it runs beside ICP preparation (small-gicp
-                # holds the GIL: two small-gicp calls in two threads would take turns)
-                pending = self._feature_worker().submit(in_run_context(self.extract), frame, timed)
+                # OpenCV's feature extraction and optical flow release the GIL, so they run beside ICP preparation
+                # (small-gicp holds the GIL: two small-gicp calls in two threads would take turns)
+                pending = self._feature_worker().submit(in_run_context(job), frame)
             else:
-                feats = self.extract(frame, timed)
+                done = job(frame)
         if registration is not None and n_valid:
             with timed("icp_prepare"):
                 prepared = call_plugin(registration, "prepare", frame)
         if pending is not None:
-            feats = pending.result()
-        return Observation(frame, feats, prepared, round(n_valid / frame.depth_m.size, 4))
+            done = pending.result()
+        return frame, prepared, done, round(n_valid / frame.depth_m.size, 4)
 
     def extract(self, frame: RGBDFrame, timed: StageTimer | None = None) -> Features:
         assert self.stages.features is not None

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, replace
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -25,10 +26,10 @@ from ..contract.stages import KeyframePolicy
 from ..core.geometry import se3_inverse
 from ..core.information import chained_information
 from ..core.types import RGBDFrame, UnreadableFrame
-from .flow import FlowTracker
+from .flow import FlowTracker, Followed
 from .keyframe import Edge, Keyframe, KeyframeIds, KeyframeIndex
 from .record import FrameRecord
-from .registrar import Observation, Registrar, RegistrationOutcome
+from .registrar import Observation, Preprocessed, Registrar, RegistrationOutcome
 from .timing import StageTimer
 
 __all__ = ["FrameResult", "Tracker"]
@@ -125,19 +126,24 @@ class Tracker:
         self.registrar.close()
 
     # -- one frame ---------------------------------------------------------------------------------------
-    def process(self, frame: RGBDFrame) -> FrameResult:
+    def process(self, frame: RGBDFrame, ahead: Preprocessed | None = None) -> FrameResult:
+        """Track ``frame``; ``ahead``: that frame preprocessed already (``Registrar.preprocess_ahead``)."""
         rec = FrameRecord(frame.index, frame.timestamp)
         timed = StageTimer(rec.timings_ms)
         kf = self.keyframe
-        follow = self.flow is not None and kf is not None and self.flow.following(kf.kf_id)
-        obs = self.registrar.observe(frame, self.velocity(), timed, features=not follow)  # flow: features on demand
+        followed: Followed | None = None
+        if self.flow is not None and kf is not None and self.flow.following(kf.kf_id):  # features on demand
+            follow = partial(self.flow.follow, timed=timed)
+            obs, followed = self.registrar.observe_beside(ahead or frame, self.velocity(), timed, follow)
+        else:
+            obs = self.registrar.observe(ahead or frame, self.velocity(), timed)
         rec.observed(obs)
         if kf is None:
             return self._first(obs, rec, timed)
         if not obs.valid_depth:
             self._seed_flow(kf, obs.frame, None)  # the tracks end here
             return self._fail(obs.frame, rec, "no valid depth")
-        obs, outcome = self._register_to_keyframe(obs, kf, follow, rec, timed)
+        obs, outcome = self._register_to_keyframe(obs, kf, followed, rec, timed)
         if outcome is None:
             found = self._relocalize(obs, rec, timed)
             if found is not None:
@@ -186,16 +192,17 @@ class Tracker:
         return out if out.success else None
 
     def _register_to_keyframe(
-        self, obs: Observation, kf: Keyframe, follow: bool, rec: FrameRecord, timed: StageTimer
+        self, obs: Observation, kf: Keyframe, followed: Followed | None, rec: FrameRecord, timed: StageTimer
     ) -> tuple[Observation, RegistrationOutcome | None]:
         """The frame registered to the current keyframe: by flow tracks of its keypoints while they last (the
-        frame's own features are extracted only when they do not), else by the frame's features."""
+        frame's own features are extracted only when they do not), else by the frame's features. ``followed``:
+        the keyframe's tracks followed into the frame (None: none followed, the frame was observed with its features)."""
         guess = self._T_kf_last @ self._velocity
         outcome = None
-        if follow:
+        if followed is not None:
             assert self.flow is not None and kf.features is not None
             with timed("flow"):
-                tracked = self.flow.track(obs.frame, kf.features)
+                tracked = self.flow.finish(obs.frame, kf.features, followed)
             if tracked is not None:
                 rec.n_tracked = len(tracked[1])
                 outcome = self._register(replace(obs, features=tracked[0]), kf, guess, rec, timed, matches=tracked[1])

@@ -8,12 +8,9 @@ nothing already computed is lost.
 from __future__ import annotations
 
 import logging
-import queue
-import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
-from contextlib import AbstractContextManager, nullcontext
-from dataclasses import replace
+from contextlib import AbstractContextManager, contextmanager, nullcontext
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -27,10 +24,11 @@ from ..contract.stages import Sink
 from ..core.camera import CameraChoice
 from ..core.errors import PluginError, SlamkitError
 from ..core.evaluation import map_in_ground_truth
-from ..core.logs import SAID, RunLog, in_run_context
+from ..core.logs import SAID, RunLog
 from ..core.types import RGBDFrame, StampedPose, UnreadableFrame
 from ..frontend.keyframe import KeyframeIds
 from ..frontend.record import FrameRecord
+from ..frontend.registrar import Preprocessed
 from ..frontend.tracker import FrameResult, Tracker
 from ..mapping.mapper import Mapper, MapResult
 from .maps import MapSession, ate_in_saved_frame
@@ -38,72 +36,10 @@ from .outputs import RunOutputs
 from .result import RunResult, evaluate_run, in_map, stage_stats
 from .shared import SharedMap, build_mapper
 
-__all__ = ["Prefetcher", "Run", "RunObserver", "timed_frames"]
+__all__ = ["Run", "RunObserver", "named_frame"]
 
 F64 = NDArray[np.float64]
 logger = logging.getLogger(__name__)
-
-
-class Prefetcher:
-    """Decodes frames in a reader thread, a few ahead, so decoding overlaps processing (OpenCV's decoders
-    release the GIL). Errors are re-raised in the consumer, after the frames read before them."""
-
-    _END = object()
-
-    def __init__(self, frames: Iterator[RGBDFrame | UnreadableFrame], depth: int = 4) -> None:
-        self._q: queue.Queue[Any] = queue.Queue(maxsize=depth)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=in_run_context(self._run), args=(frames,), name="slamkit-reader",
-                                        daemon=True)
-        self._thread.start()
-
-    def _run(self, frames: Iterator[RGBDFrame | UnreadableFrame]) -> None:
-        try:
-            timed = timed_frames(frames)
-            while not self._stop.is_set():
-                frame = next(timed, self._END)
-                self._put(frame)
-                if frame is self._END:
-                    return
-        except BaseException as exc:  # handed to the consumer
-            self._put(exc)
-
-    def _put(self, item: Any) -> None:
-        while not self._stop.is_set():
-            try:
-                self._q.put(item, timeout=0.1)
-                return
-            except queue.Full:
-                continue
-
-    def __iter__(self) -> Prefetcher:
-        return self
-
-    def __next__(self) -> RGBDFrame | UnreadableFrame:
-        item = self._q.get()
-        if item is self._END:
-            raise StopIteration
-        if isinstance(item, BaseException):
-            raise item
-        frame: RGBDFrame | UnreadableFrame = item
-        return frame
-
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=5)
-
-
-def timed_frames(frames: Iterator[RGBDFrame | UnreadableFrame]) -> Iterator[RGBDFrame | UnreadableFrame]:
-    """The frames, each with the milliseconds it took to read and decode in its ``meta["decode_ms"]`` (a new frame:
-    a frame is not changed once made)."""
-    while True:
-        t0 = time.perf_counter()
-        frame = next(frames, None)
-        if frame is None:
-            return
-        if isinstance(frame, RGBDFrame):
-            frame = replace(frame, meta={**frame.meta, "decode_ms": (time.perf_counter() - t0) * 1e3})
-        yield frame
 
 
 class RunObserver(Protocol):
@@ -151,6 +87,16 @@ class SinkObserver:
                 call_plugin(self.sink, "finish", run.result.poses, mapped.keyframe_poses, T_world_map)
         finally:
             call_plugin(self.sink, "close")
+
+
+@contextmanager
+def named_frame(frame: RGBDFrame) -> Iterator[None]:
+    """A plugin's error within names the frame (the error names the plugin and its method; the frame is the run's
+    to name)."""
+    try:
+        yield
+    except PluginError as exc:
+        raise PluginError(f"frame {frame.index} (t={frame.timestamp:.6f}): {exc}") from exc
 
 
 class Run:
@@ -273,16 +219,22 @@ class Run:
         self.result.lost += 1
         self.result.frames += 1
 
-    def process(self, frame: RGBDFrame, wait_ms: float = 0.0) -> FrameResult:
-        """Track one frame (``wait_ms``: how long the caller waited for it) and hand it to the mapper and sinks."""
+    def preprocess(self, frame: RGBDFrame) -> Preprocessed:
+        """``frame`` preprocessed for this run's tracker ahead of its turn (in the reader thread: ``process`` takes
+        it as ``ahead``)."""
+        assert self.tracker is not None, "start() first"
+        with named_frame(frame):
+            return self.tracker.registrar.preprocess_ahead(frame)
+
+    def process(self, frame: RGBDFrame, wait_ms: float = 0.0, ahead: Preprocessed | None = None) -> FrameResult:
+        """Track one frame (``wait_ms``: how long the caller waited for it; ``ahead``: the frame ``preprocess``ed
+        already) and hand it to the mapper and sinks."""
         assert self.tracker is not None and self.mapper is not None, "start() first"
         mapper_failed = None
         with self._turn:  # (a map runs share: one frame at a time, so keyframes reach the mapper in id order)
             t1 = time.perf_counter()  # (the wait for the turn is another run's time)
-            try:
-                result = self.tracker.process(frame)
-            except PluginError as exc:  # the plugin and its method are named; the frame is the run's to name
-                raise PluginError(f"frame {frame.index} (t={frame.timestamp:.6f}): {exc}") from exc
+            with named_frame(frame):
+                result = self.tracker.process(frame, ahead)
             result.source_frame = frame
             rec = result.record
             rec.timings_ms["decode"] = frame.meta.get("decode_ms", wait_ms)

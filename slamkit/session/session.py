@@ -34,9 +34,10 @@ from ..core.sensor import apply_depth_model
 from ..core.types import RGBDFrame, StampedPose, UnreadableFrame, readable
 from ..frontend.registrar import Registrar
 from .maps import MapSession
+from .reader import Prefetcher, ReadFrame, timed_frames
 from .recording import Recording, open_recording
 from .result import RunResult
-from .run import Prefetcher, Run, RunObserver, timed_frames
+from .run import Run, RunObserver
 
 __all__ = ["TERMINATING", "Session", "default_output_dir", "finishing", "run", "single_threaded_blas"]
 
@@ -214,27 +215,28 @@ class Session:
         return gt
 
     def _feed(self, run: Run, source: Source[Any], show: bool) -> None:
-        """Every frame of the source into the run, read ahead in a thread (a live sensor: on demand; with
-        ``pipeline.preload``: all decoded first, so that processing has the cores alone)."""
+        """Every frame of the source into the run, read and preprocessed ahead in a thread (a live sensor: on demand;
+        with ``pipeline.preload``: all decoded first, so that processing has the cores alone)."""
         limit = self.config.pipeline.max_frames
         prefetcher = None
+        frames: Iterator[ReadFrame]
         if source.live:
-            frames = source_frames(source)
+            frames = ((f, None) for f in source_frames(source))
         elif self.config.pipeline.preload:
-            frames = iter(list(itertools.islice(timed_frames(source_frames(source)), limit)))
+            frames = iter([(f, None) for f in itertools.islice(timed_frames(source_frames(source)), limit)])
         else:
-            frames = prefetcher = Prefetcher(source_frames(source))
+            frames = prefetcher = Prefetcher(source_frames(source), ahead=run.preprocess)
         bar = _progress(source, limit) if show else None
         try:
             while limit is None or run.result.frames < limit:
                 t0 = time.perf_counter()
-                frame = next(frames, None)
+                frame, ahead = next(frames, (None, None))
                 if frame is None:
                     break
                 if isinstance(frame, UnreadableFrame):
                     run.skip(frame)
                 else:
-                    run.process(frame, (time.perf_counter() - t0) * 1e3)
+                    run.process(frame, (time.perf_counter() - t0) * 1e3, ahead)
                     run.note_camera(source.camera_choice)
                 if bar is not None:
                     bar.update(1)

@@ -77,7 +77,8 @@ class Ransac3d(MotionEstimator[Ransac3dConfig]):
             return MotionEstimate.failed(f"{len(idx)} matches with depth (< {max(c.min_inliers, 3)})", n)
         q, t = q[idx], t[idx]
         sigma = np.sqrt(depth_sigma_z(q[:, 2], frame.camera) ** 2 + depth_sigma_z(t[:, 2], frame.camera) ** 2)  # one camera
-        thr = np.sqrt(c.threshold_m**2 + (c.sigma_factor * sigma) ** 2)
+        thr2 = c.threshold_m**2 + (c.sigma_factor * sigma) ** 2
+        thr = np.sqrt(thr2)
         rng = np.random.default_rng(c.seed)
         best = np.zeros(len(q), bool)
         needed, done = c.max_iterations, 0
@@ -85,8 +86,10 @@ class Ransac3d(MotionEstimator[Ransac3dConfig]):
             m = min(c.batch, c.max_iterations - done)
             samples = np.argsort(rng.random((m, len(q))), axis=1)[:, :3] if len(q) < 64 else rng.integers(0, len(q), (m, 3))
             Ts = batch_kabsch(q[samples], t[samples])
-            pred = np.einsum("mij,nj->mni", Ts[:, :3, :3], q) + Ts[:, None, :3, 3]
-            inl = np.linalg.norm(pred - t[None], axis=2) < thr[None]
+            # residuals of every point under every hypothesis, as a batched matmul (numpy's einsum takes a slow
+            # generic loop for this contraction: several times the cost), compared squared
+            d = q @ Ts[:, :3, :3].transpose(0, 2, 1) + Ts[:, None, :3, 3] - t
+            inl = np.einsum("mni,mni->mn", d, d) < thr2
             counts = inl.sum(axis=1)
             k = int(np.argmax(counts))
             if counts[k] > best.sum():
