@@ -11,6 +11,7 @@ take).
 
 from __future__ import annotations
 
+import gc
 from collections.abc import Iterator
 from dataclasses import replace
 from pathlib import Path
@@ -191,7 +192,9 @@ class OrbbecSource(Source[OrbbecConfig]):
 
     def _serials(self) -> list[str]:
         """The connected cameras' serial numbers; the SDK's context is gone on return (one kept alive while a
-        recording is opened makes the SDK wait a minute)."""
+        recording is opened makes the SDK wait a minute). SDK objects that only a reference cycle still holds (an
+        earlier source's frames) make a new context wait a minute too: they are collected first."""
+        gc.collect()
         devices = self.ob.Context().query_devices()
         return [str(devices.get_device_serial_number_by_index(k)) for k in range(devices.get_count())]
 
