@@ -25,7 +25,8 @@ from slamkit.network.wire import decode_frame, encode_frame, read_header
 
 ROOT = Path(__file__).resolve().parents[1]
 SLAMKIT = [sys.executable, "-m", "slamkit.cli"]
-ENCODINGS = [("png", "png", 90), ("png", "zstd", 90), ("jpeg", "png", 90), ("jpeg", "zstd", 75)]
+ENCODINGS = [("zstd", "zstd", 90), ("png", "png", 90), ("png", "zstd", 90), ("jpeg", "png", 90), ("jpeg", "zstd", 90),
+             ("jpeg", "zstd", 75)]
 
 
 def encoding_table(echo: Tables, frames: list[slamkit.RGBDFrame], fps: float) -> None:
@@ -55,19 +56,20 @@ def _port() -> int:
 
 
 def stream_rows(echo: Tables, recording: Path, tmp: Path) -> None:
-    echo("| robots | mode | colour | latency p50 ms | latency p95 ms | dropped | skipped by the server | server frames/s "
-         "per robot | server ms per frame p50 |")
-    echo("|---|---|---|---|---|---|---|---|---|")
-    cases = [(1, "live", "png"), (1, "live", "jpeg"), (2, "live", "png"), (2, "live", "jpeg"),
-             (1, "reliable", "png"), (2, "reliable", "png")]
-    for n, mode, color in cases:
-        port, out = _port(), tmp / f"{n}{mode}{color}"
+    echo("| robots | mode | colour | depth | latency p50 ms | latency p95 ms | dropped | skipped by the server | server "
+         "frames/s per robot | server ms per frame p50 |")
+    echo("|---|---|---|---|---|---|---|---|---|---|")
+    cases = [(1, "live", "zstd", "zstd"), (1, "live", "png", "png"), (1, "live", "jpeg", "zstd"),
+             (2, "live", "zstd", "zstd"), (2, "live", "png", "png"), (2, "live", "jpeg", "zstd"),
+             (1, "reliable", "zstd", "zstd"), (2, "reliable", "zstd", "zstd")]
+    for n, mode, color, depth in cases:
+        port, out = _port(), tmp / f"{n}{mode}{color}{depth}"
         server = subprocess.Popen([*SLAMKIT, "serve", "--listen", f"tcp/127.0.0.1:{port}", "-o", str(out)],
                                   stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         assert server.stdout is not None and "listening" in server.stdout.readline()
         extra = ["--reliable", "--rate", "0"] if mode == "reliable" else []
         robots = [subprocess.Popen([*SLAMKIT, "stream", str(recording), "--to", f"tcp/127.0.0.1:{port}", "--robot",
-                                    f"r{i}", "--color", color, "-q", "--report", str(tmp / f"r{i}.json"), *extra],
+                                    f"r{i}", "--color", color, "--depth", depth, "-q", "--report", str(tmp / f"r{i}.json"), *extra],
                                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL) for i in range(n)]
         for r in robots:
             r.wait(timeout=600)
@@ -81,7 +83,7 @@ def stream_rows(echo: Tables, recording: Path, tmp: Path) -> None:
         skipped = sum(r.get("skipped", 0) for r in reports)
         rate = np.mean([s["fps"] for s in stats])  # from a robot's first frame to its end
         ms = np.mean([s["stage_ms"]["total"]["median"] for s in stats])
-        echo(f"| {n} | {mode} | {color} | {p50:.0f} | {p95:.0f} | {dropped} | {skipped} | {rate:.1f} | {ms:.1f} |")
+        echo(f"| {n} | {mode} | {color} | {depth} | {p50:.0f} | {p95:.0f} | {dropped} | {skipped} | {rate:.1f} | {ms:.1f} |")
 
 
 def main() -> int:

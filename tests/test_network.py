@@ -44,7 +44,7 @@ def sample_frames(n: int = 3) -> list[slamkit.RGBDFrame]:
 # -- the wire format --------------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize(("color", "depth"), [("png", "png"), ("png", "zstd"), ("jpeg", "png")])
+@pytest.mark.parametrize(("color", "depth"), [("zstd", "zstd"), ("png", "png"), ("png", "zstd"), ("jpeg", "png")])
 def test_a_frame_round_trips(color: str, depth: str) -> None:
     frame = sample_frames(1)[0]
     payload = encode_frame(frame, "s1", 7, 123.5, color, depth)  # type: ignore[arg-type]
@@ -53,25 +53,28 @@ def test_a_frame_round_trips(color: str, depth: str) -> None:
     back = decode_frame(payload, header, frame.camera)
     assert back.timestamp == frame.timestamp and back.stamps == frame.stamps
     assert np.array_equal(back.depth_m, frame.depth_m)  # depth is lossless in both encodings
-    if color == "png":
+    if color != "jpeg":
         assert np.array_equal(back.color, frame.color)
     else:
         rmse = np.sqrt(np.mean((back.color.astype(float) - frame.color.astype(float)) ** 2))
         assert 20 * np.log10(255 / rmse) > 30  # dB: JPEG at quality 90 on a noisy image
 
 
-def test_a_damaged_or_foreign_message_is_a_wire_error() -> None:
+@pytest.mark.parametrize("encoding", ["zstd", "png"])
+def test_a_damaged_or_foreign_message_is_a_wire_error(encoding: str) -> None:
     frame = sample_frames(1)[0]
-    payload = encode_frame(frame, "s1", 0, 0.0)
+    payload = encode_frame(frame, "s1", 0, 0.0, encoding, encoding)  # type: ignore[arg-type]
     for bad in (b"", b"hello", payload[:6], payload[:40], payload[:-1], payload + b"x",
                 payload[:8] + b"[" + payload[9:]):
         with pytest.raises(WireError):
             read_header(bad)
     header = read_header(payload)
-    flipped = bytearray(payload)
-    flipped[len(payload) - header.depth_bytes - header.color_bytes + 20] ^= 0xFF  # inside the colour PNG
-    with pytest.raises(WireError):
-        decode_frame(bytes(flipped), header, frame.camera)
+    colour_at = len(payload) - header.depth_bytes - header.color_bytes
+    for at in (colour_at + header.color_bytes // 2, len(payload) - header.depth_bytes // 2):  # inside each image
+        flipped = bytearray(payload)
+        flipped[at] ^= 0xFF
+        with pytest.raises(WireError):
+            decode_frame(bytes(flipped), header, frame.camera)
 
 
 def _forged(payload: bytes, color: bytes | None = None, depth: bytes | None = None, **fields: object) -> bytes:
@@ -93,14 +96,15 @@ def test_bombs_and_impossible_stamps_are_refused_before_they_reach_memory() -> N
     import zstandard
 
     frame = sample_frames(1)[0]
-    payload = encode_frame(frame, "s1", 0, 0.0, depth="zstd")
+    payload = encode_frame(frame, "s1", 0, 0.0, "png", "zstd")
     header = read_header(payload)
     cam = frame.camera
-    # a zstd frame that declares ten times the image's bytes (a real bomb declares gigabytes)
-    big = zstandard.ZstdCompressor(write_content_size=True).compress(bytes(20 * cam.width * cam.height))
-    with pytest.raises(WireError, match="declares"):
-        bomb = _forged(payload, depth=big)
-        decode_frame(bomb, read_header(bomb), cam)
+    # a zstd frame that declares ten times the image's bytes (a real bomb declares gigabytes), as depth or colour
+    big = zstandard.ZstdCompressor(write_content_size=True).compress(bytes(30 * cam.width * cam.height))
+    zstd_colour = encode_frame(frame, "s1", 0, 0.0, "zstd", "zstd")
+    for bomb in (_forged(payload, depth=big), _forged(zstd_colour, color=big)):
+        with pytest.raises(WireError, match="declares"):
+            decode_frame(bomb, read_header(bomb), cam)
     # a BMP sent as colour PNG: OpenCV would decode it whatever size it claims
     bmp = cv2.imencode(".bmp", frame.color)[1].tobytes()
     with pytest.raises(WireError, match="not a PNG or JPEG"):
@@ -510,7 +514,7 @@ def _fuzz_frame() -> tuple[bytes, Any]:
 
     tiny = replace(frame, color=color, depth_m=depth, camera=small)
     depth_format = "zstd" if importlib.util.find_spec("zstandard") else "png"
-    return encode_frame(tiny, "s1", 0, 1.0, depth=depth_format), small
+    return encode_frame(tiny, "s1", 0, 1.0, depth_format, depth_format), small  # type: ignore[arg-type]
 
 
 def _read_or_refuse(payload: bytes, camera: Any) -> None:

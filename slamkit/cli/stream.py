@@ -22,11 +22,13 @@ def register(sub: Any) -> None:
     s.add_argument("--to", default=DEFAULT_ENDPOINT, metavar="ENDPOINT",
                    help=f"the server's Zenoh endpoint (default {DEFAULT_ENDPOINT}; tls/HOST:PORT with --zenoh-config)")
     s.add_argument("--robot", required=True, help="this robot's name (letters, digits, '_', '-'): its folder on the server")
-    s.add_argument("--color", choices=["png", "jpeg"], default="png",
-                   help="colour encoding: png is lossless (the server's run equals an offline run); jpeg at quality 90 "
-                        "makes a frame about 3.5x smaller (docs/benchmarks/network.md)")
+    s.add_argument("--color", choices=["zstd", "png", "jpeg"], default="zstd",
+                   help="colour encoding: zstd (default) and png are lossless (the server's run equals an offline run), "
+                        "zstd several times faster to encode and decode, png smaller; jpeg at quality 90 makes a frame "
+                        "several times smaller again (docs/benchmarks/network.md)")
     s.add_argument("--jpeg-quality", type=int, default=90, help="JPEG quality, 1-100 (default 90)")
-    s.add_argument("--depth", choices=["png", "zstd"], default="png", help="depth encoding, both lossless (default png)")
+    s.add_argument("--depth", choices=["zstd", "png"], default="zstd",
+                   help="depth encoding, both lossless (default zstd: faster, about the same size)")
     s.add_argument("--reliable", action="store_true",
                    help="drop no frame: wait for the server when it is slow or away (uploads, tests)")
     s.add_argument("--rate", type=float, default=1.0,

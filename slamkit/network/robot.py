@@ -34,8 +34,8 @@ __all__ = ["Sender", "StreamOptions", "StreamReport", "Streamer"]
 @dataclass(frozen=True)
 class StreamOptions:
     robot: str
-    color: ColorFormat = "png"
-    depth: DepthFormat = "png"
+    color: ColorFormat = "zstd"
+    depth: DepthFormat = "zstd"
     jpeg_quality: int = 90
     reliable: bool = False
     rate: float = 1.0  # 1: the recording's rate; 0: as fast as the server takes them

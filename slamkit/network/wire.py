@@ -3,9 +3,9 @@
 A frame message is ``b"SKF1"``, a 4-byte big-endian header length, a JSON header, then the colour image and the
 depth image, back to back. The header carries the stream's id, a sequence number, the frame's index and both
 stamps, the camera's id (the camera itself is sent once per stream and on request), the encodings and the byte
-counts, so that a message cut short or damaged is refused before anything is decoded. Colour is PNG (lossless: a
-server's run equals the robot's offline run) or JPEG; depth is lossless, as a 16-bit PNG or zstd-compressed raw
-16-bit, in the sensor's units (``depth_scale`` per metre), so depth round-trips bit for bit.
+counts, so that a message cut short or damaged is refused before anything is decoded. Colour is zstd-compressed raw
+BGR or PNG (both lossless: a server's run equals the robot's offline run) or JPEG; depth is lossless, zstd-compressed
+raw 16-bit or a 16-bit PNG, in the sensor's units (``depth_scale`` per metre), so depth round-trips bit for bit.
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ from ..io.images import decode_image
 __all__ = ["ColorFormat", "DepthFormat", "FrameHeader", "WireError", "camera_message", "check_robot_name",
            "decode_frame", "encode_frame", "pose_reply", "read_camera", "read_header", "read_json"]
 
-ColorFormat = Literal["png", "jpeg"]
+ColorFormat = Literal["zstd", "png", "jpeg"]
 DepthFormat = Literal["png", "zstd"]
 MAGIC = b"SKF1"
 VERSION = 1
@@ -119,7 +119,7 @@ class FrameHeader:
         stamps = (h.timestamp, h.captured, *(x for x in (h.color_stamp, h.depth_stamp) if x is not None))
         if not all(math.isfinite(x) for x in stamps):
             raise WireError(f"frame {h.index}: a stamp that is not a finite number ({stamps})")
-        if h.color not in ("png", "jpeg") or h.depth not in ("png", "zstd"):
+        if h.color not in ("zstd", "png", "jpeg") or h.depth not in ("zstd", "png"):
             raise WireError(f"frame {h.index}: unknown encoding colour {h.color!r}, depth {h.depth!r}")
         if min(h.width, h.height, h.color_bytes, h.depth_bytes) <= 0 or h.width * h.height > 16_000_000:
             raise WireError(f"frame {h.index}: impossible size {h.width}x{h.height}")
@@ -133,18 +133,28 @@ def _opt(v: Any) -> float | None:
 def encode_frame(frame: RGBDFrame, stream: str, seq: int, captured: float, color: ColorFormat = "png",
                  depth: DepthFormat = "png", jpeg_quality: int = 90, keep: bool = False) -> bytes:
     """The frame message of ``frame`` (the ``seq``-th of stream ``stream``, read at wall time ``captured``; ``keep``:
-    to be tracked even where newer frames wait behind it)."""
-    params = [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality] if color == "jpeg" else []
-    ok, cbuf = cv2.imencode(".jpg" if color == "jpeg" else ".png", frame.color, params)
+    to be tracked even where newer frames wait behind it). zstd is the raw image compressed: lossless like PNG, several
+    times faster to encode and decode (colour at level 1: about 1.6 times PNG's size), and what a robot sends by
+    default; its checksum, like PNG's CRCs, makes damage an error instead of another image. PNG needs no zstandard
+    package."""
+    ok, ok2 = True, True
+    if color == "zstd":
+        bgr = np.ascontiguousarray(frame.color, np.uint8)
+        if bgr.ndim != 3 or bgr.shape[2] != 3:
+            raise WireError(f"frame {frame.index}: colour of shape {bgr.shape}, not HxWx3")
+        cbytes = _zstd().ZstdCompressor(level=1, write_checksum=True).compress(bgr.tobytes())
+    else:
+        params = [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality] if color == "jpeg" else []
+        ok, cbuf = cv2.imencode(".jpg" if color == "jpeg" else ".png", frame.color, params)
+        cbytes = cbuf.tobytes()
     raw = np.clip(np.round(frame.depth_m.astype(np.float64) * frame.camera.depth_scale), 0, 65535).astype(np.uint16)
     if depth == "png":
         ok2, dbuf = cv2.imencode(".png", raw)
         dbytes = dbuf.tobytes()
     else:
-        ok2, dbytes = True, _zstd().ZstdCompressor(level=3).compress(raw.astype(">u2").tobytes())
+        dbytes = _zstd().ZstdCompressor(level=3, write_checksum=True).compress(raw.astype(">u2").tobytes())
     if not (ok and ok2):
         raise WireError(f"frame {frame.index}: could not be encoded ({color}, {depth})")
-    cbytes = cbuf.tobytes()
     h, w = raw.shape
     tc, td = frame.color_stamp, frame.depth_stamp
     header = json.dumps({"v": VERSION, "stream": stream, "seq": seq, "index": frame.index, "t": frame.timestamp,
@@ -176,7 +186,10 @@ def decode_frame(payload: bytes, header: FrameHeader, cam: CameraModel) -> RGBDF
     cdata, ddata = payload[start:start + header.color_bytes], payload[start + header.color_bytes:]
     size = (header.width, header.height)
     try:
-        color = decode_image(cdata, cv2.IMREAD_COLOR, size)
+        if header.color == "zstd":
+            color = np.frombuffer(_unzstd(cdata, 3 * size[0] * size[1]), np.uint8).reshape(size[1], size[0], 3)
+        else:
+            color = decode_image(cdata, cv2.IMREAD_COLOR, size)
         if header.depth == "png":
             raw = decode_image(ddata, cv2.IMREAD_UNCHANGED, size)
         else:
@@ -220,5 +233,5 @@ def _zstd() -> Any:
     try:
         import zstandard
     except ImportError:
-        raise ConfigError("zstd depth needs the zstandard package: pip install 'slamkit[stream]'") from None
+        raise ConfigError("zstd images need the zstandard package: pip install 'slamkit[stream]'") from None
     return zstandard
