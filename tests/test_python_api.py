@@ -10,6 +10,7 @@ import numpy as np
 import slamkit
 from slamkit.core.geometry import se3_inverse
 from slamkit.io.trajectory import read_tum
+from slamkit.plugin import PluginConfig, Sink
 
 
 def test_a_recording_runs_in_a_few_lines(tmp_path, small_tum):
@@ -64,3 +65,45 @@ def test_what_a_script_must_know_is_a_python_warning(tmp_path, monkeypatch, smal
         result = slamkit.run(small_tum)
     assert [p.name for p in (tmp_path / "runs").iterdir()] == [result.output_dir.name]
     assert len(told) == 1 + len(result.warnings)
+
+
+class _SlowSink(Sink[PluginConfig]):
+    """Takes 30 ms a frame (more than tracking the small recording) and fails at ``fail_at`` (None: never)."""
+
+    name = "slow_test_sink"
+
+    def __init__(self, fail_at: int | None = None) -> None:
+        super().__init__()
+        self.fail_at, self.written, self.threads = fail_at, [], set()
+
+    def write(self, frame, T_world_cam, record) -> None:  # type: ignore[no-untyped-def]
+        import threading
+        import time
+
+        self.threads.add(threading.current_thread().name)
+        if frame.index == self.fail_at:
+            raise OSError("the sink's disk is gone")
+        time.sleep(0.03)
+        self.written.append(frame.index)
+
+
+def test_a_slow_sink_writes_in_its_own_thread_and_gets_every_frame_in_order(tmp_path, small_tum):
+    from slamkit.session.run import SinkObserver
+
+    sink = _SlowSink()
+    result = slamkit.Session.open(small_tum).run(tmp_path / "run", progress=False, observers=[SinkObserver(sink)])
+    assert sink.written == list(range(12)) and result.tracked == 12
+    assert sink.threads == {"slamkit-sink-_SlowSink"}  # not the tracking thread
+
+
+def test_a_sink_that_fails_in_its_thread_ends_the_run_naming_it_and_the_frame(tmp_path, small_tum):
+    import pytest
+
+    from slamkit.session.run import SinkObserver
+
+    sink = _SlowSink(fail_at=3)
+    with pytest.raises(slamkit.PluginError, match=r"frame 3 \(t=.*sinks plugin 'slow_test_sink' raised in write\(\): "
+                                                  r"OSError: the sink's disk is gone"):
+        slamkit.Session.open(small_tum).run(tmp_path / "run", progress=False, observers=[SinkObserver(sink)])
+    assert sink.written == [0, 1, 2]
+    assert (tmp_path / "run" / "trajectory.txt").stat().st_size > 0  # what was computed is kept

@@ -302,7 +302,8 @@ class SurfaceFusion(Plugin[C]):
 
 
 class Sink(Plugin[C]):
-    """Receives every tracked frame and its pose (visualizers, recorders, exporters)."""
+    """Receives every tracked frame and its pose (visualizers, recorders, exporters), in order, in a thread of its
+    own (``open``, ``finish`` and ``close`` in the run's)."""
 
     def open(self, run_dir: Path) -> None:
         """Called once before the first frame with the run's output folder."""

@@ -8,6 +8,8 @@ nothing already computed is lost.
 from __future__ import annotations
 
 import logging
+import queue
+import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import AbstractContextManager, contextmanager, nullcontext
@@ -24,7 +26,7 @@ from ..contract.stages import Sink
 from ..core.camera import CameraChoice
 from ..core.errors import PluginError, SlamkitError
 from ..core.evaluation import map_in_ground_truth
-from ..core.logs import SAID, RunLog
+from ..core.logs import SAID, RunLog, in_run_context
 from ..core.types import RGBDFrame, StampedPose, UnreadableFrame
 from ..frontend.keyframe import KeyframeIds
 from ..frontend.record import FrameRecord
@@ -59,28 +61,61 @@ class RunObserver(Protocol):
 class SinkObserver:
     """A sink plugin watching the run: opened at the start in the run folder, given every frame as the source gave
     it (with its pose and record), the final trajectory and keyframes where there is a map, and closed at the end.
-    An error in the sink names it, its method and the frame."""
+    It writes in a thread of its own, off the tracking path, the frames handed over in order through a bounded queue:
+    a sink slower than tracking holds the run up only once ``QUEUE`` frames wait, and none is dropped. An error in
+    the sink names it, its method and the frame, and is raised in the run at its next frame or at the end."""
+
+    QUEUE = 16
+    _END = object()
 
     def __init__(self, sink: Sink[Any]) -> None:
         self.sink = sink
         self._ground_truth: list[StampedPose] | None = None
+        self._queue: queue.Queue[Any] = queue.Queue(maxsize=self.QUEUE)
+        self._thread: threading.Thread | None = None
+        self._failed: BaseException | None = None
+        self._failed_told = False
 
     def on_start(self, run: Run, ground_truth: list[StampedPose] | None) -> None:
         call_plugin(self.sink, "open", run.outputs.folder)
         self._ground_truth = ground_truth
+        self._thread = threading.Thread(target=in_run_context(self._write), daemon=True,
+                                        name=f"slamkit-sink-{type(self.sink).__name__}")
+        self._thread.start()
+
+    def _write(self) -> None:
+        while (item := self._queue.get()) is not self._END:
+            if self._failed is not None:
+                continue  # (the run is told; the frames still queued are not written)
+            f, T, record = item
+            try:
+                call_plugin(self.sink, "write", f, T, record)
+            except PluginError as exc:  # (the traceback goes with it to run.log)
+                self._failed = PluginError(f"frame {f.index} (t={f.timestamp:.6f}): {exc}")
+                self._failed.__cause__ = exc
+            except BaseException as exc:  # a SlamkitError the sink raised itself (a full disk) stays what it is
+                self._failed = exc
+
+    def _raise_failure(self) -> None:
+        """The sink thread's error, once (the run stops at the first raise; its end must not fail again)."""
+        if self._failed is not None and not self._failed_told:
+            self._failed_told = True
+            raise self._failed
 
     def on_frame(self, run: Run, result: FrameResult) -> None:
+        self._raise_failure()
         f = result.source_frame if result.source_frame is not None else result.frame
-        try:
-            call_plugin(self.sink, "write", f, result.T_world_cam, result.record.to_dict())
-        except PluginError as exc:
-            raise PluginError(f"frame {f.index} (t={f.timestamp:.6f}): {exc}") from exc
+        self._queue.put((f, result.T_world_cam, result.record.to_dict()))
 
     def on_graph(self, poses: dict[int, F64], edges: list[tuple[int, int, str]]) -> None:
         pass
 
     def on_finish(self, run: Run, mapped: MapResult | None) -> None:
         try:
+            if self._thread is not None:
+                self._queue.put(self._END)
+                self._thread.join()
+            self._raise_failure()
             if mapped is not None:
                 first = run.first_stamp
                 T_world_map = map_in_ground_truth(self._ground_truth or [], first) if first is not None else None
