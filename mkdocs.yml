@@ -42,6 +42,7 @@ nav:
       - Recording: benchmarks/recording.md
       - The thesis's ICP study: benchmarks/thesis_study.md
       - Comparisons on Ray: benchmarks/ray.md
+      - A recording played as a live sensor: benchmarks/playback.md
       - Streaming to a server: benchmarks/network.md
       - What a live view costs: benchmarks/view.md
       - Place recognition: benchmarks/place_recognition.md

@@ -23,6 +23,7 @@ python benchmarks/thesis_study.py --write docs/benchmarks/thesis_study.md --scre
 python benchmarks/ray_workers.py --write docs/benchmarks/ray.md
 python benchmarks/network.py --write docs/benchmarks/network.md
 python benchmarks/view.py --write docs/benchmarks/view.md
+python benchmarks/playback.py --write docs/benchmarks/playback.md
 python docs/assets/make_view_assets.py
 python benchmarks/place_recognition.py --write docs/benchmarks/place_recognition.md
 python benchmarks/map_sessions.py --write docs/benchmarks/maps.md

@@ -107,3 +107,31 @@ def test_a_sink_that_fails_in_its_thread_ends_the_run_naming_it_and_the_frame(tm
         slamkit.Session.open(small_tum).run(tmp_path / "run", progress=False, observers=[SinkObserver(sink)])
     assert sink.written == [0, 1, 2]
     assert (tmp_path / "run" / "trajectory.txt").stat().st_size > 0  # what was computed is kept
+
+
+class _SlowObserver:
+    """A run observer that takes 0.2 s a frame in the tracking thread (six of the recording's frame periods)."""
+
+    def on_start(self, run, ground_truth) -> None:  # type: ignore[no-untyped-def]
+        pass
+
+    def on_frame(self, run, result) -> None:  # type: ignore[no-untyped-def]
+        import time
+
+        time.sleep(0.2)
+
+    def on_graph(self, poses, edges) -> None:  # type: ignore[no-untyped-def]
+        pass
+
+    def on_finish(self, run, mapped) -> None:  # type: ignore[no-untyped-def]
+        pass
+
+
+def test_a_recording_played_as_a_live_sensor_drops_what_the_run_cannot_keep_up_with(tmp_path, small_tum):
+    session = slamkit.Session.open(small_tum, overrides=["pipeline.playback_rate=1"])
+    result = session.run(tmp_path / "run", progress=False, observers=[_SlowObserver()])
+    indices = [r["index"] for r in result.stats["per_frame"]]
+    assert result.dropped == result.stats["dropped_frames"] == 12 - len(indices) >= 6  # a frame every 0.2 s of 0.37
+    assert indices == sorted(indices) and indices[0] == 0
+    # every frame, as fast as it goes, without the rate
+    assert slamkit.Session.open(small_tum).run(tmp_path / "all", progress=False).dropped == 0

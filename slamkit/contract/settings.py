@@ -57,6 +57,11 @@ class PipelineSettings(BaseModel):
     preload: bool = Field(
         False, description="decode the whole recording before processing (benchmarks: no reader thread sharing the cores)"
     )
+    playback_rate: float | None = Field(
+        None, gt=0, description="play a recording as a live sensor at this multiple of its own rate: each frame is "
+        "handed over at its time, and those the pipeline cannot keep up with are dropped (counted in stats.json "
+        "dropped_frames); null: every frame, as fast as the pipeline goes"
+    )
     progress: bool = Field(True, description="show a progress bar on stderr")
 
 

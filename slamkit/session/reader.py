@@ -13,7 +13,7 @@ from ..core.logs import in_run_context
 from ..core.types import RGBDFrame, UnreadableFrame
 from ..frontend.registrar import Preprocessed
 
-__all__ = ["Prefetcher", "ReadFrame", "timed_frames"]
+__all__ = ["Playback", "Prefetcher", "ReadFrame", "timed_frames"]
 
 #: a frame as the source gave it, with what was done to it ahead of its turn (None: nothing)
 ReadFrame = tuple[RGBDFrame | UnreadableFrame, Preprocessed | None]
@@ -68,6 +68,64 @@ class Prefetcher:
             raise item
         read: ReadFrame = item
         return read
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5)
+
+
+class Playback:
+    """A recording played as a live sensor delivers it: each frame is handed over at its own time (its stamp, at
+    ``rate`` times the recording's speed, counted from the first frame's), and a frame the run has not taken when the
+    next one is due is dropped, counted in the next frame's ``meta["dropped_before"]`` as a live source counts. What
+    a machine would keep of a live sensor at the pipeline's speed; the trajectory then depends on the machine's load,
+    as a live sensor's does."""
+
+    def __init__(self, frames: Iterator[RGBDFrame | UnreadableFrame], rate: float) -> None:
+        self.rate = rate
+        self.dropped = 0
+        self._cond = threading.Condition()
+        self._slot: Any = None  # the frame due last and not yet taken
+        self._end: Any = None  # _END, or the source's exception
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=in_run_context(self._run), args=(frames,), name="slamkit-reader",
+                                        daemon=True)
+        self._thread.start()
+
+    def _run(self, frames: Iterator[RGBDFrame | UnreadableFrame]) -> None:
+        end: Any = Prefetcher._END
+        try:
+            start: tuple[float, float] | None = None
+            for frame in timed_frames(frames):
+                start = start or (time.monotonic(), frame.timestamp)
+                if self._stop.wait(max(0.0, start[0] + (frame.timestamp - start[1]) / self.rate - time.monotonic())):
+                    return
+                with self._cond:
+                    if self._slot is not None:
+                        self.dropped += 1
+                    self._slot = frame
+                    self._cond.notify()
+        except BaseException as exc:  # handed to the consumer
+            end = exc
+        with self._cond:
+            self._end = end
+            self._cond.notify()
+
+    def __iter__(self) -> Playback:
+        return self
+
+    def __next__(self) -> ReadFrame:
+        with self._cond:
+            self._cond.wait_for(lambda: self._slot is not None or self._end is not None)
+            frame, self._slot = self._slot, None
+            dropped = self.dropped
+        if frame is None:
+            if isinstance(self._end, BaseException):
+                raise self._end
+            raise StopIteration
+        if isinstance(frame, RGBDFrame):
+            frame = replace(frame, meta={**frame.meta, "dropped_before": dropped})
+        return frame, None
 
     def close(self) -> None:
         self._stop.set()

@@ -34,7 +34,7 @@ from ..core.sensor import apply_depth_model
 from ..core.types import RGBDFrame, StampedPose, UnreadableFrame, readable
 from ..frontend.registrar import Registrar
 from .maps import MapSession
-from .reader import Prefetcher, ReadFrame, timed_frames
+from .reader import Playback, Prefetcher, ReadFrame, timed_frames
 from .recording import Recording, open_recording
 from .result import RunResult
 from .run import Run, RunObserver
@@ -218,12 +218,14 @@ class Session:
         """Every frame of the source into the run, read and preprocessed ahead in a thread (a live sensor: on demand;
         with ``pipeline.preload``: all decoded first, so that processing has the cores alone)."""
         limit = self.config.pipeline.max_frames
-        prefetcher = None
+        prefetcher: Prefetcher | Playback | None = None
         frames: Iterator[ReadFrame]
         if source.live:
             frames = ((f, None) for f in source_frames(source))
         elif self.config.pipeline.preload:
             frames = iter([(f, None) for f in itertools.islice(timed_frames(source_frames(source)), limit)])
+        elif self.config.pipeline.playback_rate is not None:
+            frames = prefetcher = Playback(source_frames(source), self.config.pipeline.playback_rate)
         else:
             frames = prefetcher = Prefetcher(source_frames(source), ahead=run.preprocess)
         bar = _progress(source, limit) if show else None
