@@ -60,6 +60,18 @@ def test_flow_puts_keypoints_where_the_true_motion_does(sequence):
     assert np.isfinite(tracked.points_cam).all() and len(tracked) == len(matches)
 
 
+def test_at_most_max_tracks_are_followed_an_even_share_of_them(sequence):
+    frames, _, feats = sequence
+    ok = np.flatnonzero(feats.has_depth)
+    assert len(ok) > 60
+    flow = FlowTracker(min_tracks=20, max_tracks=30)
+    flow.seed(0, frames[0], feats.keypoints_px[ok], ok)
+    out = flow.track(frames[1], feats)
+    assert out is not None and 20 <= len(out[1]) <= 30
+    followed = out[1].train_idx
+    assert followed.min() < ok[len(ok) // 4] and followed.max() > ok[3 * len(ok) // 4]  # across the list, not its head
+
+
 def test_flow_gives_up_when_the_view_is_gone(sequence):
     frames, _, feats = sequence
     ok = np.flatnonzero(feats.has_depth)

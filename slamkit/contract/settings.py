@@ -46,6 +46,10 @@ class PipelineSettings(BaseModel):
         True, description="between keyframes, follow the keyframe's keypoints with optical flow instead of matching"
     )
     flow_min_tracks: int = Field(40, ge=3, description="fewer surviving flow tracks: extract and match features")
+    flow_max_tracks: int | None = Field(
+        300, ge=3, description="follow at most this many of the keyframe's keypoints with optical flow (an even share "
+        "of them; null: all): the tracks seed ICP, and optical flow's cost grows with their number"
+    )
     new_segment_after: int = Field(
         15, ge=0, description="after this many frames lost in a row (re-localization included), start a new segment at "
         "the next frame with depth and features, placed where tracking was lost until an edge joins it (0: never)"

@@ -48,8 +48,9 @@ class FlowTracker:
     depth (15 px on 3 levels follows about 60 px of motion between frames: 7 degrees at 30 Hz on a Kinect);
     a track survives when tracking it back lands within ``max_fb_px`` of where it started."""
 
-    def __init__(self, min_tracks: int, window: int = 15, levels: int = 3, max_fb_px: float = 1.0) -> None:
-        self.min_tracks = min_tracks
+    def __init__(self, min_tracks: int, window: int = 15, levels: int = 3, max_fb_px: float = 1.0,
+                 max_tracks: int | None = None) -> None:
+        self.min_tracks, self.max_tracks = min_tracks, max_tracks
         self.window, self.levels = (window, window), levels
         self.criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)
         self.max_fb_px = max_fb_px
@@ -63,6 +64,9 @@ class FlowTracker:
         if len(px) < self.min_tracks:
             self._tracks = None
             return
+        if self.max_tracks is not None and len(px) > self.max_tracks:  # an even share of them, in their order
+            keep = np.linspace(0, len(px) - 1, self.max_tracks).round().astype(np.int64)
+            px, kf_idx = np.asarray(px)[keep], np.asarray(kf_idx)[keep]
         self._tracks = _Tracks(kf_id, frame.gray, np.asarray(px, np.float32).reshape(-1, 2),
                                np.asarray(kf_idx, np.int64))
 

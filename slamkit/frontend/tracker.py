@@ -111,7 +111,7 @@ class Tracker:
         self._lost_in_row = 0
         #: follows the keyframe's keypoints between keyframes (pipeline.flow_tracking) instead of matching
         use_flow = pipeline.flow_tracking and registrar.features is not None
-        self.flow = FlowTracker(pipeline.flow_min_tracks) if use_flow else None
+        self.flow = FlowTracker(pipeline.flow_min_tracks, max_tracks=pipeline.flow_max_tracks) if use_flow else None
 
     @classmethod
     def from_config(cls, config: ResolvedConfig, index: KeyframeIndex | None = None,
