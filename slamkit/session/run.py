@@ -116,7 +116,7 @@ class SinkObserver:
                 self._queue.put(self._END)
                 self._thread.join()
             self._raise_failure()
-            if mapped is not None:
+            if mapped is not None and self._failed is None:  # (a sink that failed is only closed)
                 first = run.first_stamp
                 T_world_map = map_in_ground_truth(self._ground_truth or [], first) if first is not None else None
                 call_plugin(self.sink, "finish", run.result.poses, mapped.keyframe_poses, T_world_map)
