@@ -53,6 +53,7 @@ def test_a_frame_round_trips(color: str, depth: str) -> None:
     back = decode_frame(payload, header, frame.camera)
     assert back.timestamp == frame.timestamp and back.stamps == frame.stamps
     assert np.array_equal(back.depth_m, frame.depth_m)  # depth is lossless in both encodings
+    assert back.color.flags.writeable  # an array like any decoder's, whatever the encoding
     if color != "jpeg":
         assert np.array_equal(back.color, frame.color)
     else:

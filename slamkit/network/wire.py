@@ -187,7 +187,8 @@ def decode_frame(payload: bytes, header: FrameHeader, cam: CameraModel) -> RGBDF
     size = (header.width, header.height)
     try:
         if header.color == "zstd":
-            color = np.frombuffer(_unzstd(cdata, 3 * size[0] * size[1]), np.uint8).reshape(size[1], size[0], 3)
+            # (a writable array, as OpenCV's decoders give: frombuffer over bytes would be read only)
+            color = np.frombuffer(bytearray(_unzstd(cdata, 3 * size[0] * size[1])), np.uint8).reshape(size[1], size[0], 3)
         else:
             color = decode_image(cdata, cv2.IMREAD_COLOR, size)
         if header.depth == "png":

@@ -17,6 +17,8 @@ __all__ = ["Playback", "Prefetcher", "ReadFrame", "timed_frames"]
 
 #: a frame as the source gave it, with what was done to it ahead of its turn (None: nothing)
 ReadFrame = tuple[RGBDFrame | UnreadableFrame, Preprocessed | None]
+#: the reader's word that the recording has ended
+_END = object()
 
 
 class Prefetcher:
@@ -24,8 +26,6 @@ class Prefetcher:
     numpy release the GIL); with ``ahead``, the thread also preprocesses each frame (a function of the frame alone,
     so the result is the same as when the tracker does it). Errors are re-raised in the consumer, after the frames
     read before them."""
-
-    _END = object()
 
     def __init__(self, frames: Iterator[RGBDFrame | UnreadableFrame], depth: int = 4,
                  ahead: Callable[[RGBDFrame], Preprocessed] | None = None) -> None:
@@ -40,8 +40,8 @@ class Prefetcher:
         try:
             timed = timed_frames(frames)
             while not self._stop.is_set():
-                frame = next(timed, self._END)
-                if frame is self._END:
+                frame = next(timed, _END)
+                if frame is _END:
                     self._put(frame)
                     return
                 done = self._ahead(frame) if self._ahead is not None and isinstance(frame, RGBDFrame) else None
@@ -62,7 +62,7 @@ class Prefetcher:
 
     def __next__(self) -> ReadFrame:
         item = self._q.get()
-        if item is self._END:
+        if item is _END:
             raise StopIteration
         if isinstance(item, BaseException):
             raise item
@@ -93,7 +93,7 @@ class Playback:
         self._thread.start()
 
     def _run(self, frames: Iterator[RGBDFrame | UnreadableFrame]) -> None:
-        end: Any = Prefetcher._END
+        end: Any = _END
         try:
             start: tuple[float, float] | None = None
             for frame in timed_frames(frames):

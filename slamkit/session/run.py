@@ -89,11 +89,9 @@ class SinkObserver:
                 continue  # (the run is told; the frames still queued are not written)
             f, T, record = item
             try:
-                call_plugin(self.sink, "write", f, T, record)
-            except PluginError as exc:  # (the traceback goes with it to run.log)
-                self._failed = PluginError(f"frame {f.index} (t={f.timestamp:.6f}): {exc}")
-                self._failed.__cause__ = exc
-            except BaseException as exc:  # a SlamkitError the sink raised itself (a full disk) stays what it is
+                with named_frame(f):
+                    call_plugin(self.sink, "write", f, T, record)
+            except BaseException as exc:  # raised in the run (with its traceback as the cause, for run.log)
                 self._failed = exc
 
     def _raise_failure(self) -> None:
