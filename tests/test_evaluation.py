@@ -93,3 +93,11 @@ def test_offset_scan_finds_a_camera_clock_lag(tmp_path, capsys):
     assert data["offset_s"] == 0.0
     assert main(["eval", str(tmp_path / "late.txt"), str(gt), "--offset", "-0.03", "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["ate"]["rmse_m"] == pytest.approx(scan[-0.03])
+
+
+def test_a_pose_that_rounds_to_zero_is_written_the_same_whatever_its_sign():
+    from slamkit.io.trajectory import format_tum_line
+
+    T = np.eye(4)
+    T[:3, 3] = (-1e-12, 1e-12, -0.25)  # an optimizer's noise around a held keyframe, and a real value
+    assert format_tum_line(1.0, T) == "1.000000 0.000000000 0.000000000 -0.250000000 0.000000000 0.000000000 0.000000000 1.000000000"

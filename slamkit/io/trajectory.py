@@ -24,7 +24,14 @@ MAX_POSITION_M = 1e6
 def format_tum_line(timestamp: float, T_world_cam: NDArray[np.float64]) -> str:
     t = T_world_cam[:3, 3]
     q = quat_xyzw_from_rotation(T_world_cam[:3, :3])
-    return f"{timestamp:.6f} " + " ".join(f"{v:.9f}" for v in (*t, *q))
+    return f"{timestamp:.6f} " + " ".join(_fixed(v) for v in (*t, *q))
+
+
+def _fixed(v: float) -> str:
+    """``v`` to 9 decimals, a value that rounds to zero written "0.000000000" whatever its sign (an optimizer's
+    sub-nanometre noise, such as the gauge keyframe's under a stiff prior, does not change the file)."""
+    text = f"{v:.9f}"
+    return "0.000000000" if text == "-0.000000000" else text
 
 
 def write_tum(path: Path, poses: list[StampedPose]) -> None:
