@@ -29,6 +29,17 @@ def catalog():
 
 
 @pytest.fixture(scope="session")
+def room_recordings(tmp_path_factory) -> dict[str, Path]:
+    """Two recordings of one synthetic room in its frame: a loop around it (60 frames) and a sweep from elsewhere
+    (30). Tests must not write into them (the map tests and the shared-map tests read both)."""
+    from slamkit.testing import make_tum_folder
+
+    base = tmp_path_factory.mktemp("room")
+    return {"loop": make_tum_folder(base / "loop", ["source.path=loop", "source.n_frames=60"]),
+            "sweep": make_tum_folder(base / "sweep", ["source.path=sweep", "source.n_frames=30"])}
+
+
+@pytest.fixture(scope="session")
 def small_tum(tmp_path_factory) -> Path:
     """A 12-frame synthetic TUM folder (320x240) with camera.yaml and exact ground truth."""
     from slamkit.testing import make_tum_folder

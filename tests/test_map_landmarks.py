@@ -15,17 +15,15 @@ import pytest
 import slamkit
 from slamkit.cli import main
 from slamkit.io.mapfile import SCHEMA_VERSION, MapFile
-from slamkit.testing import make_tum_folder
 
 BA = ["bundle_adjustment.type=gtsam"]
 
 
 @pytest.fixture(scope="module")
-def room(tmp_path_factory) -> dict[str, Path]:
+def room(tmp_path_factory, room_recordings) -> dict[str, Path]:
     """A loop around the synthetic room mapped with bundle adjustment, one without, and a sweep from elsewhere."""
     base = tmp_path_factory.mktemp("landmarks")
-    loop = make_tum_folder(base / "loop", ["source.path=loop", "source.n_frames=60"])
-    sweep = make_tum_folder(base / "sweep", ["source.path=sweep", "source.n_frames=30"])
+    loop, sweep = room_recordings["loop"], room_recordings["sweep"]
     made = slamkit.run(loop, output=base / "mapped", map=base / "ba.map", overrides=BA)
     slamkit.run(loop, output=base / "plain", map=base / "plain.map")
     return {"loop": loop, "sweep": sweep, "ba": base / "ba.map", "plain": base / "plain.map",

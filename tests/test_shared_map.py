@@ -21,16 +21,13 @@ from slamkit.io.trajectory import read_tum
 from slamkit.network.server import Server
 from slamkit.network.wire import camera_message, encode_frame
 from slamkit.session.shared import SharedMap
-from slamkit.testing import make_tum_folder
 from slamkit.view.live import LiveView
 
 
 @pytest.fixture(scope="module")
-def room(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+def room(room_recordings: dict[str, Path]) -> dict[str, Path]:
     """Two recordings of one synthetic room in its frame: a loop around it, and a sweep from elsewhere."""
-    base = tmp_path_factory.mktemp("shared")
-    return {"loop": make_tum_folder(base / "loop", ["source.path=loop", "source.n_frames=60"]),
-            "sweep": make_tum_folder(base / "sweep", ["source.path=sweep", "source.n_frames=30"])}
+    return room_recordings
 
 
 def _frames(folder: Path) -> list[Any]:
