@@ -71,7 +71,7 @@ def make_tum_folder(out: Path, overrides: Sequence[str] = ()) -> Path:
     """Render the synthetic scene into a TUM-layout folder at ``out`` (with camera.yaml and ground truth)."""
     source = resolve([*SMALL_SYNTHETIC, *overrides]).build_source()
     try:
-        write_tum_folder(readable(source.frames()), Path(out), source.ground_truth())
+        write_tum_folder(readable(source.frames()), Path(out), source.ground_truth(), depth_latency_s=source.known_depth_latency())
     finally:
         source.close()
     return Path(out)

@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
+import yaml
 from scipy.spatial.transform import Rotation
 
+import slamkit
 from slamkit.cli import main
 from slamkit.core.errors import DataError
 from slamkit.core.geometry import se3
@@ -285,8 +289,8 @@ def test_depth_latency_recovered_from_a_recording_whose_depth_lags(tmp_path, cap
 
 @pytest.mark.slow
 def test_depth_latency_of_synchronized_streams_is_zero():
+    from slamkit.frontend.latency import estimate_depth_latency
     from slamkit.testing import session
-    from slamkit.tools.latency import estimate_depth_latency
 
     s = session(FAST_SWEEP)
     registrar = s.registrar()
@@ -295,6 +299,63 @@ def test_depth_latency_of_synchronized_streams_is_zero():
     assert est.determined and abs(est.latency_s) < 0.003
     lo, hi = est.interval_s
     assert lo <= est.latency_s + 0.001 and hi >= est.latency_s - 0.001
+
+
+def _latency_unknown(folder, to):
+    """A copy of the TUM ``folder`` whose camera file does not say its depth latency (as a real recording's)."""
+    import shutil
+
+    shutil.copytree(folder, to)
+    camera = yaml.safe_load((to / "camera.yaml").read_text())
+    del camera["depth_latency_s"]
+    (to / "camera.yaml").write_text(yaml.safe_dump(camera))
+    return to
+
+
+@pytest.mark.slow
+def test_a_run_estimates_the_depth_latency_it_is_not_given_and_pairs_with_it(tmp_path):
+    from slamkit.testing import make_tum_folder
+
+    lagging = make_tum_folder(tmp_path / "lagging", [*FAST_SWEEP, "source.depth_latency_s=0.02"])
+    assert yaml.safe_load((lagging / "camera.yaml").read_text())["depth_latency_s"] == 0.02  # (the scene's own)
+    rec = _latency_unknown(lagging, tmp_path / "unknown")
+    estimate = ["pipeline.depth_latency_frames=36"]  # (estimate: the default)
+    paired = slamkit.run(rec, output=tmp_path / "estimated", overrides=estimate)
+    by_stamps = slamkit.run(rec, output=tmp_path / "stamps", overrides=["pipeline.depth_latency=given"])
+    record = paired.stats["calibration"]["depth_latency"]
+    assert record["determined"] and record["applied_s"] == pytest.approx(0.02, abs=0.003), record
+    assert "calibration" not in by_stamps.stats
+    # the run's config holds what it paired with (it reproduces the run), and pairing by capture time pays
+    config = yaml.safe_load((tmp_path / "estimated" / "config.yaml").read_text())
+    assert config["source"]["depth_latency_s"] == record["applied_s"]
+    ate = [r.stats["evaluation"]["ate"]["rmse_m"] for r in (paired, by_stamps)]
+    assert ate[0] < 0.9 * ate[1], ate
+    # the run's camera file holds it; a latency given (there, or by source.depth_latency_s) is not estimated again
+    camera = tmp_path / "estimated" / "camera.yaml"
+    assert yaml.safe_load(camera.read_text())["depth_latency_s"] == record["applied_s"]
+    given = slamkit.run(rec, output=tmp_path / "given", overrides=[*estimate, f"source.camera={camera}"])
+    assert "calibration" not in given.stats
+    assert given.stats["evaluation"]["ate"]["rmse_m"] == pytest.approx(ate[0], abs=1e-4)
+
+
+def test_a_run_whose_start_does_not_determine_the_latency_pairs_by_stamps(small_tum, tmp_path, capsys):
+    rec = _latency_unknown(small_tum, tmp_path / "unknown")
+    code = main(["run", str(rec), "-o", str(tmp_path / "r")])
+    said = capsys.readouterr()
+    assert code == 0 and "depth latency: not determined by the first 150 frames" in said.out + said.err
+    record = json.loads((tmp_path / "r" / "stats.json").read_text())["calibration"]["depth_latency"]
+    assert not record["determined"] and record["applied_s"] == 0.0 and "colour frame pairs" in record["reason"]
+
+
+@pytest.mark.slow
+def test_frames_without_depth_break_the_depth_chain_but_not_the_estimate():
+    from slamkit.frontend.latency import estimate_latency_of
+    from slamkit.testing import session
+
+    s = session([*FAST_SWEEP, "source.depth_latency_s=0.02"])
+    frames = [f.with_depth(np.zeros_like(f.depth_m)) if 16 <= f.index < 19 else f for f in s.frames(depth_model=False)]
+    est = estimate_latency_of(s.registrar(), frames)
+    assert est.determined and est.latency_s == pytest.approx(0.02, abs=0.004), est.line()
 
 
 def test_depth_latency_needs_enough_moving_frames(small_tum, capsys):

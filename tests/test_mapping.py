@@ -446,8 +446,10 @@ def test_real_sequence_played_back_and_forth_reuses_its_keyframes(tmp_path):
 
     folder = tmp_path / "rgbd_dataset_freiburg1_xyz_palindrome"
     _palindrome(real_sequence("tum_fr1_xyz_head150"), folder)
-    # played backward, the depth's rolling shutter runs against the motion, and its deskew would double it
-    assert main(["run", str(folder), "-o", str(tmp_path / "run"), "-q", "--set", "pipeline.rolling_shutter=false"]) == 0
+    # played backward, the depth's rolling shutter runs against the motion, and its deskew would double it; and the
+    # depth's latency too (its images are paired by their stamps)
+    assert main(["run", str(folder), "-o", str(tmp_path / "run"), "-q", "--set", "pipeline.rolling_shutter=false",
+                 "--set", "pipeline.depth_latency=given"]) == 0
     stats = json.loads((tmp_path / "run" / "stats.json").read_text())
     frames = stats["per_frame"]
     half = len(frames) // 2
@@ -480,7 +482,8 @@ def test_real_sequence_with_a_covered_lens_relocalizes(tmp_path):
                 (folder / path).symlink_to(src / path)
         (folder / f"{name}.txt").write_text("\n".join(rows) + "\n")
     (folder / "groundtruth.txt").symlink_to(src / "groundtruth.txt")
-    assert main(["run", str(folder), "-o", str(tmp_path / "run"), "-q"]) == 0
+    # (paired by their stamps: the blank colour and depth images stay together, frames 60-79)
+    assert main(["run", str(folder), "-o", str(tmp_path / "run"), "-q", "--set", "pipeline.depth_latency=given"]) == 0
     frames = json.loads((tmp_path / "run" / "stats.json").read_text())["per_frame"]
     lost = [r["index"] for r in frames if r["status"] == "lost"]
     assert lost == list(range(60, 80)) and all(frames[i]["reason"] == "no valid depth" for i in lost)
@@ -586,7 +589,7 @@ def test_the_floor_is_level_whatever_the_cameras_pitch(seed: int) -> None:
 
 @pytest.mark.slow
 @pytest.mark.parametrize(("name", "sets"), [("tum_fr1_xyz_head150", ["registration.type=irls"]),
-                                            ("tum_fr1_rpy_head150", [])])
+                                            ("tum_fr1_rpy_head150", ["pipeline.depth_latency=given"])])
 def test_the_plan_of_a_real_desk_is_level_and_says_what_it_stands_on(tmp_path, name, sets) -> None:
     """The camera looks down at a desk (its own up 40 degrees off): the plan stands on a surface within 3 degrees of
     the motion capture's vertical, and the console says which and how sure."""

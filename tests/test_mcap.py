@@ -113,10 +113,13 @@ def test_each_image_keeps_its_stamp_and_the_depth_latency_pairs_by_capture_time(
     assert main(["record", str(lagging), "--out", str(out), "--color-format", "png", "-q",
                  "--set", "source.depth_latency_s=0.025"]) == 0
     tum = list(Session.open(small_tum).source().frames())
-    by_stamp = list(_source(out).frames())  # each colour image meets the previous one's depth, 8 ms away
+    # (the recording says the latency it was recorded with; paired by the stamps alone, each colour image meets
+    # the previous one's depth, 8 ms away)
+    assert _source(out).known_depth_latency() == pytest.approx(0.025)
+    by_stamp = list(_source(out, "source.depth_latency_s=0").frames())
     assert len(by_stamp) == 11 and np.array_equal(by_stamp[0].depth_m, tum[0].depth_m)
     assert np.array_equal(by_stamp[0].color, tum[1].color)
-    paired = list(_source(out, "source.depth_latency_s=0.025").frames())
+    paired = list(_source(out).frames())
     assert len(paired) == 12
     for a, b in zip(tum, paired):
         assert np.array_equal(a.color, b.color) and np.array_equal(a.depth_m, b.depth_m)
@@ -335,3 +338,17 @@ def test_fuzzed_recordings_fail_only_with_slamkit_errors(recorded, tmp_path, dat
         src.ground_truth()
     except SlamkitError:
         pass
+
+
+@pytest.mark.parametrize("suffix", [".mcap", ""])
+def test_a_recording_says_the_depth_latency_its_source_knew(tmp_path, suffix):
+    """A synthetic scene knows its depth latency; its recording (MCAP or TUM folder) says it, so that a run of it
+    pairs by capture time without estimating; a recording of a source that does not know it says nothing."""
+    lagging = tmp_path / f"lagging{suffix}"
+    sets = [f"--set=source.{kv}" for kv in ("type=synthetic", "width=160", "height=120", "n_frames=3", "depth_latency_s=0.01")]
+    assert main(["record", "-q", *sets, "--out", str(lagging)]) == 0
+    source = Session.open(lagging).source()
+    assert source.depth_latency_given and source.depth_latency_s == pytest.approx(0.01)
+    again = tmp_path / f"again{suffix}"  # (the TUM source knows it now: from the camera file or the metadata)
+    assert main(["record", "-q", str(lagging), "--out", str(again)]) == 0
+    assert Session.open(again).source().known_depth_latency() == pytest.approx(0.01)

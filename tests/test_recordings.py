@@ -19,5 +19,6 @@ def test_regenerating_the_sample_gives_identical_files(tmp_path):
     script = (RECORDINGS / "generate.sh").read_text()
     args = re.findall(r"--set ([^\s)]+)", script)
     source = resolve(args).stage("source").build()
-    write_tum_folder(source.frames(), tmp_path / "sample_room", source.ground_truth())
+    write_tum_folder(source.frames(), tmp_path / "sample_room", source.ground_truth(),
+                     depth_latency_s=source.known_depth_latency())  # (as slamkit record writes it)
     assert _digest(tmp_path / "sample_room") == _digest(RECORDINGS / "sample_room")

@@ -6,3 +6,4 @@ cx: 159.5
 cy: 119.5
 distortion: []
 depth_scale: 5000.0
+depth_latency_s: 0.0

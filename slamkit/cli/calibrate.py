@@ -16,11 +16,10 @@ from ..core.camera import camera_to_dict
 from ..core.errors import SlamkitError, SourceError
 from ..core.text import read_yaml
 from ..core.types import CameraModel, RGBDFrame
-from ..frontend.registrar import Observation
+from ..frontend.latency import estimate_latency_of
 from ..io.camera_files import write_camera_key
 from ..tools import calibration as cal
 from ..tools.disparity import estimate_disparity_gradient
-from ..tools.latency import estimate_depth_latency
 from ._common import EXIT_FAILED, add_config_options, open_session, require
 
 
@@ -167,18 +166,12 @@ def _raw_frames(args: argparse.Namespace, cameras: list[CameraModel]) -> Iterato
 def latency(args: argparse.Namespace) -> int:
     """The depth stream's latency relative to colour, from the first frames of a recording."""
     registrar = open_session(args.recording, args).registrar()
-    st = registrar.stages
-    require(st.features is not None and st.matcher is not None and st.registration is not None,
-            "calibrate latency needs features, a matcher and a registration stage in the config")
-    assert st.matcher is not None and st.registration is not None
     cameras: list[CameraModel] = []
-    observed: Iterator[Observation] = (registrar.observe(f) for f in _raw_frames(args, cameras))
-    est = estimate_depth_latency(observed, st.matcher, st.registration, step=args.step)
-    lo, hi = est.interval_s
-    at_zero = float(est.cost_deg[np.argmin(np.abs(est.offsets_s))])
-    print(f"depth latency {est.latency_s * 1000:+.1f} ms (bootstrap 16-84 %: {lo * 1000:+.1f} to {hi * 1000:+.1f} ms) "
-          f"from {est.n_pairs} colour frame pairs; rotation mismatch {at_zero:.3f} deg at 0 ms, "
-          f"{est.cost_deg.min():.3f} deg at the minimum")
+    try:
+        est = estimate_latency_of(registrar, _raw_frames(args, cameras), step=args.step)
+    finally:
+        registrar.close()
+    print(est.line())
     if not est.determined:
         print("not determined: the colour and depth motions fit about equally well over a wide range of latencies "
               "(too little rotation, or too few frames); record a turning motion or use more --frames")

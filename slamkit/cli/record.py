@@ -7,11 +7,14 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from ..contract.config import ResolvedConfig
+from ..contract.stages import Source
 from ..core.errors import OutputError
 from ..core.types import UnreadableFrame, readable
 from ..io.files import replacing
 from ..io.mcap_format import write_mcap
 from ..io.tum_folder import write_tum_folder
+from ..session.calibration import latency_line, with_estimated_latency
 from ._common import add_config_options, open_session, require
 
 
@@ -33,6 +36,18 @@ def register(sub: Any) -> None:
     sy.set_defaults(func=main, recording=None, config=None, synthetic=True)
 
 
+def _paired_as_a_run_would(config: ResolvedConfig, source: Source[Any], quiet: bool) -> Source[Any]:
+    """The source, its colour and depth paired with the latency a run would measure (``pipeline.depth_latency``),
+    so that the recording says it and replays as the recording it was made from."""
+    paired, calibration = with_estimated_latency(config, source, None if quiet else print)
+    if calibration is not None and not quiet:
+        print(latency_line(calibration["depth_latency"]))
+    if paired is config:
+        return source
+    source.close()
+    return paired.build_source()
+
+
 def _formats(p: argparse.ArgumentParser) -> None:
     p.add_argument("--color-format", choices=["jpeg", "png"], default="jpeg", help="MCAP colour encoding")
     p.add_argument("--depth-format", choices=["png", "raw"], default="raw",
@@ -50,6 +65,7 @@ def main(args: argparse.Namespace) -> int:
     source = session.source()
     skipped: list[UnreadableFrame] = []
     try:
+        source = _paired_as_a_run_would(session.config, source, args.quiet)
         from tqdm import tqdm
 
         frames = tqdm(readable(source.frames(), skipped), total=len(source) or None, unit="frame", file=sys.stderr,
@@ -57,9 +73,10 @@ def main(args: argparse.Namespace) -> int:
         if out.suffix.lower() == ".mcap":
             with replacing(out) as tmp:  # a failed recording leaves no half-written file
                 n = write_mcap(frames, tmp, source.ground_truth(), color_format=args.color_format,
-                               depth_format=args.depth_format, source_name=session.source_name).frames
+                               depth_format=args.depth_format, source_name=session.source_name,
+                               depth_latency_s=source.known_depth_latency()).frames
         else:
-            n = write_tum_folder(frames, out, source.ground_truth())
+            n = write_tum_folder(frames, out, source.ground_truth(), depth_latency_s=source.known_depth_latency())
     except OSError as exc:
         raise OutputError(f"{out} cannot be written ({exc.strerror or exc})") from None
     finally:

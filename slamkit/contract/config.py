@@ -12,7 +12,7 @@ from __future__ import annotations
 import copy
 import difflib
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any, TypeVar
@@ -80,6 +80,13 @@ class ResolvedConfig:
         source = self.build("source", Source)
         assert source is not None  # load_config guarantees a source
         return source
+
+    def with_source(self, **fields: Any) -> ResolvedConfig:
+        """This config with the source's config ``fields`` set (validated by the source's config class)."""
+        spec = self.stage("source")
+        assert spec is not None
+        config = type(spec.config).model_validate({**spec.config.model_dump(), **fields})
+        return replace(self, stages={**self.stages, "source": (replace(spec, config=config),)})
 
     def to_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {}

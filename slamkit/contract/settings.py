@@ -66,6 +66,14 @@ class PipelineSettings(BaseModel):
         "handed over at its time, and those the pipeline cannot keep up with are dropped (counted in stats.json "
         "dropped_frames); null: every frame, as fast as the pipeline goes"
     )
+    depth_latency: Literal["estimate", "given"] = Field(
+        "estimate", description="estimate: where the source pairs colour and depth images by their stamps (a recording) "
+        "and no latency is given for it (source.depth_latency_s, the camera file's), measure the depth stream's "
+        "latency from the recording's first pipeline.depth_latency_frames frames before the run (`slamkit calibrate "
+        "latency`'s method) and pair the images with it where the motion determines it; given: the given latency, "
+        "else none"
+    )
+    depth_latency_frames: int = Field(150, ge=20, description="the frames the depth latency is estimated from")
     progress: bool = Field(True, description="show a progress bar on stderr")
 
 

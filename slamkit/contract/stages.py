@@ -110,6 +110,13 @@ class Source(Plugin[C]):
     live: bool = False
     #: the camera the source uses and where it came from, once known (before the first frame at the latest)
     camera_choice: CameraChoice | None = None
+    #: the depth images' latency behind their stamps on the colour clock (s), where the source knows it or pairs
+    #: separately stamped colour and depth images itself (a recording: its config's ``depth_latency_s`` field sets
+    #: it, and it pairs by capture time); None where it neither knows nor pairs (a device that pairs them itself).
+    #: The frames' ``stamps`` are the images' own stamps.
+    depth_latency_s: float | None = None
+    #: whether that latency is given (the config, a camera file, a recording's metadata) rather than assumed 0
+    depth_latency_given: bool = False
 
     def __init__(self, config: C | None = None) -> None:
         super().__init__(config)
@@ -139,6 +146,10 @@ class Source(Plugin[C]):
 
     def close(self) -> None:
         """Release files or devices."""
+
+    def known_depth_latency(self) -> float | None:
+        """The depth latency where it is given (what a recording of this source should say of its stamps)."""
+        return self.depth_latency_s if self.depth_latency_given else None
 
 
 class Preprocessor(Plugin[C]):

@@ -24,6 +24,7 @@ __all__ = [
     "CameraSpec",
     "camera_file_of",
     "choose_camera",
+    "given_depth_latency",
     "load_camera_file",
     "resolve_camera",
     "resolve_depth_latency",
@@ -94,7 +95,14 @@ def _camera_data(spec: CameraSpec, folder: Path | None) -> dict[str, Any]:
 
 def resolve_depth_latency(spec: CameraSpec, folder: Path | None = None) -> float:
     """The depth stream's latency behind colour (s) a camera file records (``depth_latency_s``), else 0."""
-    value = _camera_data(spec, folder).get("depth_latency_s", 0.0)
+    return given_depth_latency(spec, folder) or 0.0
+
+
+def given_depth_latency(spec: CameraSpec, folder: Path | None = None) -> float | None:
+    """The depth stream's latency behind colour (s) a camera file records (``depth_latency_s``), else None."""
+    value = _camera_data(spec, folder).get("depth_latency_s")
+    if value is None:
+        return None
     try:
         return float(value)
     except (TypeError, ValueError):

@@ -56,6 +56,7 @@ class McapRecorder:
         depth_format: Literal["png", "raw"] = "raw",
         jpeg_quality: int = 90,
         source_name: str = "",
+        depth_latency_s: float | None = None,
     ) -> None:
         from mcap_protobuf.writer import Writer
 
@@ -65,7 +66,8 @@ class McapRecorder:
         self._writer: Any = Writer(self._fh, chunk_size=CHUNK_BYTES)
         self.color_format, self.depth_format, self.jpeg_quality = color_format, depth_format, jpeg_quality
         self._meta = {"slamkit_version": __version__, "source": source_name, "color_format": color_format,
-                      "depth_format": depth_format}
+                      "depth_format": depth_format,
+                      **({"depth_latency_s": repr(float(depth_latency_s))} if depth_latency_s is not None else {})}
         self._meta_written = False
         self.frames = 0
         self.bytes_color = 0

@@ -18,11 +18,13 @@ __all__ = ["write_tum_folder"]
 
 
 def write_tum_folder(
-    frames: Iterable[RGBDFrame], out: Path, ground_truth: list[StampedPose] | None = None, depth_scale: float = 5000.0
+    frames: Iterable[RGBDFrame], out: Path, ground_truth: list[StampedPose] | None = None, depth_scale: float = 5000.0,
+    depth_latency_s: float | None = None,
 ) -> int:
     """Write frames as a TUM RGB-D folder (with ``camera.yaml`` and ``groundtruth.txt``); returns the count.
 
-    Each list carries its own image's stamp (``RGBDFrame.stamps``).
+    Each list carries its own image's stamp (``RGBDFrame.stamps``); ``depth_latency_s``, where the source knows the
+    depth images' latency behind those stamps, goes into ``camera.yaml``.
     Depth is stored as uint16 ``round(metres * depth_scale)`` (TUM: 5000 per metre), 0 where invalid.
     Files are written as frames arrive (bounded memory); the lists are flushed per frame.
     """
@@ -51,6 +53,8 @@ def write_tum_folder(
     if camera is not None:
         cam = camera_to_dict(camera)
         cam["depth_scale"] = depth_scale
+        if depth_latency_s is not None:
+            cam["depth_latency_s"] = depth_latency_s
         (out / "camera.yaml").write_text(yaml.safe_dump(cam, sort_keys=False))
     if ground_truth:
         write_tum(out / "groundtruth.txt", ground_truth)

@@ -10,7 +10,14 @@ from ..core.evaluation import associate
 from ..core.geometry import quat_xyzw_from_rotation
 from ..core.projection import pixel_rays
 from ..core.text import read_text, read_yaml
-from ..io.camera_files import CameraSpec, choose_camera, resolve_camera, resolve_depth_latency, resolve_depth_registration
+from ..io.camera_files import (
+    CameraSpec,
+    choose_camera,
+    given_depth_latency,
+    resolve_camera,
+    resolve_depth_latency,
+    resolve_depth_registration,
+)
 from ..io.images import ImageSizeError, decode_image, image_size
 from ..io.mcap_format import CALIBRATION_TOPIC, COLOR_TOPIC, DEPTH_TOPIC, GT_TOPIC, camera_from_calibration
 from ..io.trajectory import read_tum
@@ -28,6 +35,7 @@ __all__ = [
     "camera_from_calibration",
     "choose_camera",
     "decode_image",
+    "given_depth_latency",
     "image_size",
     "pixel_rays",
     "quat_xyzw_from_rotation",

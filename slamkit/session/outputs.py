@@ -28,6 +28,7 @@ import yaml
 from numpy.typing import NDArray
 
 from ..contract.config import ResolvedConfig
+from ..core.camera import CameraChoice
 from ..core.errors import OutputError
 from ..io.files import replacing, write_floorplan, write_mesh_ply, write_ply, write_text
 from ..io.trajectory import TrajectoryWriter
@@ -123,6 +124,14 @@ class RunOutputs:
         if camera is not None and isinstance(data.get("source"), dict) and "camera" in data["source"]:
             data["source"]["camera"] = camera
         write_text(self.folder / "config.yaml", yaml.safe_dump(data, sort_keys=False))
+
+    def write_camera(self, camera: CameraChoice | None, calibration: dict[str, Any] | None) -> None:
+        """``camera.yaml``, once the camera is known: the run's camera with the depth latency the run measured, as a
+        camera file to reuse (none where it measured none)."""
+        latency = (calibration or {}).get("depth_latency")
+        if camera is not None and latency is not None and latency["determined"]:
+            data = {**camera.as_mapping(), "depth_latency_s": latency["applied_s"]}
+            write_text(self.folder / "camera.yaml", yaml.safe_dump(data, sort_keys=False))
 
     def open_trajectories(self) -> None:
         try:

@@ -44,6 +44,8 @@ class RunResult:
     warnings: list[str] = field(default_factory=list)
     #: a run fed over the network (slamkit serve): the robot, its stream and what the network cost
     stream: dict[str, Any] | None = None
+    #: what the run measured of its sensor before it started (``slamkit.session.calibration``)
+    calibration: dict[str, Any] | None = None
     #: a run in a map file (``--map``): the file, the saved and new keyframes, which frames were localized in it
     map: dict[str, Any] | None = None
 
@@ -149,6 +151,10 @@ def stats_row(stats: dict[str, Any], stages: tuple[str, ...] = (*STAGES, "total"
     kf = (stats.get("mapping") or {}).get("keyframe_ms") or {}
     if kf:
         row["keyframe_median_ms"] = round(kf["median"], 2)
+    latency = (stats.get("calibration") or {}).get("depth_latency")
+    if latency:  # measured before the run: neither in its frames per second nor in its stages
+        row["depth_latency_ms"] = round(latency["applied_s"] * 1e3, 1) if latency["determined"] else None
+        row["latency_estimate_s"] = round(latency["ms"] / 1e3, 1)
     return row
 
 

@@ -33,6 +33,7 @@ from ..frontend.record import FrameRecord
 from ..frontend.registrar import Preprocessed
 from ..frontend.tracker import FrameResult, Tracker
 from ..mapping.mapper import Mapper, MapResult
+from .calibration import latency_line
 from .maps import MapSession, ate_in_saved_frame
 from .outputs import RunOutputs
 from .result import RunResult, evaluate_run, in_map, stage_stats
@@ -189,7 +190,7 @@ class Run:
     def start(self, ground_truth: list[StampedPose] | None = None) -> None:
         """Open the trajectories, build the tracker and the mapper (each with its own stages), and tell the
         observers (the sinks, a live view) that the run starts (with the recording's ``ground_truth``)."""
-        self._ground_truth = ground_truth
+        self._ground_truth, self._t_start = ground_truth, time.perf_counter()  # (what came before is not the run's)
         self.outputs.open_trajectories()
         c = self.config
         ids = None
@@ -220,9 +221,7 @@ class Run:
         """A line for the user: given to the run's ``log`` (the command's console) and kept in run.log."""
         if self._say is not None:
             self._say(line)
-            logger.info("%s", line, extra=SAID)
-        else:
-            logger.info("%s", line)
+        logger.info("%s", line, extra=SAID if self._say is not None else None)
 
     def note_camera(self, choice: CameraChoice | None) -> None:
         """The source's camera, once it is known: said to the user (a guess as a warning), recorded in stats.json,
@@ -235,15 +234,24 @@ class Run:
             self.warn(f"the camera is a guess ({choice.origin}); give the recording a camera.yaml, or --set "
                       "source.camera=FILE (docs/guide/own-data.md)")
         self.outputs.write_config(self.config, choice.as_mapping())
+        self.outputs.write_camera(choice, self.result.calibration)
+
+    def note_calibration(self, calibration: dict[str, Any] | None, config: ResolvedConfig) -> None:
+        """What was measured of the sensor before the run (``config``: the run's config with it): said, recorded in
+        stats.json and config.yaml, and written with the camera as the run's camera.yaml (``--set
+        source.camera=RUN/camera.yaml`` reuses it). Before ``start``."""
+        self.result.calibration, self.config = calibration, config
+        if calibration is not None:
+            self.log(latency_line(calibration["depth_latency"]))
+            self.outputs.write_config(config, None if self.camera is None else self.camera.as_mapping())
+        self.outputs.write_camera(self.camera, calibration)
 
     def warn(self, text: str) -> None:
         """Something the user must know: said now, and kept in stats.json."""
         self.result.warnings.append(text)
         if self._say is not None:
             self._say(f"warning: {text}")
-            logger.warning("%s", text, extra=SAID)
-        else:
-            logger.warning("%s", text)
+        logger.warning("%s", text, extra=SAID if self._say is not None else None)  # (said: not again on the console)
 
     def skip(self, frame: UnreadableFrame) -> None:
         """A frame the source could not read: recorded lost with its reason (the sinks see only frames)."""
@@ -421,5 +429,6 @@ class Run:
             "mapping": s.mapping,
             **({"map": s.map} if s.map is not None else {}),
             **({"stream": s.stream} if s.stream is not None else {}),
+            **({"calibration": s.calibration} if s.calibration is not None else {}),
             "per_frame": [r.to_dict() for r in records],
         }

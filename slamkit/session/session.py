@@ -33,6 +33,7 @@ from ..core.logs import SAID
 from ..core.sensor import apply_depth_model
 from ..core.types import RGBDFrame, StampedPose, UnreadableFrame, readable
 from ..frontend.registrar import Registrar
+from .calibration import with_estimated_latency
 from .maps import MapSession
 from .reader import Playback, Prefetcher, ReadFrame, timed_frames
 from .recording import Recording, open_recording
@@ -170,13 +171,18 @@ class Session:
             raise
         run.observers.extend(observers)
         try:
+            config, calibration = with_estimated_latency(self.config, source, run.log)
+            if config is not self.config:  # (the source pairs its images with the latency measured)
+                source.close()
+                source = config.build_source()
             if map_path is not None:
                 rec = self.recording
                 label = str(rec.path.resolve()) if rec is not None and rec.path is not None else self.source_name
                 run.map, run.label = MapSession(map_path, localize), label
             run.note_camera(source.camera_choice)  # (a view shows it from the start)
+            run.note_calibration(calibration, config)
             run.start(self._ground_truth_for_view(source))
-            self._feed(run, source, self.config.pipeline.progress if progress is None else progress)
+            self._feed(run, source, config.pipeline.progress if progress is None else progress)
         except KeyboardInterrupt:
             run.result.interrupted = True
             logger.warning("interrupted: the outputs are written with what was computed")

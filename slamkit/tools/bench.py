@@ -50,6 +50,14 @@ def run_one(recording: Path, config: str | None, overrides: list[str], out: Path
                    "core_pct": [round(100 * b / max(t, 1e-9)) for b, t in zip(cores, spent)]}
 
 
+def _latency(row: dict[str, Any]) -> str:
+    """The depth latency a run estimated before it started, and the seconds that took ("-": none estimated)."""
+    if "latency_estimate_s" not in row:
+        return "-"
+    applied = row["depth_latency_ms"]
+    return f"{'not determined' if applied is None else f'{applied:+.1f}'} ({row['latency_estimate_s']} s)"
+
+
 def _busy(t: Any) -> float:
     """A core's busy seconds in psutil's cpu_times (all but idle and I/O wait)."""
     return float(sum(t) - t.idle - getattr(t, "iowait", 0.0))
@@ -60,7 +68,8 @@ def bench(recordings: list[Path], variants: list[tuple[str, str | None, list[str
     """One row per (recording, variant: label, config file, overrides), echoed as a Markdown table."""
     rows = []
     header = ["recording", "variant", "frames", "lost", "ATE cm", "ATE odo cm", "fps", "proc fps",
-              *[f"{s} ms" for s in STAGES], "p95 total", "keyframe ms", "RSS MB", "cores used", "each core %"]
+              *[f"{s} ms" for s in STAGES], "p95 total", "keyframe ms", "depth latency ms (estimated in s)", "RSS MB",
+              "cores used", "each core %"]
     echo("| " + " | ".join(header) + " |")
     echo("| " + " | ".join("---" for _ in header) + " |")
     with tempfile.TemporaryDirectory() as tmp:
@@ -76,7 +85,7 @@ def bench(recordings: list[Path], variants: list[tuple[str, str | None, list[str
                 rows.append(row)
                 vals = [row["recording"], label, row["frames"], row["lost"], row.get("ate_cm"), row.get("ate_odometry_cm"),
                         row["fps"], row["proc_fps"], *[row.get(f"{s}_median_ms", "-") for s in STAGES],
-                        row["total_p95_ms"], row.get("keyframe_median_ms", 0.0), row["rss_mb"], row["cores"],
-                        "/".join(str(c) for c in row["core_pct"])]
+                        row["total_p95_ms"], row.get("keyframe_median_ms", 0.0), _latency(row), row["rss_mb"],
+                        row["cores"], "/".join(str(c) for c in row["core_pct"])]
                 echo("| " + " | ".join(str(v) for v in vals) + " |")
     return rows

@@ -27,7 +27,7 @@ from ..core.errors import DataError
 from ..core.projection import lift_frame_pixels
 from ..core.sensor import correct_disparity
 from ..core.types import Matches, RGBDFrame
-from .latency import colour_motion
+from ..frontend.latency import colour_motion
 
 __all__ = ["DisparityEstimate", "estimate_disparity_gradient"]
 

@@ -35,7 +35,7 @@ from slamkit.plugin.sources import (
     associate,
     camera_from_calibration,
     choose_camera,
-    resolve_depth_latency,
+    given_depth_latency,
     resolve_depth_registration,
 )
 
@@ -61,7 +61,7 @@ class McapConfig(SourceSettings):
     depth_latency_s: float | None = Field(
         None, ge=-0.1, le=0.1, description="depth images were taken this long before their stamps, on the colour "
         "stamps' clock (`slamkit calibrate latency` measures it); colour and depth are paired by capture time "
-        "(default: the camera file's depth_latency_s, else 0)"
+        "(default: the camera file's depth_latency_s, else the recording's own, else what pipeline.depth_latency says)"
     )
 
 
@@ -135,6 +135,7 @@ class McapSource(Source[McapConfig]):
         try:
             self.depth_scale = float(self.metadata.get("depth_scale", 1000.0))
             self.depth_readout_s = float(self.metadata.get("depth_readout_s", 0.0))  # the recorded camera's shutter
+            recorded_latency = float(self.metadata["depth_latency_s"]) if "depth_latency_s" in self.metadata else None
             gx, gy = (float(v) for v in self.metadata.get("disparity_gradient", "0 0").split())  # and depth calibration
             noise = tuple(float(v) for v in self.metadata.get("depth_noise", "").split()) or KINECT_DEPTH_NOISE
             a, b, z0 = noise
@@ -147,8 +148,12 @@ class McapSource(Source[McapConfig]):
         self._model = choose_camera(c.depth_model) if c.depth_model is not None else None
         self._reg: DepthToColor | None = None
         spec = c.camera if c.camera is not None else c.depth_model
-        self._latency = c.depth_latency_s if c.depth_latency_s is not None else (
-            resolve_depth_latency(spec) if spec is not None else 0.0)
+        given = c.depth_latency_s if c.depth_latency_s is not None else (
+            given_depth_latency(spec) if spec is not None else None)
+        if given is None:
+            given = recorded_latency  # (where the recorded source knew it)
+        self._latency: float = given or 0.0
+        self.depth_latency_s, self.depth_latency_given = self._latency, given is not None
         if c.camera is not None:
             self.camera_choice = choose_camera(c.camera)
             # a camera file with depth_camera + T_color_depth: depth comes from its own camera (7-Scenes style)

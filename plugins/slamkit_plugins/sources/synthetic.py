@@ -365,6 +365,7 @@ class SyntheticSource(Source[SyntheticConfig]):
         self.camera = CameraModel(c.width, c.height, c.fx * c.width / 640, c.fy * c.height / 480,
                                   (c.width - 1) / 2, (c.height - 1) / 2, (), 5000.0, c.depth_readout_s)
         self.scene = Scene.desk(c.seed) if c.path == "desk" else Scene.room(c.seed)
+        self.depth_latency_s, self.depth_latency_given = c.depth_latency_s, True  # (rendered so)
         self.poses = self._path()
         self.stamps = c.start_time + np.arange(c.n_frames) / c.fps
         self._renderer: Renderer | None = None

@@ -17,10 +17,10 @@ from slamkit.plugin.sources import (
     associate,
     choose_camera,
     decode_image,
+    given_depth_latency,
     image_size,
     read_text,
     read_tum,
-    resolve_depth_latency,
     resolve_depth_registration,
 )
 
@@ -65,7 +65,7 @@ class TumConfig(SourceSettings):
     depth_latency_s: float | None = Field(
         None, ge=-0.1, le=0.1, description="depth images were taken this long before their stamps, on the colour "
         "stamps' clock (`slamkit calibrate latency` measures it); colour and depth are paired by capture time "
-        "(default: the camera file's depth_latency_s, else 0)"
+        "(default: the camera file's depth_latency_s, else what pipeline.depth_latency says)"
     )
 
 
@@ -92,7 +92,8 @@ class TumSource(Source[TumConfig]):
         self.depth_registration = resolve_depth_registration(cfg.camera, self.camera, self.root)
         t_rgb, rgb = read_file_list(self.root / "rgb.txt")
         t_depth, depth = read_file_list(self.root / "depth.txt")
-        self.depth_latency_s = cfg.depth_latency_s if cfg.depth_latency_s is not None else resolve_depth_latency(cfg.camera, self.root)
+        given = cfg.depth_latency_s if cfg.depth_latency_s is not None else given_depth_latency(cfg.camera, self.root)
+        self.depth_latency_s, self.depth_latency_given = given or 0.0, given is not None
         captured = t_depth - self.depth_latency_s
         i, j = associate(t_rgb, captured, cfg.max_dt)
         if len(i) == 0:

@@ -29,12 +29,12 @@ from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation, Slerp
 
 from ..contract.stages import Matcher, Registration
-from ..core.errors import DataError
+from ..core.errors import ConfigError, DataError
 from ..core.geometry import se3
 from ..core.types import CameraModel, Features, Matches, RGBDFrame
-from ..frontend.registrar import Observation
+from .registrar import Observation, Registrar
 
-__all__ = ["LatencyEstimate", "estimate_depth_latency"]
+__all__ = ["LatencyEstimate", "estimate_depth_latency", "estimate_latency_of"]
 
 F64 = NDArray[np.float64]
 #: a colour/depth rotation difference above this counts as this much (a bad essential matrix or ICP)
@@ -58,6 +58,30 @@ class LatencyEstimate:
     offsets_s: F64
     cost_deg: F64
 
+    def line(self) -> str:
+        lo, hi = self.interval_s
+        at_zero = float(self.cost_deg[np.argmin(np.abs(self.offsets_s))])
+        return (f"depth latency {self.latency_s * 1000:+.1f} ms (bootstrap 16-84 %: {lo * 1000:+.1f} to {hi * 1000:+.1f} "
+                f"ms) from {self.n_pairs} colour frame pairs; rotation mismatch {at_zero:.3f} deg at 0 ms, "
+                f"{self.cost_deg.min():.3f} deg at the minimum")
+
+    def record(self) -> dict[str, Any]:
+        """The estimate as stats.json keeps it (milliseconds)."""
+        at_zero = float(self.cost_deg[np.argmin(np.abs(self.offsets_s))])
+        return {"estimate_ms": round(self.latency_s * 1e3, 1), "interval_ms": [round(v * 1e3, 1) for v in self.interval_s],
+                "pairs": self.n_pairs, "determined": self.determined, "mismatch_deg_at_0": round(at_zero, 3),
+                "mismatch_deg_at_estimate": round(float(self.cost_deg.min()), 3)}
+
+
+def estimate_latency_of(registrar: Registrar, frames: Iterable[RGBDFrame], step: int = 2) -> LatencyEstimate:
+    """The depth stream's latency from ``frames`` (in time order, as the source gave them), each observed by
+    ``registrar`` (its preprocessing, features and ICP preparation)."""
+    st = registrar.stages
+    if st.features is None or st.matcher is None or st.registration is None:
+        raise ConfigError("the depth latency is estimated with features, a matcher and a registration stage; "
+                          "the config lacks one")
+    return estimate_depth_latency((registrar.observe(f) for f in frames), st.matcher, st.registration, step=step)
+
 
 def estimate_depth_latency(
     observations: Iterable[Observation],
@@ -79,8 +103,10 @@ def estimate_depth_latency(
     velocity = np.eye(4)
     for obs in observations:
         frame, feats, prepared = obs.frame, obs.features, obs.prepared
-        if prepared is None or feats is None:
-            raise DataError(f"frame {frame.index} has no valid depth; use a recording whose frames have depth")
+        if prepared is None or feats is None:  # no depth (a covered lens, a dropout): the depth chain breaks here
+            prev, velocity = None, np.eye(4)
+            window.clear()
+            continue
         t_c, t_d = frame.stamps
         R, seg = np.eye(3), segment[-1] + 1 if segment else 0  # a new chain segment unless registered below
         if prev is not None:
