@@ -31,6 +31,7 @@ nav:
   - Benchmarks:
       - Overview: benchmarks/index.md
       - Pipeline: benchmarks/pipeline.md
+      - Depth latency: benchmarks/depth_latency.md
       - Accuracy (bundle adjustment): benchmarks/accuracy.md
       - Deterministic mapping: benchmarks/determinism.md
       - Four start frames: benchmarks/starts.md

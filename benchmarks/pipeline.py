@@ -33,8 +33,10 @@ SHARED = ROOT.parent / "shared" / "data"
 ABOUT = """One row per recording and variant, each run in its own process (`slamkit bench`): ATE RMSE in cm after the
 pose graph and of the raw odometry, frames per second over the whole run, processing frames per second (1000 /
 median ms), median milliseconds per stage, p95 of the total, the mapper's median milliseconds per keyframe (in its
-worker thread) and peak memory. Decoding runs in a reader thread beside the processing: `decode` is its time,
-`decode_wait` the time the pipeline waited for it; `total` is the processing of a frame, decoding excluded."""
+worker thread), the depth latency a run measured before it started and the seconds that took (`-`: it was given;
+not in the frames per second), and peak memory. Decoding runs in a reader thread beside the processing: `decode` is
+its time, `decode_wait` the time the pipeline waited for it; `total` is the processing of a frame, decoding
+excluded."""
 
 
 def default_recordings() -> list[Path]:

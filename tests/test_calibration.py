@@ -331,7 +331,7 @@ def test_a_run_estimates_the_depth_latency_it_is_not_given_and_pairs_with_it(tmp
     ate = [r.stats["evaluation"]["ate"]["rmse_m"] for r in (paired, by_stamps)]
     assert ate[0] < 0.9 * ate[1], ate
     # the run's camera file holds it; a latency given (there, or by source.depth_latency_s) is not estimated again
-    camera = tmp_path / "estimated" / "camera.yaml"
+    camera = tmp_path / "estimated" / "run_camera.yaml"
     assert yaml.safe_load(camera.read_text())["depth_latency_s"] == record["applied_s"]
     given = slamkit.run(rec, output=tmp_path / "given", overrides=[*estimate, f"source.camera={camera}"])
     assert "calibration" not in given.stats

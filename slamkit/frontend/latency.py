@@ -58,18 +58,21 @@ class LatencyEstimate:
     offsets_s: F64
     cost_deg: F64
 
+    @property
+    def mismatch_at_zero_deg(self) -> float:
+        return float(self.cost_deg[np.argmin(np.abs(self.offsets_s))])
+
     def line(self) -> str:
         lo, hi = self.interval_s
-        at_zero = float(self.cost_deg[np.argmin(np.abs(self.offsets_s))])
         return (f"depth latency {self.latency_s * 1000:+.1f} ms (bootstrap 16-84 %: {lo * 1000:+.1f} to {hi * 1000:+.1f} "
-                f"ms) from {self.n_pairs} colour frame pairs; rotation mismatch {at_zero:.3f} deg at 0 ms, "
-                f"{self.cost_deg.min():.3f} deg at the minimum")
+                f"ms) from {self.n_pairs} colour frame pairs; rotation mismatch {self.mismatch_at_zero_deg:.3f} deg at "
+                f"0 ms, {self.cost_deg.min():.3f} deg at the minimum")
 
     def record(self) -> dict[str, Any]:
         """The estimate as stats.json keeps it (milliseconds)."""
-        at_zero = float(self.cost_deg[np.argmin(np.abs(self.offsets_s))])
         return {"estimate_ms": round(self.latency_s * 1e3, 1), "interval_ms": [round(v * 1e3, 1) for v in self.interval_s],
-                "pairs": self.n_pairs, "determined": self.determined, "mismatch_deg_at_0": round(at_zero, 3),
+                "pairs": self.n_pairs, "determined": self.determined,
+                "mismatch_deg_at_0": round(self.mismatch_at_zero_deg, 3),
                 "mismatch_deg_at_estimate": round(float(self.cost_deg.min()), 3)}
 
 

@@ -44,7 +44,8 @@ LOCK_NAME = ".slamkit.lock"
 #: what a run writes (a folder holding any of them holds a run); ``map_segment*.ply`` too, and run.mcap is the
 #: mcap_output sink's default
 RUN_FILES = ("config.yaml", "stats.json", "trajectory.txt", "trajectory_odometry.txt", "keyframes.g2o", "map.ply",
-             "mesh.ply", "floorplan.png", "floorplan.json", "floorplan.pgm", "floorplan.yaml", "run.mcap", "run.log")
+             "mesh.ply", "floorplan.png", "floorplan.json", "floorplan.pgm", "floorplan.yaml", "run.mcap", "run.log",
+             "run_camera.yaml")
 
 
 def _write_map(path: Path, vmap: VoxelMap) -> None:
@@ -126,12 +127,13 @@ class RunOutputs:
         write_text(self.folder / "config.yaml", yaml.safe_dump(data, sort_keys=False))
 
     def write_camera(self, camera: CameraChoice | None, calibration: dict[str, Any] | None) -> None:
-        """``camera.yaml``, once the camera is known: the run's camera with the depth latency the run measured, as a
-        camera file to reuse (none where it measured none)."""
+        """``run_camera.yaml``, once the camera is known: the run's camera with the depth latency the run measured,
+        as a camera file to reuse (none where it measured none). Not ``camera.yaml``: a run may write into the
+        folder of its recording, whose camera file that is."""
         latency = (calibration or {}).get("depth_latency")
         if camera is not None and latency is not None and latency["determined"]:
             data = {**camera.as_mapping(), "depth_latency_s": latency["applied_s"]}
-            write_text(self.folder / "camera.yaml", yaml.safe_dump(data, sort_keys=False))
+            write_text(self.folder / "run_camera.yaml", yaml.safe_dump(data, sort_keys=False))
 
     def open_trajectories(self) -> None:
         try:

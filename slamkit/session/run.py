@@ -238,8 +238,8 @@ class Run:
 
     def note_calibration(self, calibration: dict[str, Any] | None, config: ResolvedConfig) -> None:
         """What was measured of the sensor before the run (``config``: the run's config with it): said, recorded in
-        stats.json and config.yaml, and written with the camera as the run's camera.yaml (``--set
-        source.camera=RUN/camera.yaml`` reuses it). Before ``start``."""
+        stats.json and config.yaml, and written with the camera as the run's run_camera.yaml (``--set
+        source.camera=RUN/run_camera.yaml`` reuses it). Before ``start``."""
         self.result.calibration, self.config = calibration, config
         if calibration is not None:
             self.log(latency_line(calibration["depth_latency"]))
