@@ -162,11 +162,14 @@ def test_a_busy_mapper_gives_the_same_trajectory_with_bundle_adjustment(tmp_path
 
     rec = real_sequence("tum_fr1_rpy_head150")
 
-    def run(name: str) -> Any:
-        session = slamkit.Session.open(rec, overrides=["bundle_adjustment.type=gtsam", "pipeline.progress=false"])
+    def run(name: str, *overrides: str) -> Any:
+        session = slamkit.Session.open(rec, overrides=["bundle_adjustment.type=gtsam", "pipeline.progress=false", *overrides])
         return session.run(tmp_path / name, progress=False)
 
     idle = run("idle")
+    assert idle.stats["calibration"]["depth_latency"]["determined"]
+    # (the camera file the run wrote reproduces its pairing without measuring the latency again)
+    camera = f"source.camera={tmp_path / 'idle' / 'run_camera.yaml'}"
     real = Mapper._add_keyframe
 
     def busy(self: Mapper, kf: Any) -> None:
@@ -174,7 +177,8 @@ def test_a_busy_mapper_gives_the_same_trajectory_with_bundle_adjustment(tmp_path
         real(self, kf)
 
     monkeypatch.setattr(Mapper, "_add_keyframe", busy)
-    loaded = run("busy")
+    loaded = run("busy", camera)
+    assert "calibration" not in loaded.stats
     assert (tmp_path / "idle" / "trajectory.txt").read_bytes() == (tmp_path / "busy" / "trajectory.txt").read_bytes()
     assert loaded.stage_ms["mapper_wait"]["mean"] > idle.stage_ms["mapper_wait"]["mean"] + 10  # it did wait
     assert idle.stats["mapping"]["revisits"] > 5  # tracking did go back to keyframes the mapper had
