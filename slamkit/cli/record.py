@@ -7,8 +7,6 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from ..contract.config import ResolvedConfig
-from ..contract.stages import Source
 from ..core.errors import OutputError
 from ..core.types import UnreadableFrame, readable
 from ..io.files import replacing
@@ -36,18 +34,6 @@ def register(sub: Any) -> None:
     sy.set_defaults(func=main, recording=None, config=None, synthetic=True)
 
 
-def _paired_as_a_run_would(config: ResolvedConfig, source: Source[Any], quiet: bool) -> Source[Any]:
-    """The source, its colour and depth paired with the latency a run would measure (``pipeline.depth_latency``),
-    so that the recording says it and replays as the recording it was made from."""
-    paired, calibration = with_estimated_latency(config, source, None if quiet else print)
-    if calibration is not None and not quiet:
-        print(latency_line(calibration["depth_latency"]))
-    if paired is config:
-        return source
-    source.close()
-    return paired.build_source()
-
-
 def _formats(p: argparse.ArgumentParser) -> None:
     p.add_argument("--color-format", choices=["jpeg", "png"], default="jpeg", help="MCAP colour encoding")
     p.add_argument("--depth-format", choices=["png", "raw"], default="raw",
@@ -65,7 +51,9 @@ def main(args: argparse.Namespace) -> int:
     source = session.source()
     skipped: list[UnreadableFrame] = []
     try:
-        source = _paired_as_a_run_would(session.config, source, args.quiet)
+        _, source, calibration = with_estimated_latency(session.config, source, None if args.quiet else print)
+        if calibration is not None and not args.quiet:  # (paired as a run would: the recording says it)
+            print(latency_line(calibration["depth_latency"]))
         from tqdm import tqdm
 
         frames = tqdm(readable(source.frames(), skipped), total=len(source) or None, unit="frame", file=sys.stderr,

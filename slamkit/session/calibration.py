@@ -28,14 +28,14 @@ __all__ = ["latency_line", "with_estimated_latency"]
 
 def with_estimated_latency(
     config: ResolvedConfig, source: Source[Any], say: Callable[[str], None] | None = None
-) -> tuple[ResolvedConfig, dict[str, Any] | None]:
-    """``config``, with the source's ``depth_latency_s`` estimated from the first frames of ``source`` (built from
-    ``config``) where ``pipeline.depth_latency`` asks for it and the source pairs its images without a given latency;
-    and what was estimated (None: nothing was). A config it changes needs a new source. ``say``: a line for the
-    user before it starts (it takes a few seconds)."""
+) -> tuple[ResolvedConfig, Source[Any], dict[str, Any] | None]:
+    """``config`` and ``source`` (built from it), with the source's ``depth_latency_s`` estimated from its first
+    frames where ``pipeline.depth_latency`` asks for it and the source pairs its images without a given latency: the
+    config with it and a new source built from that (``source`` is closed), or both as they were; and what was
+    estimated (None: nothing was). ``say``: a line for the user before it starts (it takes a few seconds)."""
     s = config.pipeline
     if s.depth_latency != "estimate" or source.live or source.depth_latency_s is None or source.depth_latency_given:
-        return config, None
+        return config, source, None
     t0 = time.perf_counter()
     n = min(s.depth_latency_frames, s.max_frames or s.depth_latency_frames)  # (the run's own frames)
     if say is not None:
@@ -45,16 +45,17 @@ def with_estimated_latency(
         estimate = estimate_latency_of(registrar, itertools.islice(readable(source.frames()), n))
     except SlamkitError as exc:  # too few frames with a rotation, frames without depth: paired by their stamps (a
         # recording that cannot be read fails the run at its first frame as it would have, with the run's context)
-        record: dict[str, Any] = {"determined": False, "reason": str(exc)}
+        record: dict[str, Any] = {"determined": False, "reason": str(exc), "applied_s": 0.0}
     else:
-        record = estimate.record()
+        record = {**estimate.record(), "applied_s": round(estimate.latency_s, 4) if estimate.determined else 0.0}
     finally:
         registrar.close()
     record.update(frames=n, ms=round((time.perf_counter() - t0) * 1e3, 1))
-    record["applied_s"] = round(estimate.latency_s, 4) if record["determined"] else 0.0
     if record["determined"]:
+        source.close()
         config = config.with_source(depth_latency_s=record["applied_s"])
-    return config, {"depth_latency": record}
+        source = config.build_source()
+    return config, source, {"depth_latency": record}
 
 
 def latency_line(record: dict[str, Any]) -> str:

@@ -171,10 +171,7 @@ class Session:
             raise
         run.observers.extend(observers)
         try:
-            config, calibration = with_estimated_latency(self.config, source, run.log)
-            if config is not self.config:  # (the source pairs its images with the latency measured)
-                source.close()
-                source = config.build_source()
+            config, source, calibration = with_estimated_latency(self.config, source, run.log)
             if map_path is not None:
                 rec = self.recording
                 label = str(rec.path.resolve()) if rec is not None and rec.path is not None else self.source_name
